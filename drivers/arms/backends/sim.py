@@ -1,0 +1,30 @@
+"""Simulated arms: the turret and the four extensions act on the world at once."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from roomhear_svc.contracts.messages import ArmsSet, ArmsState
+from sim.world import World
+
+
+class SimArms:
+    def __init__(self, world: World) -> None:
+        self.world = world
+
+    def set(self, cmd: ArmsSet) -> ArmsState:
+        ok = self.world.set_arms(cmd.rotation_rad, cmd.extensions_m)  # type: ignore[arg-type]
+        st = self.state()
+        return st if ok else st.model_copy(update={"ok": False, "detail": "an arm would touch a wall; not moved"})
+
+    def state(self) -> ArmsState:
+        return ArmsState(rotation_rad=self.world.rotation_rad, extensions_m=[float(e) for e in self.world.extensions_m])
+
+    def stop(self) -> None:
+        """Moves are instantaneous in the simulation; nothing is in flight to stop."""
+
+
+def create(options: dict[str, Any], world: World) -> SimArms:
+    if options:
+        raise ValueError(f"{sorted(options)[0]}: the sim arms backend takes no options")
+    return SimArms(world)

@@ -1,0 +1,1 @@
+"""Contracts between the planner and the drivers: messages, Protocols, key expressions."""

@@ -1,0 +1,101 @@
+"""pydantic messages between planner and drivers.
+
+Units are in the field names (metres, radians, seconds, hertz). Ranges are
+validators, so a bad command is refused with the field named before anything
+moves. Every message carries ``schema_version``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from roomhear_svc.measurement.sweep import SweepConfig
+
+SCHEMA_VERSION = 1
+N_MICS = 4
+EXTENSION_MIN_M = 0.1
+EXTENSION_MAX_M = 0.5
+MAX_STEP_M = 0.5
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    schema_version: int = Field(SCHEMA_VERSION, ge=SCHEMA_VERSION, le=SCHEMA_VERSION)
+
+
+class Pose2D(Message):
+    """A planar pose: position in metres, heading in radians (counter-clockwise from x)."""
+
+    x_m: float = Field(0.0, ge=-1e4, le=1e4)
+    y_m: float = Field(0.0, ge=-1e4, le=1e4)
+    heading_rad: float = Field(0.0, ge=-1e4, le=1e4)
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x_m, self.y_m, self.heading_rad])
+
+    @classmethod
+    def of(cls, a: np.ndarray) -> Pose2D:
+        return cls(x_m=float(a[0]), y_m=float(a[1]), heading_rad=float(a[2]))
+
+
+class BaseMove(Message):
+    """Relative move in the robot frame: turn to face (dx, dy), drive there, end at heading + dtheta."""
+
+    dx_m: float = Field(ge=-MAX_STEP_M, le=MAX_STEP_M)
+    dy_m: float = Field(ge=-MAX_STEP_M, le=MAX_STEP_M)
+    dtheta_rad: float = Field(0.0, ge=-math.pi, le=math.pi)
+
+    @model_validator(mode="after")
+    def _step(self) -> BaseMove:
+        if math.hypot(self.dx_m, self.dy_m) > MAX_STEP_M + 1e-9:
+            raise ValueError(f"dx_m: the step length hypot(dx_m, dy_m) must be at most {MAX_STEP_M} m")
+        return self
+
+
+class BaseMoveResult(Message):
+    odometry: Pose2D
+    travelled_m: float
+    contact: bool = Field(description="the base stopped early because it touched a wall")
+
+
+class ArmsSet(Message):
+    """Turret rotation (radians) and the four microphone extensions from the source (metres)."""
+
+    rotation_rad: float = Field(ge=-2 * math.pi, le=2 * math.pi)
+    extensions_m: list[float] = Field(min_length=N_MICS, max_length=N_MICS)
+
+    @field_validator("extensions_m")
+    @classmethod
+    def _ext(cls, v: list[float]) -> list[float]:
+        for i, e in enumerate(v):
+            if not (math.isfinite(e) and EXTENSION_MIN_M - 1e-9 <= e <= EXTENSION_MAX_M + 1e-9):
+                raise ValueError(f"extensions_m[{i}] must be in [{EXTENSION_MIN_M}, {EXTENSION_MAX_M}] m, got {e}")
+        return v
+
+
+class ArmsState(Message):
+    rotation_rad: float
+    extensions_m: list[float]
+    ok: bool = True
+    detail: str = ""
+
+
+class MeasureRequest(Message):
+    rir_length_s: float = Field(0.1, ge=0.005, le=2.0)
+    sweep: SweepConfig | None = None
+
+
+class Measurement(BaseModel):
+    """Four RIRs with what is needed to use them. Sample 0 is the emission (``t0_s`` after it)."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True, frozen=True)
+    schema_version: int = SCHEMA_VERSION
+    fs_hz: float
+    rirs: np.ndarray  # (4, samples)
+    mics_m: np.ndarray  # (4, 2), robot frame, source at the origin
+    t0_s: float = 0.0
+    timestamp_s: float = 0.0
+    seq: int = 0

@@ -1,0 +1,1 @@
+"""Estimation: pure functions from RIRs to TOAs, image sources, walls and the room polygon."""

@@ -1,0 +1,210 @@
+"""Room impulse responses of the simulated world.
+
+Two engines render the same physics (image method, pressure amplitude
+``beta**order / distance`` as pyroomacoustics uses, Hann-windowed sinc pulses of
+81 taps):
+
+- ``pra``: pyroomacoustics. ``ShoeBox`` at the inverse-Sabine image order for
+  axis-aligned rectangles; ``Room.from_corners`` at a low image order for other
+  polygons (its cost grows exponentially with the order) plus a statistical tail.
+- ``fast``: ours. Exact images up to a low order (a closed-form lattice for
+  rectangles, the generic image tree otherwise) plus the same statistical tail.
+  Its early part is the same arrivals as ``pra``; it exists for Monte-Carlo runs.
+
+Sample 0 of every returned RIR is the moment of emission: pyroomacoustics'
+fixed delay of ``frac_delay_length // 2`` samples is removed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from sim.images import image_sources, lattice
+from sim.room import Room
+
+PULSE_TAPS = 81  # pyroomacoustics' default frac_delay_length
+Engine = Literal["pra", "fast"]
+
+
+def absorption(room: Room) -> float:
+    """Energy absorption coefficient giving the room's RT60 by the 2D Sabine formula.
+
+    The same formula as ``pyroomacoustics.inverse_sabine`` for 2D rooms, so both
+    engines use the same walls; it holds for any polygon, not only rectangles.
+    """
+    alpha = 12.0 * math.log(10.0) * room.area / (room.c * room.perimeter * room.rt60)
+    if alpha > 1.0:
+        raise ValueError(f"rt60: {room.rt60} s is too short for this room (absorption would exceed 1)")
+    return alpha
+
+
+_HALF = PULSE_TAPS // 2
+_J = np.arange(PULSE_TAPS) - _HALF
+_TAPER = np.hanning(PULSE_TAPS) * -np.where(_J % 2 == 0, 1.0, -1.0) / np.pi
+
+
+def _pulses(n_mics: int, n: int, delays: np.ndarray, amps: np.ndarray) -> np.ndarray:
+    """RIRs (rows) made of Hann-windowed sinc pulses at fractional sample delays.
+
+    The window sits on the integer grid as in pyroomacoustics, so both engines
+    produce sample-identical early arrivals. ``sin(pi (j - f)) = -(-1)^j sin(pi f)``
+    gives all 81 taps of a pulse from one sine. Pulses are written into a buffer
+    padded by a pulse length on each side, so none needs clipping.
+    """
+    ip = np.floor(delays).astype(np.int64)
+    frac = np.maximum(delays - ip, 1e-9)
+    keep = (ip > -_HALF) & (ip < n + _HALF)
+    vals = (np.where(keep, amps, 0.0) * np.sin(np.pi * frac))[..., None] * _TAPER / (_J - frac[..., None])
+    width = n + 2 * PULSE_TAPS
+    idx = np.clip(ip, -_HALF, n + _HALF)[..., None] + (_J + PULSE_TAPS) + (np.arange(n_mics) * width)[:, None, None]
+    buf = np.zeros(n_mics * width)
+    np.add.at(buf, idx.reshape(-1), vals.reshape(-1))
+    return buf.reshape(n_mics, width)[:, PULSE_TAPS : PULSE_TAPS + n].copy()
+
+
+def tail_images(
+    room: Room,
+    source: np.ndarray,
+    exact: np.ndarray,
+    r_max: float,
+    alpha: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random image sources standing in for the orders the exact part leaves out.
+
+    In 2D the images of a room tile the plane at one per room area ``A``, each
+    of amplitude ``beta^n / r`` after ``n = r P / (pi A)`` reflections on
+    average (P: perimeter). The exact images account for every arrival until
+    their cumulative count within radius r falls behind ``pi r^2 / A``; beyond
+    that radius, random images are drawn with the density the exact ones lack
+    (binned per 0.5 m of radius). Being points in the plane, they reach the four
+    microphones coherently, as real higher-order images do.
+    """
+    d = np.sort(np.linalg.norm(exact - source, axis=1))
+    area = room.area
+    complete = np.flatnonzero(np.arange(1, d.size + 1) >= np.pi * d**2 / area)
+    r0 = float(d[complete[-1]]) if complete.size else 0.0
+    if r0 >= r_max:
+        return np.zeros((0, 2)), np.zeros(0)
+    edges = np.arange(r0, r_max + 0.5, 0.5)
+    have = np.bincount(((d[d >= r0] - r0) / 0.5).astype(np.int64), minlength=edges.size)[: edges.size - 1]
+    want = np.pi * (edges[1:] ** 2 - edges[:-1] ** 2) / area
+    counts = rng.poisson(np.clip(want - have, 0.0, None))
+    lo, hi = np.repeat(edges[:-1], counts), np.repeat(edges[1:], counts)
+    r = np.sqrt(rng.uniform(lo**2, hi**2))
+    phi = rng.uniform(0.0, 2 * np.pi, r.size)
+    pos = source + np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+    refl = r * room.perimeter / (np.pi * area)
+    return pos, np.sqrt(1.0 - alpha) ** refl
+
+
+def render_rirs(
+    room: Room,
+    source: np.ndarray,
+    mics: np.ndarray,
+    fs: float = 96_000,
+    duration_s: float = 0.1,
+    engine: Engine = "pra",
+    exact_order: int | None = None,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """RIRs from ``source`` to each microphone (rows), ``duration_s`` long, sample 0 = emission.
+
+    ``exact_order``: image order rendered exactly (``pra`` rectangles: the
+    inverse-Sabine order, ignoring this; polygons: default 2; ``fast``: default 3).
+    ``rng`` seeds the statistical tail; without it there is no tail.
+    """
+    source = np.asarray(source, dtype=float)
+    mics = np.atleast_2d(np.asarray(mics, dtype=float))
+    pts = np.vstack([source, mics])
+    dims = room.shoebox_dims
+    inside = (
+        bool(np.all((pts > 0) & (pts < np.asarray(dims)))) if dims is not None else bool(np.all(room.contains(pts)))
+    )
+    if not inside:
+        raise ValueError("source and microphones must lie inside the room")
+    n = int(round(duration_s * fs))
+    alpha = absorption(room)
+    beta = math.sqrt(1.0 - alpha)
+    if engine == "pra":
+        return _render_pra(room, source, mics, fs, n, alpha, dims, exact_order, rng)
+    if engine != "fast":
+        raise ValueError(f"engine: must be 'pra' or 'fast', got {engine!r}")
+    order = 3 if exact_order is None else exact_order
+    if dims is not None:
+        sign, offset, orders = lattice(dims[0], dims[1], order)
+        pos = sign * source + offset
+        gain = np.broadcast_to(beta**orders, (mics.shape[0], orders.size))
+    else:
+        ims = image_sources(room, source, mics, order)
+        pos = np.array([im.position for im in ims])
+        vis = np.array([im.visible for im in ims]).T  # mics x images
+        gain = np.where(vis, beta ** np.array([im.order for im in ims]), 0.0)
+    if rng is not None:
+        reach = room.c * duration_s + float(np.max(np.linalg.norm(mics - source, axis=1)))
+        tpos, tgain = tail_images(room, source, pos, reach, alpha, rng)
+        pos = np.concatenate([pos, tpos])
+        gain = np.concatenate([gain, np.broadcast_to(tgain, (mics.shape[0], tgain.size))], axis=1)
+    dist = np.linalg.norm(pos[None, :, :] - mics[:, None, :], axis=2)
+    return _pulses(mics.shape[0], n, dist / room.c * fs, gain / np.maximum(dist, 1e-3))
+
+
+def _render_pra(
+    room: Room,
+    source: np.ndarray,
+    mics: np.ndarray,
+    fs: float,
+    n: int,
+    alpha: float,
+    dims: tuple[float, float] | None,
+    exact_order: int | None,
+    rng: np.random.Generator | None,
+) -> np.ndarray:
+    import pyroomacoustics as pra
+
+    delay = pra.constants.get("frac_delay_length") // 2
+    if dims is not None:
+        _, order = pra.inverse_sabine(room.rt60, list(dims), c=room.c)
+        pr = pra.ShoeBox(
+            list(dims), fs=int(fs), materials=pra.Material(alpha), max_order=int(order), air_absorption=False
+        )
+    else:
+        order = 2 if exact_order is None else exact_order
+        pr = pra.Room.from_corners(
+            room.corners.T, fs=int(fs), materials=pra.Material(alpha), max_order=order, air_absorption=False
+        )
+    pr.set_sound_speed(room.c)
+    pr.add_source(source)
+    pr.add_microphone_array(mics.T)
+    # pyroomacoustics high-passes every RIR at 10 Hz (zero-phase); that reshapes
+    # the pulses by ~3 % and the sweep's own band edge already removes DC.
+    hpf = pra.constants.get("rir_hpf_enable")
+    pra.constants.set("rir_hpf_enable", False)
+    try:
+        pr.compute_rir()
+    finally:
+        pra.constants.set("rir_hpf_enable", hpf)
+    out = np.zeros((mics.shape[0], n))
+    for m in range(mics.shape[0]):
+        h = np.asarray(pr.rir[m][0])[delay:]
+        k = min(n, h.shape[0])
+        out[m, :k] = h[:k]
+    if dims is None and rng is not None:
+        tpos, tgain = tail_images(room, source, pr.sources[0].images.T, room.c * n / fs + 1.0, alpha, rng)
+        dist = np.linalg.norm(tpos[None, :, :] - mics[:, None, :], axis=2)
+        out += _pulses(mics.shape[0], n, dist / room.c * fs, tgain[None, :] / np.maximum(dist, 1e-3))
+    return out
+
+
+def add_noise(rirs: np.ndarray, direct_peak: np.ndarray, snr_db: float, rng: np.random.Generator) -> np.ndarray:
+    """White noise at ``snr_db`` below each row's direct-path peak (peak to noise RMS)."""
+    sigma = np.asarray(direct_peak, dtype=float) / 10.0 ** (snr_db / 20.0)
+    return rirs + rng.standard_normal(rirs.shape) * sigma[:, None]
+
+
+def direct_peak(room: Room, source: np.ndarray, mics: np.ndarray) -> np.ndarray:
+    """The direct path's amplitude at each microphone (``1 / distance``), the noise reference."""
+    return 1.0 / np.maximum(np.linalg.norm(np.atleast_2d(mics) - np.asarray(source), axis=1), 1e-3)

@@ -1,0 +1,228 @@
+"""The simulated world: one room, one robot (true pose and arm state), one truth.
+
+Every driver's sim backend acts on this object (in-process) or on the world
+service that wraps it (multi-process), so base, arms and audio agree on where
+the robot really is. Randomness is drawn from streams keyed by the seed and a
+purpose and counter, so a mission is the same whatever order services run in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.acoustics import Engine, direct_peak, render_rirs
+from sim.images import ImageSource, image_sources
+from sim.room import Room
+
+N_MICS = 4
+EXT_MIN_M, EXT_MAX_M = 0.1, 0.5
+
+
+def mic_offsets(rotation_rad: float, extensions_m: np.ndarray) -> np.ndarray:
+    """Microphone positions in the robot frame: arm k at rotation + k * 90 degrees."""
+    ang = rotation_rad + np.arange(N_MICS) * (np.pi / 2)
+    ext = np.asarray(extensions_m, dtype=float)
+    return np.stack([ext * np.cos(ang), ext * np.sin(ang)], axis=1)
+
+
+def to_world(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Robot-frame points to the room frame for pose (x, y, heading)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    return np.atleast_2d(pts) @ rot.T + pose[:2]
+
+
+@dataclass
+class WorldConfig:
+    """What a simulated mission runs in. Lengths in metres, angles in radians."""
+
+    room: Room
+    start: tuple[float, float] | None = None
+    heading_rad: float | None = None
+    seed: int = 0
+    fs_hz: float = 96_000
+    engine: Engine = "fast"
+    footprint_radius_m: float = 0.15
+    mic_clearance_m: float = 0.02
+    odometry_error_frac: float = 0.0  # of distance travelled (1-sigma)
+    odometry_heading_error_rad_per_m: float = 0.0  # 1-sigma heading drift per metre
+    mic_position_error_m: float = 0.0  # uniform per axis, fixed per microphone
+    c_true_m_s: float | None = None  # the air's real speed of sound; default room.c
+
+
+@dataclass
+class MoveOutcome:
+    travelled_m: float
+    contact: bool
+    pose_true: np.ndarray
+    odometry: np.ndarray
+
+
+@dataclass
+class World:
+    """The simulator's state. Frames: the room frame; the robot's start frame is for the estimator."""
+
+    config: WorldConfig
+    pose: np.ndarray = field(init=False)
+    odometry: np.ndarray = field(init=False)
+    rotation_rad: float = field(init=False, default=0.0)
+    extensions_m: np.ndarray = field(init=False)
+    start_pose: np.ndarray = field(init=False)
+    renders: int = field(init=False, default=0)
+    moves: int = field(init=False, default=0)
+    mic_error: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.room = (
+            cfg.room
+            if cfg.c_true_m_s is None
+            else Room(cfg.room.corners, cfg.room.rt60, cfg.c_true_m_s, cfg.room.height)
+        )
+        self.extensions_m = np.full(N_MICS, EXT_MIN_M)
+        rng = self.stream("start")
+        reach = self.config.footprint_radius_m + EXT_MAX_M + self.config.mic_clearance_m
+        if cfg.start is None:
+            lo, hi = self.room.corners.min(axis=0), self.room.corners.max(axis=0)
+            for _ in range(100_000):
+                p = rng.uniform(lo, hi)
+                if self.room.contains(p[None], margin=reach)[0]:
+                    break
+            else:
+                raise ValueError("room: no start pose fits the robot with its arms fully extended")
+            xy = p
+        else:
+            xy = np.asarray(cfg.start, dtype=float)
+            if not self.room.contains(xy[None], margin=self.config.footprint_radius_m + EXT_MIN_M)[0]:
+                raise ValueError(f"start: {tuple(xy)} is not inside the room with the robot's clearance")
+        heading = rng.uniform(0, 2 * np.pi) if cfg.heading_rad is None else float(cfg.heading_rad)
+        self.pose = np.array([xy[0], xy[1], heading])
+        self.start_pose = self.pose.copy()
+        self.odometry = np.zeros(3)  # robot start frame
+        self.mic_error = self.stream("mic-error").uniform(-1, 1, size=(N_MICS, 2)) * cfg.mic_position_error_m
+
+    def stream(self, purpose: str, counter: int = 0) -> np.random.Generator:
+        """An independent random stream for (seed, purpose, counter)."""
+        key = [int(self.config.seed) & 0xFFFFFFFF, *purpose.encode(), int(counter)]
+        return np.random.default_rng(np.random.SeedSequence(key))
+
+    # --- robot geometry -------------------------------------------------------------
+    def clearance_radius(self, extensions_m: np.ndarray | None = None) -> float:
+        ext = self.extensions_m if extensions_m is None else extensions_m
+        return max(self.config.footprint_radius_m, float(np.max(ext)) + self.config.mic_clearance_m)
+
+    def mic_positions(self) -> np.ndarray:
+        """True microphone positions in the room frame (including any mounting error)."""
+        return to_world(self.pose, mic_offsets(self.rotation_rad, self.extensions_m) + self.mic_error)
+
+    def fits(self, xy: np.ndarray, extensions_m: np.ndarray | None = None) -> bool:
+        return bool(self.room.contains(np.asarray(xy)[None], margin=self.clearance_radius(extensions_m))[0])
+
+    # --- actuation -----------------------------------------------------------------
+    def set_arms(self, rotation_rad: float, extensions_m: np.ndarray) -> bool:
+        """Move the arms; refuses (returns False, nothing moves) if an arm would touch a wall."""
+        ext = np.asarray(extensions_m, dtype=float)
+        if not self.fits(self.pose[:2], ext):
+            return False
+        self.rotation_rad = float(rotation_rad)
+        self.extensions_m = ext.copy()
+        return True
+
+    def move(self, dx_m: float, dy_m: float, dtheta_rad: float) -> MoveOutcome:
+        """Relative move in the robot frame: turn to face the target, drive straight, turn to the final heading.
+
+        The base stops at contact: the last position along the line where the
+        footprint and the arms at their current extension clear every wall.
+        """
+        dist = math.hypot(dx_m, dy_m)
+        direction = math.atan2(dy_m, dx_m) if dist > 0 else 0.0
+        start = self.pose.copy()
+        world_dir = start[2] + direction
+        unit = np.array([math.cos(world_dir), math.sin(world_dir)])
+        step = 1e-3
+        frac = 1.0
+        if dist > 0 and not self.fits(start[:2] + unit * dist):
+            lo, hi = 0.0, dist
+            n = int(dist / step) + 1
+            for k in range(1, n + 1):
+                if not self.fits(start[:2] + unit * min(k * step, dist)):
+                    hi = min(k * step, dist)
+                    lo = (k - 1) * step
+                    break
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if self.fits(start[:2] + unit * mid) else (lo, mid)
+            frac = lo / dist
+        travelled = dist * frac
+        contact = frac < 1.0
+        turn = dtheta_rad if not contact else direction
+        self.pose = np.array([*(start[:2] + unit * travelled), start[2] + turn])
+        # odometry integrates the commanded motion as measured by the wheels, with error
+        rng = self.stream("odometry", self.moves)
+        self.moves += 1
+        cfg = self.config
+        meas_d = travelled * (1.0 + cfg.odometry_error_frac * rng.standard_normal())
+        drift = cfg.odometry_heading_error_rad_per_m * travelled * rng.standard_normal()
+        odo_dir = self.odometry[2] + direction
+        self.odometry = np.array(
+            [
+                self.odometry[0] + meas_d * math.cos(odo_dir),
+                self.odometry[1] + meas_d * math.sin(odo_dir),
+                self.odometry[2] + turn + drift,
+            ]
+        )
+        return MoveOutcome(travelled, contact, self.pose.copy(), self.odometry.copy())
+
+    # --- acoustics -----------------------------------------------------------------
+    def render(self, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Noise-free RIRs at the current pose and the direct-path peak per microphone."""
+        mics = self.mic_positions()
+        src = self.pose[:2]
+        rirs = render_rirs(
+            self.room,
+            src,
+            mics,
+            self.config.fs_hz,
+            duration_s,
+            self.config.engine,
+            rng=self.stream("tail", self.renders),
+        )
+        self.renders += 1
+        return rirs, direct_peak(self.room, src, mics)
+
+    def noise(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Unit white noise for the measurement just rendered (seeded by its index)."""
+        return self.stream("noise", self.renders).standard_normal(shape)
+
+    # --- truth ---------------------------------------------------------------------
+    def image_sources(self, max_order: int = 2) -> list[ImageSource]:
+        return image_sources(self.room, self.pose[:2], self.mic_positions(), max_order)
+
+    def room_in_start_frame(self) -> np.ndarray:
+        """The true corners in the robot's start frame (where the estimator maps)."""
+        c, s = math.cos(self.start_pose[2]), math.sin(self.start_pose[2])
+        rel = self.room.corners - self.start_pose[:2]
+        return rel @ np.array([[c, -s], [s, c]])
+
+
+def create(options: dict[str, object], _world: object = None) -> World:
+    """Entry-point factory (``world.sim``): a World from plain options.
+
+    ``room``: ``{"corners": [[x, y], ...], "rt60"?, "c"?, "height"?}``; ``start``: [x, y];
+    ``heading_deg``; ``seed``; ``fs_hz``; ``engine``; and the error-model fields of WorldConfig.
+    """
+    opts = dict(options)
+    room = opts.pop("room")
+    room = room if isinstance(room, Room) else Room.from_dict(room)  # type: ignore[arg-type]
+    heading = opts.pop("heading_deg", None)
+    start = opts.pop("start", None)
+    cfg = WorldConfig(
+        room=room,
+        start=None if start is None else (float(start[0]), float(start[1])),  # type: ignore[index]
+        heading_rad=None if heading is None else math.radians(float(heading)),  # type: ignore[arg-type]
+        **opts,  # type: ignore[arg-type]
+    )
+    return World(cfg)
