@@ -96,6 +96,17 @@ class Sweep:
         """RMS gain from white noise in a recording to noise in the deconvolved RIR."""
         return float(np.linalg.norm(self.inverse))
 
+    @property
+    def processing_gain_db(self) -> float:
+        """How much the RIR's peak-to-noise ratio exceeds the recording's SNR.
+
+        Recording SNR: direct-path peak in the recording (``amplitude / d``) over the
+        noise RMS. After deconvolution the direct peak is ``1 / d`` and the noise RMS
+        is ``noise_gain`` times larger, so the RIR's ratio is higher by
+        ``-20 log10(amplitude * noise_gain)`` (41 dB for the default 1 s sweep at 96 kHz).
+        """
+        return -20.0 * math.log10(self.config.amplitude * self.noise_gain)
+
     def harmonic_lag_s(self, order: int) -> float:
         """How far before the linear response the ``order``-th harmonic lands."""
         cfg = self.config

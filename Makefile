@@ -1,0 +1,30 @@
+# Two commands do the whole set-up on a fresh machine with Python >= 3.11 and pip:
+#   make demo   install into .venv and run the main job
+#   make test   install into .venv and run the test suite
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	mkdir -p out
+	$(BIN)/roomhear measure --room 6x5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 --plot out/rirs.png
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python bench/render_speed.py
+	$(BIN)/python bench/toa_accuracy.py
+
+clean:
+	rm -rf $(VENV) out
