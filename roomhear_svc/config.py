@@ -1,0 +1,66 @@
+"""Mission configuration and the rig-time model, in one place.
+
+The rig-time model turns a mission into the time a real rig would take:
+each sweep plays and then waits for the reverberation to die away; the arms
+turn and slide at finite speeds; the base turns, drives and settles. The
+defaults describe a small research platform (documented in docs/mission.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, MAX_STEP_M
+
+
+class RigTimeModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    sweep_s: float = Field(1.0, gt=0, description="sweep playback (the sweep's own duration)")
+    decay_s: float = Field(0.8, ge=0, description="silence recorded after the sweep (about RT60)")
+    arm_turn_rad_s: float = Field(math.radians(90), gt=0, description="turret speed")
+    arm_slide_m_s: float = Field(0.05, gt=0, description="extension lead-screw speed")
+    arm_settle_s: float = Field(0.2, ge=0, description="vibration settling after an arm move")
+    base_speed_m_s: float = Field(0.2, gt=0)
+    base_turn_rad_s: float = Field(math.radians(60), gt=0)
+    base_settle_s: float = Field(0.5, ge=0)
+
+    def measurement(self) -> float:
+        return self.sweep_s + self.decay_s
+
+    def arms(self, d_rotation_rad: float, d_extension_m: float) -> float:
+        if d_rotation_rad == 0 and d_extension_m == 0:
+            return 0.0
+        return abs(d_rotation_rad) / self.arm_turn_rad_s + abs(d_extension_m) / self.arm_slide_m_s + self.arm_settle_s
+
+    def base(self, distance_m: float, turn_rad: float) -> float:
+        return distance_m / self.base_speed_m_s + abs(turn_rad) / self.base_turn_rad_s + self.base_settle_s
+
+
+class MissionConfig(BaseModel):
+    """What a mission does, whatever the backends. Lengths in metres, angles in degrees."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    planner: str = "paper"
+    seed: int = 0
+    max_stops: int = Field(200, ge=1, le=100_000)
+    rotations: int = Field(36, ge=1, le=360, description="arm orientations per stop")
+    rotation_step_deg: float = Field(10.0, gt=0, le=90)
+    extensions_m: tuple[float, ...] = Field((0.5, 0.3, 0.15), min_length=1)
+    step_m: float = Field(0.5, gt=0, le=MAX_STEP_M, description="base motion per step")
+    rir_length_s: float = Field(0.1, ge=0.01, le=2.0)
+    c_m_s: float = Field(343.0, ge=200, le=450, description="speed of sound assumed by the estimator")
+    angle_tol_deg: float = Field(2.0, gt=0, le=20)
+    offset_tol_m: float = Field(0.03, gt=0, le=1)
+    robot_radius_m: float = Field(0.15, gt=0, le=2, description="base footprint")
+    no_progress_stops: int = Field(80, ge=1, description="stops without a new wall before giving up")
+    rig_time: RigTimeModel = RigTimeModel()
+
+    @field_validator("extensions_m")
+    @classmethod
+    def _ext(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        for i, e in enumerate(v):
+            if not EXTENSION_MIN_M <= e <= EXTENSION_MAX_M:
+                raise ValueError(f"extensions_m[{i}] must be in [{EXTENSION_MIN_M}, {EXTENSION_MAX_M}] m, got {e}")
+        return v

@@ -1,0 +1,140 @@
+"""The mission loop: ask the planner, command the drivers, feed back what happened.
+
+It only talks to the Protocols of ``roomhear_svc.contracts``, so the same loop
+runs on in-process backends and on Zenoh proxies of driver services.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.contracts.messages import ArmsSet, BaseMove, MeasureRequest
+from roomhear_svc.contracts.protocols import Arms, Audio, Base
+from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
+from roomhear_svc.evaluation import errors
+from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult, make_planner
+
+SCHEMA = "roomhear.mission/1"
+
+
+@dataclass
+class Counters:
+    measurements: int = 0
+    path_length_m: float = 0.0
+    rig_time_s: float = 0.0
+    contacts: int = 0
+
+
+def run_mission(
+    base: Base,
+    arms: Arms,
+    audio: Audio,
+    cfg: MissionConfig,
+    truth: Any = None,
+    progress: Callable[[str], None] | None = None,
+    planner: Planner | None = None,
+) -> dict[str, Any]:
+    """Run a mission to its end and return the ``roomhear.mission/1`` result.
+
+    ``truth``: an object with ``room_in_start_frame()`` and ``start_pose`` (the simulated world),
+    only used to report errors; the planner never sees it.
+    """
+    t_start = time.process_time()
+    planner = planner or make_planner(cfg)
+    prm = StopParams(c_m_s=cfg.c_m_s)
+    rig = cfg.rig_time
+    k = Counters()
+    st = arms.state()
+    rot, ext = st.rotation_rad, max(st.extensions_m)
+    trajectory = [base.pose().as_array().tolist()]
+    action = planner.start()
+    while not isinstance(action, Finish):
+        if isinstance(action, Scan):
+            configs: list[ConfigCandidates] = []
+            used = action.extension_m
+            for r in action.rotations_rad:
+                state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
+                while not state.ok and used > 0.1 + 1e-9:  # too close to a wall for this extension
+                    used = max(0.1, round(used - 0.1, 3))
+                    state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
+                if not state.ok:
+                    continue
+                k.rig_time_s += rig.arms(state.rotation_rad - rot, max(state.extensions_m) - ext)
+                rot, ext = state.rotation_rad, max(state.extensions_m)
+                meas = audio.measure(MeasureRequest(rir_length_s=cfg.rir_length_s))
+                k.measurements += 1
+                k.rig_time_s += rig.measurement()
+                configs.append(configuration(meas.rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
+            pose = base.pose().as_array()
+            obs = ScanResult(pose, used, analyse(configs, prm))
+            if progress:
+                m = planner.map
+                progress(
+                    f"stop {len(m.stops) + (0 if m.stops and np.allclose(m.stops[-1], pose) else 1):4d}  "
+                    f"pose ({pose[0]:+.2f}, {pose[1]:+.2f}) m  ext {used:.2f} m  "
+                    f"clusters {len(obs.analysis.clusters):3d}  walls {len(m.confirmed)}  sweeps {k.measurements}"
+                )
+        else:
+            assert isinstance(action, Move)
+            pose = base.pose().as_array()
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            dx, dy = c * action.dx_m + s * action.dy_m, -s * action.dx_m + c * action.dy_m  # into the robot frame
+            res = base.move(BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0))
+            k.path_length_m += res.travelled_m
+            k.contacts += int(res.contact)
+            turn = abs(math.atan2(dy, dx)) if res.travelled_m > 0 else 0.0
+            k.rig_time_s += rig.base(res.travelled_m, 2 * turn)
+            new_pose = res.odometry.as_array()
+            trajectory.append(new_pose.tolist())
+            obs = MoveResult(new_pose, res.travelled_m, res.contact)
+        action = planner.observe(obs)
+    return build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
+
+
+def build_result(
+    planner: Planner,
+    cfg: MissionConfig,
+    end: Finish,
+    k: Counters,
+    trajectory: list[list[float]],
+    compute_s: float,
+    truth: Any,
+) -> dict[str, Any]:
+    m = planner.map
+    poly = m.polygon
+    out: dict[str, Any] = {
+        "schema": SCHEMA,
+        "success": end.success,
+        "reason": end.reason,
+        "planner": cfg.planner,
+        "seed": cfg.seed,
+        "stops": len(m.stops),
+        "measurements": k.measurements,
+        "path_length_m": k.path_length_m,
+        "contacts": k.contacts,
+        "rig_time_s": k.rig_time_s,
+        "compute_time_s": compute_s,
+        "corners": poly.corners.tolist() if poly is not None else [],
+        "dimensions": poly.sides.tolist() if poly is not None else [],
+        "area_m2": poly.area if poly is not None else None,
+        "walls": [
+            {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]}
+            for c in m.confirmed
+        ],
+        "trajectory": trajectory,
+        "stop_poses": [p.tolist() for p in m.stops],
+        "clusters": [{"stop": s, "position": p.tolist(), "support": n} for s, p, n in m.clusters],
+        "config": cfg.model_dump(mode="json"),
+    }
+    if truth is not None:
+        corners = truth.room_in_start_frame()
+        out["truth"] = {"corners": corners.tolist(), "start": truth.start_pose.tolist()}
+        out["errors"] = errors(poly, corners)
+    return out

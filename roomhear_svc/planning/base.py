@@ -1,0 +1,95 @@
+"""What a planner asks for and what it is told; the map it keeps.
+
+Frames: the planner works in the robot's start frame (odometry). A ``Move`` is
+a displacement in that frame; the mission turns it into a base command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.estimation.stop import StopAnalysis
+from roomhear_svc.estimation.walls import Polygon, Wall
+
+
+@dataclass(frozen=True)
+class Scan:
+    """Measure at the current place: every arm orientation at one extension."""
+
+    extension_m: float
+    rotations_rad: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Move:
+    """Drive by (dx, dy) metres in the start frame, keeping the heading."""
+
+    dx_m: float
+    dy_m: float
+
+
+@dataclass(frozen=True)
+class Finish:
+    success: bool
+    reason: str
+
+
+Action = Scan | Move | Finish
+
+
+@dataclass(frozen=True)
+class ScanResult:
+    pose: np.ndarray  # odometry (x, y, heading) in the start frame
+    extension_m: float
+    analysis: StopAnalysis
+
+
+@dataclass(frozen=True)
+class MoveResult:
+    pose: np.ndarray
+    travelled_m: float
+    contact: bool
+
+
+Observation = ScanResult | MoveResult
+
+
+@dataclass
+class ConfirmedWall:
+    wall: Wall  # start frame
+    views: list[tuple[int, Wall]]  # (stop number, the estimate from that stop)
+
+
+@dataclass
+class MapState:
+    """What the robot knows: confirmed walls, the room once closed, where it has been."""
+
+    confirmed: list[ConfirmedWall] = field(default_factory=list)
+    examined: list[Wall] = field(default_factory=list)  # every candidate wall reported so far
+    polygon: Polygon | None = None
+    stops: list[np.ndarray] = field(default_factory=list)  # pose of each stop
+    clusters: list[tuple[int, np.ndarray, int]] = field(default_factory=list)  # (stop, image in start frame, support)
+    status: str = "running"
+
+    def walls(self) -> list[Wall]:
+        return [c.wall for c in self.confirmed]
+
+
+class Planner(Protocol):
+    map: MapState
+
+    def start(self) -> Action: ...
+    def observe(self, obs: Observation) -> Action: ...
+
+
+def make_planner(cfg: MissionConfig) -> Planner:
+    from roomhear_svc.planning.paper import PaperPlanner
+
+    planners = {"paper": PaperPlanner}
+    if cfg.planner not in planners:
+        raise ValueError(f"planner: unknown planner {cfg.planner!r} (available: {', '.join(sorted(planners))})")
+    return planners[cfg.planner](cfg)

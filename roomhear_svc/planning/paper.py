@@ -1,0 +1,197 @@
+"""The paper's planner, as written: three stops per wall, moving parallel to it.
+
+- Each stop reports one wall: the first-order image of the biggest cluster
+  closest to the source (walls already confirmed are skipped).
+- Stop 1 gives w1; the robot drives parallel to w1, towards the side farther
+  from walls already established or examined; if stop 2 reports a wall
+  approximately equal to w1 it drives on the same way to stop 3; a third match
+  confirms the wall (the mean of the three views).
+- No match: change the extension and measure again; still none: move randomly
+  and start the search again.
+- After a confirmation the next candidate of the current stop starts the next
+  search. The room is complete when the confirmed walls close a polygon in
+  which every wall meets two others (Theorem 1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.estimation.stop import StopParams, first_order_candidates
+from roomhear_svc.estimation.walls import (
+    Wall,
+    approx_equal,
+    mean_wall,
+    room_polygon,
+    to_local,
+    transform,
+)
+from roomhear_svc.planning.base import (
+    Action,
+    ConfirmedWall,
+    Finish,
+    MapState,
+    Move,
+    MoveResult,
+    Observation,
+    Scan,
+    ScanResult,
+)
+
+
+class PaperPlanner:
+    name = "paper"
+
+    def __init__(self, cfg: MissionConfig) -> None:
+        self.cfg = cfg
+        self.map = MapState()
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed & 0xFFFFFFFF, 0x7061]))
+        self.prm = StopParams(c_m_s=cfg.c_m_s)
+        self.pose = np.zeros(3)
+        self.ext_idx = 0
+        self.tries_here = 0
+        self.new_stop = True
+        self.stop_no = 0
+        self.since_progress = 0
+        self.chain: list[tuple[int, Wall]] = []  # the views of the wall being pursued
+        self.direction: np.ndarray | None = None
+        self.obstacles: list[Wall] = []  # candidate walls of the current stop, kept clear of
+
+    # --- protocol ---------------------------------------------------------------------
+    def start(self) -> Action:
+        return self._scan()
+
+    def observe(self, obs: Observation) -> Action:
+        if isinstance(obs, MoveResult):
+            self.pose = obs.pose
+            self.new_stop = True
+            if self.stop_no >= self.cfg.max_stops:
+                return self._finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
+            if self.since_progress >= self.cfg.no_progress_stops:
+                return self._finish(False, f"no progress: no new wall in {self.since_progress} stops")
+            return self._scan()
+        assert isinstance(obs, ScanResult)
+        self.pose = obs.pose
+        if self.new_stop:
+            self.stop_no += 1
+            self.since_progress += 1
+            self.map.stops.append(obs.pose.copy())
+            self.new_stop = False
+            self.tries_here = 1
+        else:
+            self.tries_here += 1
+        cands = self._candidates(obs)
+        if not self.chain:
+            return self._begin(cands)
+        reported = cands[0] if cands else None
+        if reported is not None and all(approx_equal(reported, w, *self._tols()) for _, w in self.chain):
+            self.chain.append((self.stop_no, reported))
+            if len(self.chain) < 3:
+                return self._along(self.direction)
+            self._confirm()
+            if self.map.polygon is not None:
+                return self._finish(True, "room closed: every wall meets two others (Theorem 1)")
+            rest = [w for w in cands[1:] if not self._is_confirmed(w)]
+            return self._begin(rest)
+        if self.tries_here < len(self.cfg.extensions_m):
+            self.ext_idx = (self.ext_idx + 1) % len(self.cfg.extensions_m)
+            return self._scan()
+        self.chain = []
+        self.ext_idx = 0
+        return self._random_move()
+
+    # --- helpers ----------------------------------------------------------------------
+    def _tols(self) -> tuple[float, float]:
+        return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
+
+    def _finish(self, ok: bool, why: str) -> Finish:
+        self.map.status = "success" if ok else "failed"
+        return Finish(ok, why)
+
+    def _scan(self) -> Scan:
+        step = math.radians(self.cfg.rotation_step_deg)
+        return Scan(self.cfg.extensions_m[self.ext_idx], tuple(k * step for k in range(self.cfg.rotations)))
+
+    def _is_confirmed(self, w: Wall) -> bool:
+        return any(approx_equal(w, c.wall, *self._tols()) for c in self.map.confirmed)
+
+    def _candidates(self, obs: ScanResult) -> list[Wall]:
+        """The stop's first-order candidates in the start frame, confirmed walls left out."""
+        known = [to_local(w, obs.pose) for w in self.map.walls()]
+        fo = first_order_candidates(obs.analysis, self.prm, known)
+        c, s = math.cos(obs.pose[2]), math.sin(obs.pose[2])
+        rot = np.array([[c, -s], [s, c]])
+        for cl, _ in fo:
+            self.map.clusters.append((self.stop_no, obs.pose[:2] + rot @ cl.position, cl.support))
+        walls = [transform(w, obs.pose) for _, w in fo]
+        self.obstacles = walls
+        fresh = [w for w in walls if not self._is_confirmed(w)]
+        self.map.examined.extend(fresh)
+        return fresh
+
+    def _confirm(self) -> None:
+        views = [w for _, w in self.chain]
+        self.map.confirmed.append(ConfirmedWall(mean_wall(views), list(self.chain)))
+        self.map.polygon = room_polygon(self.map.walls())
+        self.chain = []
+        self.since_progress = 0
+
+    def _begin(self, cands: list[Wall]) -> Action:
+        """Start pursuing the first candidate: drive parallel to it, exploring."""
+        if not cands:
+            return self._random_move()
+        w1 = cands[0]
+        self.chain = [(self.stop_no, w1)]
+        tangent = np.array([-w1.normal[1], w1.normal[0]])
+        known = self.map.walls() + self.map.examined
+        here = self.pose[:2]
+
+        def openness(d: np.ndarray) -> float:
+            dest = here + d * self.cfg.step_m
+            return min((abs(float(w.signed_distance(dest)[0])) for w in known if w is not w1), default=math.inf)
+
+        first, second = sorted((tangent, -tangent), key=openness, reverse=True)
+        for d in (first, second):
+            if self._reach(d) >= 0.1:
+                self.direction = d
+                return self._along(d)
+        self.chain = []
+        return self._random_move()
+
+    def _clearance(self) -> float:
+        return max(self.cfg.robot_radius_m, max(self.cfg.extensions_m) + 0.02) + 0.05
+
+    def _reach(self, d: np.ndarray) -> float:
+        """How far the robot may go along ``d`` without nearing a known or candidate wall."""
+        p = self.pose[:2]
+        s = self.cfg.step_m
+        for w in self.map.walls() + self.obstacles:
+            nd = float(w.normal @ d)
+            if nd > 1e-9:
+                s = min(s, (w.offset_m - self._clearance() - float(w.normal @ p)) / nd)
+        return max(s, 0.0)
+
+    def _along(self, d: np.ndarray | None) -> Action:
+        assert d is not None
+        s = self._reach(d)
+        if s < 0.05:
+            d = -d
+            self.direction = d
+            s = self._reach(d)
+            if s < 0.05:
+                self.chain = []
+                return self._random_move()
+        return Move(float(d[0] * s), float(d[1] * s))
+
+    def _random_move(self) -> Action:
+        for _ in range(32):
+            a = self.rng.uniform(0, 2 * math.pi)
+            d = np.array([math.cos(a), math.sin(a)])
+            s = self._reach(d)
+            if s >= 0.2:
+                return Move(float(d[0] * s), float(d[1] * s))
+        a = self.rng.uniform(0, 2 * math.pi)
+        return Move(0.1 * math.cos(a), 0.1 * math.sin(a))
