@@ -132,6 +132,61 @@ def cmd_measure(args: argparse.Namespace) -> int:
     return 0
 
 
+def _summary(res: dict[str, Any]) -> str:
+    lines = [
+        f"{'success' if res['success'] else 'FAILED'}: {res['reason']}",
+        f"stops {res['stops']}, sweeps {res['measurements']}, path {res['path_length_m']:.2f} m, "
+        f"rig time {res['rig_time_s'] / 60:.1f} min, compute {res['compute_time_s']:.1f} s",
+    ]
+    if res["dimensions"]:
+        lines.append("sides (m): " + ", ".join(f"{d:.4f}" for d in res["dimensions"]))
+        lines.append(f"area {res['area_m2']:.4f} m^2")
+    err = res.get("errors")
+    if err and err.get("side_error_m"):
+        lines.append(
+            f"against the truth: {err['walls_found']} of {err['walls_true']} walls, max side error "
+            f"{err['max_side_error_m'] * 100:.3f} cm, max corner error {err['max_corner_error_m'] * 100:.3f} cm"
+        )
+    return "\n".join(lines)
+
+
+def cmd_mission(args: argparse.Namespace) -> int:
+    """A whole mission in one process on the sim backends."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.inprocess import sim_rig
+    from roomhear_svc.mission import run_mission
+
+    wopts, aopts = world_options(args)
+    cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops)
+    rig = sim_rig(wopts, aopts)
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world, progress=print)
+    print(_summary(res))
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+        print(f"wrote {args.out}")
+    if args.plot:
+        from roomhear_svc.plots import plot_map
+
+        plot_map(args.plot, res, title=f"roomhear mission: planner {args.planner}, seed {args.seed}")
+        print(f"wrote {args.plot}")
+    return 0 if res["success"] else 1
+
+
+def cmd_locate(args: argparse.Namespace) -> int:
+    """Single-stop estimation from recorded RIRs (roomhear.locate/1)."""
+    from roomhear_svc.locate import load_npz, locate
+
+    data = load_npz(args.rirs)
+    out = locate(**data)
+    text = json.dumps(out, indent=1)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}: {len(out['walls'])} walls, {len(out['image_sources'])} image sources")
+    else:
+        print(text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="roomhear", description="A robot that maps a room by ear.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
@@ -143,6 +198,19 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--peaks", type=int, default=20, help="peaks picked per RIR")
     m.add_argument("--plot", help="write a picture of the four RIRs (PNG)")
     m.set_defaults(func=cmd_measure)
+
+    mi = sub.add_parser("mission", help="a whole simulated mission in one process")
+    add_world_options(mi)
+    mi.add_argument("--planner", default="paper", help="planner name (default paper)")
+    mi.add_argument("--max-stops", type=int, default=200, help="step budget (default 200)")
+    mi.add_argument("--out", help="write the result (roomhear.mission/1 JSON)")
+    mi.add_argument("--plot", help="write a picture of the map (PNG)")
+    mi.set_defaults(func=cmd_mission)
+
+    lo = sub.add_parser("locate", help="walls seen from one stop, from your own recorded RIRs")
+    lo.add_argument("--rirs", required=True, help="npz with rirs, mics, fs and optionally c, t0 (docs/locate.md)")
+    lo.add_argument("--out", help="write the result (roomhear.locate/1 JSON); default: print it")
+    lo.set_defaults(func=cmd_locate)
     return p
 
 

@@ -42,7 +42,10 @@ def errors(poly: Polygon | None, truth_corners: np.ndarray) -> dict[str, object]
     true_sides = np.linalg.norm(np.roll(truth_corners, -1, axis=0) - truth_corners, axis=1)
     side_err, wall_err, matched = [], [], []
     for r, c in zip(rows, cols, strict=True):
-        if angle_diff(ew[r].angle_rad, tw[c].angle_rad) > math.radians(10) or abs(ew[r].offset_m - tw[c].offset_m) > 0.5:
+        if (
+            angle_diff(ew[r].angle_rad, tw[c].angle_rad) > math.radians(10)
+            or abs(ew[r].offset_m - tw[c].offset_m) > 0.5
+        ):
             continue
         matched.append((int(r), int(c)))
         side_err.append(abs(float(poly.sides[r]) - float(true_sides[c])))

@@ -125,8 +125,7 @@ def build_result(
         "dimensions": poly.sides.tolist() if poly is not None else [],
         "area_m2": poly.area if poly is not None else None,
         "walls": [
-            {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]}
-            for c in m.confirmed
+            {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]} for c in m.confirmed
         ],
         "trajectory": trajectory,
         "stop_poses": [p.tolist() for p in m.stops],

@@ -45,3 +45,49 @@ def plot_rirs(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_map(path: str, result: dict, title: str = "") -> None:
+    """The map of a mission result: true room (if known), estimated walls and corners, the path, the clusters."""
+    fig, ax = plt.subplots(figsize=(8, 7))
+    truth = result.get("truth")
+    pts = [np.asarray(result["trajectory"])[:, :2]]
+    if truth:
+        tc = np.asarray(truth["corners"])
+        ax.fill(tc[:, 0], tc[:, 1], color="0.92", zorder=0)
+        ax.plot(*np.vstack([tc, tc[:1]]).T, color="0.3", lw=2.5, label="true room", zorder=1)
+        pts.append(tc)
+    if result.get("clusters"):
+        cp = np.array([c["position"] for c in result["clusters"]])
+        ax.scatter(cp[:, 0], cp[:, 1], s=8, color="tab:purple", alpha=0.5, label="image-source clusters", zorder=2)
+        pts.append(cp)
+    span = np.vstack(pts)
+    lo, hi = span.min(axis=0) - 0.5, span.max(axis=0) + 0.5
+    for k, w in enumerate(result.get("walls", [])):
+        p, n = np.asarray(w["point"]), np.asarray(w["normal"])
+        t = np.array([-n[1], n[0]])
+        seg = np.array([p - 50 * t, p + 50 * t])
+        ax.plot(
+            seg[:, 0], seg[:, 1], color="tab:red", lw=0.8, ls="--", label="estimated wall lines" if k == 0 else None
+        )
+    if result.get("corners"):
+        ec = np.asarray(result["corners"])
+        ax.plot(*np.vstack([ec, ec[:1]]).T, color="tab:red", lw=1.5, label="estimated room")
+        ax.plot(ec[:, 0], ec[:, 1], "o", color="tab:red", ms=5)
+    tr = np.asarray(result["trajectory"])
+    ax.plot(tr[:, 0], tr[:, 1], "-", color="tab:blue", lw=1, label="trajectory")
+    for i, sp in enumerate(result.get("stop_poses", []), start=1):
+        ax.plot(sp[0], sp[1], "o", color="tab:blue", ms=4)
+        ax.annotate(str(i), (sp[0], sp[1]), textcoords="offset points", xytext=(3, 3), fontsize=7, color="tab:blue")
+    ax.plot(0, 0, "^", color="tab:green", ms=10, label="start (origin of the map)")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x (m), robot start frame")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

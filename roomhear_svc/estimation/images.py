@@ -70,9 +70,7 @@ def gauss_newton(mics: np.ndarray, ranges: np.ndarray, start: np.ndarray, iterat
     return p
 
 
-def common_images(
-    ranges: list[np.ndarray], mics: np.ndarray, params: TrilaterationParams | None = None
-) -> Candidates:
+def common_images(ranges: list[np.ndarray], mics: np.ndarray, params: TrilaterationParams | None = None) -> Candidates:
     """Candidates from the path lengths ``c * TOA`` (direct path removed) picked at four microphones."""
     prm = params or TrilaterationParams()
     mics = np.asarray(mics, dtype=float)
@@ -100,9 +98,7 @@ def common_images(
     # the fourth microphone verifies: a picked range where the candidate predicts one
     pred = np.linalg.norm(pts - mics[3], axis=1)
     j = np.clip(np.searchsorted(r[3], pred), 1, r[3].size - 1) if r[3].size > 1 else np.zeros(pred.size, int)
-    near = np.where(
-        np.abs(r[3][j] - pred) < np.abs(r[3][np.maximum(j - 1, 0)] - pred), j, np.maximum(j - 1, 0)
-    )
+    near = np.where(np.abs(r[3][j] - pred) < np.abs(r[3][np.maximum(j - 1, 0)] - pred), j, np.maximum(j - 1, 0))
     r4 = r[3][near]
     ok = np.abs(r4 - pred) <= prm.range_tol_m
     pts, quad = pts[ok], np.column_stack([tri[ok], r4[ok]])

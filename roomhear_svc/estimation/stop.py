@@ -42,7 +42,9 @@ def echo_ranges(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, prm:
     return out
 
 
-def configuration(rirs: np.ndarray, mics: np.ndarray, fs: float, prm: StopParams, t0_s: float = 0.0) -> ConfigCandidates:
+def configuration(
+    rirs: np.ndarray, mics: np.ndarray, fs: float, prm: StopParams, t0_s: float = 0.0
+) -> ConfigCandidates:
     ranges = echo_ranges(rirs, mics, fs, t0_s, prm)
     return ConfigCandidates(np.asarray(mics, dtype=float), common_images(ranges, mics, prm.trilateration))
 

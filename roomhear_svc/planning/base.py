@@ -13,7 +13,7 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import StopAnalysis
-from roomhear_svc.estimation.walls import Polygon, Wall
+from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok
 
 
 @dataclass(frozen=True)
@@ -64,12 +64,23 @@ class ConfirmedWall:
     views: list[tuple[int, Wall]]  # (stop number, the estimate from that stop)
 
 
+@dataclass(frozen=True)
+class Heard:
+    """A candidate first-order image heard at a stop, kept in the start frame for later checks."""
+
+    stop: int
+    image: np.ndarray
+    source: np.ndarray
+    mics: np.ndarray
+    wall: Wall
+
+
 @dataclass
 class MapState:
     """What the robot knows: confirmed walls, the room once closed, where it has been."""
 
     confirmed: list[ConfirmedWall] = field(default_factory=list)
-    examined: list[Wall] = field(default_factory=list)  # every candidate wall reported so far
+    examined: list[Heard] = field(default_factory=list)  # every candidate reported so far
     polygon: Polygon | None = None
     stops: list[np.ndarray] = field(default_factory=list)  # pose of each stop
     clusters: list[tuple[int, np.ndarray, int]] = field(default_factory=list)  # (stop, image in start frame, support)
@@ -77,6 +88,28 @@ class MapState:
 
     def walls(self) -> list[Wall]:
         return [c.wall for c in self.confirmed]
+
+    def open_candidates(self, angle_tol_rad: float, offset_tol_m: float, margin_m: float = 0.05) -> list[Heard]:
+        """Heard walls that cut the closed polygon: evidence that the room is not finished yet.
+
+        Theorem 1 alone closes a pentagon as soon as three alternate walls meet
+        in a triangle; a wall heard inside that triangle (a first-order image that
+        still passes the reflective-point test against every confirmed wall)
+        shows the triangle is too big.
+        """
+        if self.polygon is None:
+            return []
+        known = self.walls()
+        out = []
+        for h in self.examined:
+            if any(approx_equal(h.wall, w, angle_tol_rad, offset_tol_m) for w in known):
+                continue
+            if not reflective_point_ok(h.image, h.mics, h.source, known):
+                continue
+            side = h.wall.signed_distance(self.polygon.corners)
+            if np.max(side) > margin_m and np.min(side) < -margin_m:
+                out.append(h)
+        return out
 
 
 class Planner(Protocol):

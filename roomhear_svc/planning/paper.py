@@ -10,7 +10,9 @@
   and start the search again.
 - After a confirmation the next candidate of the current stop starts the next
   search. The room is complete when the confirmed walls close a polygon in
-  which every wall meets two others (Theorem 1).
+  which every wall meets two others (Theorem 1) and no wall heard so far cuts
+  that polygon (the paper only met rectangles, where Theorem 1 suffices; in a
+  pentagon three alternate walls already close a triangle).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
     Finish,
+    Heard,
     MapState,
     Move,
     MoveResult,
@@ -92,7 +95,7 @@ class PaperPlanner:
             if len(self.chain) < 3:
                 return self._along(self.direction)
             self._confirm()
-            if self.map.polygon is not None:
+            if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
                 return self._finish(True, "room closed: every wall meets two others (Theorem 1)")
             rest = [w for w in cands[1:] if not self._is_confirmed(w)]
             return self._begin(rest)
@@ -128,8 +131,15 @@ class PaperPlanner:
             self.map.clusters.append((self.stop_no, obs.pose[:2] + rot @ cl.position, cl.support))
         walls = [transform(w, obs.pose) for _, w in fo]
         self.obstacles = walls
-        fresh = [w for w in walls if not self._is_confirmed(w)]
-        self.map.examined.extend(fresh)
+        fresh = []
+        for (cl, _), w in zip(fo, walls, strict=True):
+            if self._is_confirmed(w):
+                continue
+            fresh.append(w)
+            mics = obs.pose[:2] + obs.analysis.mics_of(cl) @ rot.T
+            self.map.examined.append(
+                Heard(self.stop_no, obs.pose[:2] + rot @ cl.position, obs.pose[:2].copy(), mics, w)
+            )
         return fresh
 
     def _confirm(self) -> None:
@@ -146,7 +156,7 @@ class PaperPlanner:
         w1 = cands[0]
         self.chain = [(self.stop_no, w1)]
         tangent = np.array([-w1.normal[1], w1.normal[0]])
-        known = self.map.walls() + self.map.examined
+        known = self.map.walls() + [h.wall for h in self.map.examined]
         here = self.pose[:2]
 
         def openness(d: np.ndarray) -> float:
