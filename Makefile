@@ -16,7 +16,8 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/roomhear measure --room 6x5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 --plot out/rirs.png
+	$(BIN)/roomhear mission --room 6x5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 \
+		--out out/mission.json --plot out/map.png
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,0 +1,93 @@
+import json
+
+import numpy as np
+import pytest
+
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.inprocess import sim_rig
+from roomhear_svc.mission import run_mission
+from sim.room import Room
+from sim.world import to_world
+
+RECT = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
+
+
+def mission(room: dict, seed: int, fidelity: str = "rir", engine: str = "fast", **cfg) -> tuple[dict, object]:
+    rig = sim_rig({"room": room, "seed": seed, "engine": engine}, {"fidelity": fidelity})
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=seed, **cfg), truth=rig.world)
+    return res, rig.world
+
+
+def assert_inside(res: dict, world) -> None:
+    """Every pose the robot reached lies inside the room with its footprint clear of the walls."""
+    start = np.array(res["truth"]["start"])
+    room = world.room
+    for p in res["trajectory"]:
+        xy = to_world(start, np.array(p[:2]))[0]
+        assert room.contains(xy[None], margin=world.config.footprint_radius_m)[0]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
+    res, world = mission(RECT, seed)
+    assert res["success"], res["reason"]
+    err = res["errors"]
+    assert err["shape_correct"] and err["walls_found"] == 4
+    assert max(err["side_error_m"]) < 0.01
+    assert sorted(np.round(res["dimensions"], 2)) == [5.0, 5.0, 6.0, 6.0]
+    assert_inside(res, world)
+
+
+@pytest.mark.parametrize(
+    "corners",
+    [
+        [[0, 0], [7, 0], [5.5, 4], [1, 4]],  # trapezoid
+        [[0, 0], [5, 0], [6.5, 3.5], [3, 6], [-1, 3.5]],  # convex pentagon
+    ],
+    ids=["trapezoid", "pentagon"],
+)
+def test_polygon_rooms_end_with_every_corner_within_2_cm(corners):
+    res, world = mission({"corners": corners}, 1)
+    assert res["success"], res["reason"]
+    err = res["errors"]
+    assert err["shape_correct"] and err["walls_found"] == len(corners)
+    assert err["max_corner_error_m"] < 0.02
+    assert_inside(res, world)
+
+
+def test_same_seed_same_mission():
+    a, _ = mission(RECT, 7)
+    b, _ = mission(RECT, 7)
+    for r in (a, b):
+        r.pop("compute_time_s")
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    c, _ = mission(RECT, 8)
+    assert c["truth"]["start"] != a["truth"]["start"]
+
+
+def test_sweep_fidelity_on_pyroomacoustics_reaches_the_same_map():
+    res, _ = mission(RECT, 2, fidelity="sweep", engine="pra", rotations=12, rotation_step_deg=10)
+    assert res["success"], res["reason"]
+    assert max(res["errors"]["side_error_m"]) < 0.01
+
+
+def test_a_mission_out_of_budget_says_why_and_keeps_its_partial_map():
+    full, _ = mission(RECT, 3)
+    budget = full["walls"][1]["confirmations"][-1]["stop"]  # the stop that confirmed the second wall
+    res, _ = mission(RECT, 3, max_stops=budget)
+    assert not res["success"]
+    assert res["reason"].startswith("step budget")
+    assert res["stops"] == budget and res["corners"] == []
+    assert res["walls"] == full["walls"][: len(res["walls"])] and len(res["walls"]) >= 2  # nothing confirmed is lost
+
+
+def test_the_base_stops_at_contact_and_says_so():
+    rig = sim_rig({"room": RECT, "seed": 0, "start": [1.0, 2.5], "heading_deg": 180.0}, {})
+    from roomhear_svc.contracts.messages import ArmsSet, BaseMove
+
+    rig.arms.set(ArmsSet(rotation_rad=0.0, extensions_m=[0.5] * 4))
+    out = rig.base.move(BaseMove(dx_m=0.5, dy_m=0.0))  # towards x = 0, only 1 m away
+    assert out.contact and out.travelled_m < 0.5
+    x = rig.world.pose[0]
+    assert x == pytest.approx(rig.world.clearance_radius(), abs=2e-3)
+    assert Room.rectangle(6, 5).contains(rig.world.mic_positions()).all()
