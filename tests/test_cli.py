@@ -15,10 +15,21 @@ def test_mission_writes_the_documented_result_and_a_picture(tmp_path, capsys):
     rc = main(["mission", "--room", "6x5", "--seed", "4", "--fidelity", "rir", "--out", str(out), "--plot", str(png)])
     assert rc == 0
     res = json.loads(out.read_text())
-    for key in (
-        "schema success stops measurements path_length_m rig_time_s compute_time_s corners walls dimensions "
-        "trajectory truth errors"
-    ).split():
+    for key in [
+        "schema",
+        "success",
+        "stops",
+        "measurements",
+        "path_length_m",
+        "rig_time_s",
+        "compute_time_s",
+        "corners",
+        "walls",
+        "dimensions",
+        "trajectory",
+        "truth",
+        "errors",
+    ]:
         assert key in res
     assert res["schema"] == "roomhear.mission/1"
     assert res["measurements"] == sum(1 for _ in range(res["measurements"]))  # an int count

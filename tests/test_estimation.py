@@ -19,7 +19,6 @@ from roomhear_svc.estimation.walls import (
 )
 from roomhear_svc.evaluation import true_walls
 from sim.images import image_sources
-from sim.room import Room
 from sim.world import World, WorldConfig, mic_offsets
 
 
