@@ -150,16 +150,54 @@ def _summary(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def cmd_mission(args: argparse.Namespace) -> int:
-    """A whole mission in one process on the sim backends."""
-    from roomhear_svc.config import MissionConfig
-    from roomhear_svc.inprocess import sim_rig
-    from roomhear_svc.mission import run_mission
+def _remote_mission(endpoint: str, robot: str, cfg: Any) -> dict[str, Any]:
+    """Run a mission through the planner service at ``endpoint``; print its progress."""
+    import time
 
-    wopts, aopts = world_options(args)
+    from roomhear_svc import transport
+    from roomhear_svc.mission import add_truth
+
+    with transport.session(transport.config("client", [endpoint])) as s:
+        sub = s.declare_subscriber(
+            transport.key(robot, "planner", "progress"),
+            lambda smp: print("progress: " + smp.payload.to_bytes().decode(), flush=True),
+        )
+        mid = json.loads(transport.call(s, transport.key(robot, "planner", "start"), cfg.model_dump_json().encode()))[
+            "mission_id"
+        ]
+        print(f"mission {mid} started", flush=True)
+        while True:
+            time.sleep(0.2)
+            st = json.loads(
+                transport.call(s, transport.key(robot, "planner", "result"), json.dumps({"mission_id": mid}).encode())
+            )
+            if st["status"] != "running":
+                break
+        sub.undeclare()
+        res = st["result"]
+        if res is None:
+            raise CliError(f"mission {mid} ended without a result (status {st['status']}); see the planner's log")
+        try:
+            truth = json.loads(transport.call(s, transport.key(robot, "sim", "truth"), b"{}", 5.0))
+        except (transport.NoReply, transport.RemoteError):
+            truth = None  # a real rig: no truth to compare with
+        return add_truth(res, truth) if truth else res
+
+
+def cmd_mission(args: argparse.Namespace) -> int:
+    """A whole mission: in one process on the sim backends, or through the services at --connect."""
+    from roomhear_svc.config import MissionConfig
+
     cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops)
-    rig = sim_rig(wopts, aopts)
-    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world, progress=print)
+    if args.connect:
+        res = _remote_mission(args.connect, args.robot, cfg)
+    else:
+        from roomhear_svc.inprocess import sim_rig
+        from roomhear_svc.mission import run_mission
+
+        wopts, aopts = world_options(args)
+        rig = sim_rig(wopts, aopts)
+        res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth(), progress=print)
     print(_summary(res))
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
@@ -187,6 +225,33 @@ def cmd_locate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_up(args: argparse.Namespace) -> int:
+    from roomhear_svc.contracts.rig import load_rig
+    from roomhear_svc.up import default_rig, up
+
+    rig_path = args.rig or default_rig()
+    rig = load_rig(rig_path)
+    wopts, aopts = world_options(args)
+    return up(rig_path, rig, args.listen, wopts, aopts, args.db)
+
+
+def cmd_map(args: argparse.Namespace) -> int:
+    from roomhear_svc import transport
+
+    with transport.session(transport.config("client", [args.connect])) as s:
+        print(transport.call(s, f"roomhear/{args.robot}/map", b"", args.timeout).decode())
+    return 0
+
+
+def cmd_service(args: argparse.Namespace, rest: list[str]) -> int:
+    """``driver`` and ``world`` come from the drivers package, found by entry point."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="roomhear.services", name=args.command):
+        return int(ep.load()(rest))
+    raise CliError(f"{args.command}: no service of that name is installed")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="roomhear", description="A robot that maps a room by ear.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
@@ -205,7 +270,28 @@ def build_parser() -> argparse.ArgumentParser:
     mi.add_argument("--max-stops", type=int, default=200, help="step budget (default 200)")
     mi.add_argument("--out", help="write the result (roomhear.mission/1 JSON)")
     mi.add_argument("--plot", help="write a picture of the map (PNG)")
+    mi.add_argument("--connect", help="run through the services at this Zenoh endpoint (see roomhear up)")
+    mi.add_argument("--robot", default="rh1", help="robot name in the key expressions (default rh1)")
     mi.set_defaults(func=cmd_mission)
+
+    u = sub.add_parser("up", help="start the sim world, the drivers and the planner as services")
+    add_world_options(u)
+    u.add_argument("--rig", help="rig file (default deploy/rigs/sim.toml)")
+    u.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
+    u.add_argument("--db", help="map database (default: the rig file's planner.db)")
+    u.set_defaults(func=cmd_up)
+
+    mp = sub.add_parser("map", help="print the current map (roomhear.map/1 JSON) from a running planner")
+    mp.add_argument("--connect", required=True)
+    mp.add_argument("--robot", default="rh1")
+    mp.add_argument("--timeout", type=float, default=5.0)
+    mp.set_defaults(func=cmd_map)
+
+    for name, what in (("driver", "run one driver service (base, arms or audio)"), ("world", "run the sim world")):
+        sp = sub.add_parser(name, help=what, add_help=False)
+        sp.set_defaults(func=None, service=True)
+    pl = sub.add_parser("planner", help="run the planner service", add_help=False)
+    pl.set_defaults(func=None, service=True)
 
     lo = sub.add_parser("locate", help="walls seen from one stop, from your own recorded RIRs")
     lo.add_argument("--rirs", required=True, help="npz with rirs, mics, fs and optionally c, t0 (docs/locate.md)")
@@ -216,7 +302,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, rest = parser.parse_known_args(argv)
+    if getattr(args, "service", False):
+        if args.command == "planner":
+            from roomhear_svc.planner_service import main as planner_main
+
+            return planner_main(rest)
+        return cmd_service(args, rest)
+    if rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from roomhear_svc.estimation.walls import Polygon, Wall, angle_diff, canonical
+from roomhear_svc.estimation.walls import Wall, angle_diff, canonical
 
 
 def true_walls(corners: np.ndarray) -> list[Wall]:
@@ -27,14 +27,19 @@ def true_walls(corners: np.ndarray) -> list[Wall]:
     return out
 
 
-def errors(poly: Polygon | None, truth_corners: np.ndarray) -> dict[str, object]:
-    """Match estimated walls and corners to the truth and report the errors (metres)."""
+def errors(est_corners: np.ndarray | None, truth_corners: np.ndarray) -> dict[str, object]:
+    """Match the estimated polygon's walls and corners to the truth and report the errors (metres).
+
+    Both polygons are counter-clockwise in the robot's start frame; each edge's line is a wall.
+    """
     truth_corners = np.asarray(truth_corners, dtype=float)
     tw = true_walls(truth_corners)
     n_true = len(tw)
-    if poly is None:
+    if est_corners is None or len(est_corners) < 3:
         return {"walls_found": 0, "walls_true": n_true, "shape_correct": False}
-    ew = poly.walls
+    est = np.asarray(est_corners, dtype=float)
+    ew = true_walls(est)
+    sides = np.linalg.norm(np.roll(est, -1, axis=0) - est, axis=1)
     cost = np.array(
         [[angle_diff(a.angle_rad, b.angle_rad) * 10.0 + abs(a.offset_m - b.offset_m) for b in tw] for a in ew]
     )
@@ -48,10 +53,10 @@ def errors(poly: Polygon | None, truth_corners: np.ndarray) -> dict[str, object]
         ):
             continue
         matched.append((int(r), int(c)))
-        side_err.append(abs(float(poly.sides[r]) - float(true_sides[c])))
+        side_err.append(abs(float(sides[r]) - float(true_sides[c])))
         mid = (truth_corners[c] + truth_corners[(c + 1) % n_true]) / 2
         wall_err.append(abs(float(ew[r].signed_distance(mid)[0])))
-    d = np.linalg.norm(poly.corners[:, None, :] - truth_corners[None, :, :], axis=2)
+    d = np.linalg.norm(est[:, None, :] - truth_corners[None, :, :], axis=2)
     cr, cc = linear_sum_assignment(d)
     corner_err = [float(d[i, j]) for i, j in zip(cr, cc, strict=True)]
     shape_ok = len(ew) == n_true and len(matched) == n_true
@@ -64,7 +69,7 @@ def errors(poly: Polygon | None, truth_corners: np.ndarray) -> dict[str, object]
         "corner_error_m": corner_err,
         "max_side_error_m": max(side_err) if side_err else None,
         "max_corner_error_m": max(corner_err) if corner_err else None,
-        "area_error_m2": abs(poly.area - _area(truth_corners)),
+        "area_error_m2": abs(_area(est) - _area(truth_corners)),
     }
 
 

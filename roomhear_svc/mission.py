@@ -40,11 +40,13 @@ def run_mission(
     truth: Any = None,
     progress: Callable[[str], None] | None = None,
     planner: Planner | None = None,
+    observer: Callable[[Planner, list[list[float]], Counters], None] | None = None,
 ) -> dict[str, Any]:
     """Run a mission to its end and return the ``roomhear.mission/1`` result.
 
-    ``truth``: an object with ``room_in_start_frame()`` and ``start_pose`` (the simulated world),
-    only used to report errors; the planner never sees it.
+    ``truth``: the simulator's ``truth()`` dict (``corners_start_frame``, ``start_pose``), only
+    used to report errors; the planner never sees it. ``observer`` is called after every
+    observation (the planner service persists and publishes the map there).
     """
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
@@ -95,6 +97,8 @@ def run_mission(
             trajectory.append(new_pose.tolist())
             obs = MoveResult(new_pose, res.travelled_m, res.contact)
         action = planner.observe(obs)
+        if observer:
+            observer(planner, trajectory, k)
     return build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
 
 
@@ -133,7 +137,32 @@ def build_result(
         "config": cfg.model_dump(mode="json"),
     }
     if truth is not None:
-        corners = truth.room_in_start_frame()
-        out["truth"] = {"corners": corners.tolist(), "start": truth.start_pose.tolist()}
-        out["errors"] = errors(poly, corners)
+        add_truth(out, truth)
     return out
+
+
+def add_truth(result: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
+    """Attach the simulator's truth and the errors against it to a result (reports only)."""
+    corners = np.asarray(truth["corners_start_frame"], dtype=float)
+    result["truth"] = {"corners": corners.tolist(), "start": list(truth["start_pose"])}
+    result["errors"] = errors(np.asarray(result["corners"]) if result["corners"] else None, corners)
+    return result
+
+
+def map_snapshot(planner: Planner, trajectory: list[list[float]], k: Counters, mission_id: str) -> dict[str, Any]:
+    """The map as ``roomhear/<robot>/map`` answers it (``roomhear.map/1``)."""
+    m = planner.map
+    poly = m.polygon
+    return {
+        "schema": "roomhear.map/1",
+        "mission_id": mission_id,
+        "status": m.status,
+        "stops": len(m.stops),
+        "measurements": k.measurements,
+        "walls": [
+            {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]} for c in m.confirmed
+        ],
+        "corners": poly.corners.tolist() if poly is not None else [],
+        "dimensions": poly.sides.tolist() if poly is not None else [],
+        "trajectory": [list(p) for p in trajectory],
+    }

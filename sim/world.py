@@ -54,6 +54,15 @@ class WorldConfig:
 
 
 @dataclass
+class Rendered:
+    rirs: np.ndarray
+    direct_peak: np.ndarray
+    rotation_rad: float
+    extensions_m: np.ndarray
+    noise_key: list[int]
+
+
+@dataclass
 class MoveOutcome:
     travelled_m: float
     contact: bool
@@ -193,9 +202,36 @@ class World:
         self.renders += 1
         return rirs, direct_peak(self.room, src, mics)
 
-    def noise(self, shape: tuple[int, ...]) -> np.ndarray:
-        """Unit white noise for the measurement just rendered (seeded by its index)."""
-        return self.stream("noise", self.renders).standard_normal(shape)
+    def render_measurement(self, duration_s: float) -> Rendered:
+        """Everything a simulated audio device needs for one measurement, in one call (one round trip)."""
+        rirs, peak = self.render(duration_s)
+        return Rendered(rirs, peak, self.rotation_rad, self.extensions_m.copy(), self.noise_key())
+
+    def noise_key(self) -> list[int]:
+        """Seed of the noise of the measurement just rendered: a backend draws it where it runs,
+        so a recording's noise need not cross the network and is the same in every process layout."""
+        return [int(self.config.seed) & 0xFFFFFFFF, *b"noise", int(self.renders)]
+
+    # --- the narrow port the sim backends use (a Zenoh client implements the same) ----------
+    @property
+    def fs_hz(self) -> float:
+        return float(self.config.fs_hz)
+
+    def arms_state(self, fresh: bool = True) -> tuple[float, np.ndarray]:
+        """``fresh`` is for remote ports that may answer from the last command's reply."""
+        return self.rotation_rad, self.extensions_m.copy()
+
+    def odometry_pose(self) -> np.ndarray:
+        return self.odometry.copy()
+
+    def truth(self) -> dict[str, object]:
+        """What reports may compare against (never the estimator)."""
+        return {
+            "room": self.room.to_dict(),
+            "corners_start_frame": self.room_in_start_frame().tolist(),
+            "start_pose": self.start_pose.tolist(),
+            "pose": self.pose.tolist(),
+        }
 
     # --- truth ---------------------------------------------------------------------
     def image_sources(self, max_order: int = 2) -> list[ImageSource]:

@@ -14,7 +14,7 @@ RECT = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 
 def mission(room: dict, seed: int, fidelity: str = "rir", engine: str = "fast", **cfg) -> tuple[dict, object]:
     rig = sim_rig({"room": room, "seed": seed, "engine": engine}, {"fidelity": fidelity})
-    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=seed, **cfg), truth=rig.world)
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=seed, **cfg), truth=rig.world.truth())
     return res, rig.world
 
 

@@ -7,6 +7,7 @@ moves. Every message carries ``schema_version``.
 
 from __future__ import annotations
 
+import base64
 import math
 
 import numpy as np
@@ -99,3 +100,81 @@ class Measurement(BaseModel):
     t0_s: float = 0.0
     timestamp_s: float = 0.0
     seq: int = 0
+
+
+class NDArray(BaseModel):
+    """A numpy array on the wire: little-endian ``dtype`` (``<f8``), ``shape``, and the C-order bytes.
+
+    The bytes are either ``data`` (base64) or, for big arrays, the Zenoh attachment of
+    the same message (``data`` absent), which spares both ends a base64 pass.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    dtype: str = Field(pattern=r"^<f8$")
+    shape: list[int]
+    data: str | None = None
+
+    @classmethod
+    def of(cls, a: np.ndarray, inline: bool = True) -> NDArray:
+        a = np.ascontiguousarray(a, dtype="<f8")
+        return cls(dtype="<f8", shape=list(a.shape), data=base64.b64encode(a.tobytes()).decode() if inline else None)
+
+    def array(self, attachment: bytes | None = None) -> np.ndarray:
+        if self.data is not None:
+            raw = base64.b64decode(self.data)
+        elif attachment is not None:
+            raw = attachment
+        else:
+            raise ValueError("data: absent, and the message has no attachment")
+        a = np.frombuffer(raw, dtype="<f8")
+        if a.size != int(np.prod(self.shape)):
+            raise ValueError(f"data: {a.size} values do not fill shape {self.shape}")
+        return a.reshape(self.shape).copy()
+
+
+def raw(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a, dtype="<f8").tobytes()
+
+
+class MeasurementWire(Message):
+    """``Measurement`` on the wire (what ``audio/measure`` answers): the RIRs travel in the attachment."""
+
+    fs_hz: float
+    rirs: NDArray
+    mics_m: list[list[float]]
+    t0_s: float = 0.0
+    timestamp_s: float = 0.0
+    seq: int = 0
+
+    @classmethod
+    def encode(cls, m: Measurement) -> tuple[bytes, bytes]:
+        head = cls(
+            fs_hz=m.fs_hz,
+            rirs=NDArray.of(m.rirs, inline=False),
+            mics_m=np.asarray(m.mics_m, dtype=float).tolist(),
+            t0_s=m.t0_s,
+            timestamp_s=m.timestamp_s,
+            seq=m.seq,
+        )
+        return head.model_dump_json().encode(), raw(m.rirs)
+
+    @classmethod
+    def decode(cls, payload: bytes, attachment: bytes | None) -> Measurement:
+        w = cls.model_validate_json(payload)
+        return Measurement(
+            fs_hz=w.fs_hz,
+            rirs=w.rirs.array(attachment),
+            mics_m=np.asarray(w.mics_m, dtype=float),
+            t0_s=w.t0_s,
+            timestamp_s=w.timestamp_s,
+            seq=w.seq,
+        )
+
+
+class Empty(Message):
+    """A request or reply that carries nothing but the schema version."""
+
+
+class Ack(Message):
+    ok: bool = True
+    detail: str = ""

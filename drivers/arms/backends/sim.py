@@ -14,11 +14,16 @@ class SimArms:
 
     def set(self, cmd: ArmsSet) -> ArmsState:
         ok = self.world.set_arms(cmd.rotation_rad, cmd.extensions_m)  # type: ignore[arg-type]
-        st = self.state()
+        st = self._state(fresh=False)
         return st if ok else st.model_copy(update={"ok": False, "detail": "an arm would touch a wall; not moved"})
 
     def state(self) -> ArmsState:
-        return ArmsState(rotation_rad=self.world.rotation_rad, extensions_m=[float(e) for e in self.world.extensions_m])
+        return self._state(fresh=True)
+
+    def _state(self, fresh: bool) -> ArmsState:
+        """``fresh=False``: the state the world just returned with a command, without asking again."""
+        rot, ext = self.world.arms_state() if fresh else self.world.arms_state(fresh=False)
+        return ArmsState(rotation_rad=rot, extensions_m=[float(e) for e in ext])
 
     def stop(self) -> None:
         """Moves are instantaneous in the simulation; nothing is in flight to stop."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import signal
 
@@ -47,14 +48,16 @@ class SimAudio:
         w = self.world
         opts = self.options
         cfg = req.sweep or opts.sweep
-        fs = w.config.fs_hz
+        fs = w.fs_hz
         if cfg.fs_hz != fs:
             raise ValueError(f"sweep.fs_hz: the simulated device runs at {fs} Hz, got {cfg.fs_hz}")
         n = int(round(req.rir_length_s * fs))
-        rirs, peak = w.render(req.rir_length_s)
+        got = w.render_measurement(req.rir_length_s)
+        rirs, peak = got.rirs, got.direct_peak
+        noise = np.random.default_rng(np.random.SeedSequence(got.noise_key))
         if opts.fidelity == "rir":
             if opts.snr_db is not None:
-                rirs = rirs + w.noise(rirs.shape) * (peak / 10 ** (opts.snr_db / 20))[:, None]
+                rirs = rirs + noise.standard_normal(rirs.shape) * (peak / 10 ** (opts.snr_db / 20))[:, None]
         else:
             sweep = self._sweep(cfg)
             x = sweep.signal
@@ -64,13 +67,13 @@ class SimAudio:
             rec = signal.oaconvolve(rirs, x[None, :], axes=1)
             if opts.snr_db is not None:
                 sigma = cfg.amplitude * peak / 10 ** (opts.snr_db / 20)
-                rec = rec + w.noise(rec.shape) * sigma[:, None]
+                rec = rec + noise.standard_normal(rec.shape) * sigma[:, None]
             rirs = deconvolve(rec, sweep, n)
         self.seq += 1
         return Measurement(
             fs_hz=fs,
             rirs=rirs,
-            mics_m=mic_offsets(w.rotation_rad, w.extensions_m),
+            mics_m=mic_offsets(got.rotation_rad, got.extensions_m),
             timestamp_s=time.time(),
             seq=self.seq,
         )

@@ -17,7 +17,7 @@ class SimBase:
         return BaseMoveResult(odometry=Pose2D.of(out.odometry), travelled_m=out.travelled_m, contact=out.contact)
 
     def pose(self) -> Pose2D:
-        return Pose2D.of(self.world.odometry)
+        return Pose2D.of(self.world.odometry_pose())
 
     def stop(self) -> None:
         """Moves are instantaneous in the simulation; nothing is in flight to stop."""

@@ -1,0 +1,98 @@
+"""The world service: one simulated world for every sim backend of a multi-process run.
+
+Keys ``roomhear/<robot>/sim/<verb>``: ``move``, ``set_arms``, ``state``, ``render``, ``truth``.
+The payloads are internal to the simulator (docs/protocol.md lists them); only
+sim backends and reports use them.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from typing import Any
+
+import numpy as np
+
+from roomhear_svc.contracts.messages import NDArray, raw
+from roomhear_svc.transport import Answer, Service
+from sim.world import World
+
+
+def serve_world(session: Any, robot: str, world: World) -> Service:
+    svc = Service(session, robot, "sim")
+    lock = threading.Lock()  # one truth: the world's verbs run one at a time
+
+    def move(p: bytes) -> bytes:
+        d = json.loads(p)
+        with lock:
+            out = world.move(float(d["dx_m"]), float(d["dy_m"]), float(d["dtheta_rad"]))
+        return json.dumps(
+            {"travelled_m": out.travelled_m, "contact": out.contact, "odometry": out.odometry.tolist()}
+        ).encode()
+
+    def set_arms(p: bytes) -> bytes:
+        d = json.loads(p)
+        with lock:
+            ok = world.set_arms(float(d["rotation_rad"]), np.asarray(d["extensions_m"], dtype=float))
+            rot, ext = world.arms_state()
+        return json.dumps({"ok": ok, "rotation_rad": rot, "extensions_m": ext.tolist()}).encode()
+
+    def state(_: bytes) -> bytes:
+        with lock:
+            rot, ext = world.arms_state()
+            return json.dumps(
+                {
+                    "rotation_rad": rot,
+                    "extensions_m": ext.tolist(),
+                    "odometry": world.odometry_pose().tolist(),
+                    "fs_hz": world.fs_hz,
+                }
+            ).encode()
+
+    def render(p: bytes) -> Answer:
+        d = json.loads(p)
+        with lock:
+            r = world.render_measurement(float(d["duration_s"]))
+        head = json.dumps(
+            {
+                "rirs": NDArray.of(r.rirs, inline=False).model_dump(),
+                "peak": r.direct_peak.tolist(),
+                "rotation_rad": r.rotation_rad,
+                "extensions_m": r.extensions_m.tolist(),
+                "noise_key": r.noise_key,
+            }
+        ).encode()
+        return Answer(head, raw(r.rirs))
+
+    def truth(_: bytes) -> bytes:
+        with lock:
+            return json.dumps(world.truth()).encode()
+
+    for verb, h in (("move", move), ("set_arms", set_arms), ("state", state), ("render", render), ("truth", truth)):
+        svc.serve(verb, h)
+    svc.alive()
+    return svc
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``roomhear world --robot R --connect EP --world JSON``: the simulated world as a service."""
+    import argparse
+    import signal
+
+    from roomhear_svc import transport
+    from sim.world import create
+
+    ap = argparse.ArgumentParser(prog="roomhear world")
+    ap.add_argument("--robot", default="rh1")
+    ap.add_argument("--connect", action="append", required=True)
+    ap.add_argument("--world", required=True, help="world options as JSON (room, start, heading_deg, seed, engine)")
+    args = ap.parse_args(argv)
+    world = create(json.loads(args.world))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with transport.session(transport.config("client", args.connect)) as s:
+        svc = serve_world(s, args.robot, world)
+        stop.wait()
+        svc.close()
+    return 0

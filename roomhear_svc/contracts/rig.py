@@ -1,0 +1,93 @@
+"""Rig files (TOML): which backend drives each part, how to reach Zenoh, where the map lives.
+
+The same code validates a rig file for ``roomhear up``, each driver and the
+planner, and the tests load every file under ``deploy/rigs`` through it.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+
+class RigError(ValueError):
+    pass
+
+
+class ZenohSection(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    mode: str = Field("client", pattern="^(client|peer)$")
+    connect: list[str] = ["tcp/127.0.0.1:7447"]
+    listen: list[str] = []
+    config_file: str | None = Field(None, description="a zenoh JSON5 config merged first (TLS, access control)")
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        for e in v:
+            if e.split("/", 1)[0] not in ("tcp", "tls", "udp", "quic", "unixsock-stream") or "/" not in e:
+                raise ValueError(f"endpoint {e!r} must look like tcp/127.0.0.1:7447")
+        return v
+
+
+class DriverSection(BaseModel):
+    """``backend`` names an entry point; every other key is that backend's option."""
+
+    model_config = ConfigDict(extra="allow")
+    backend: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
+    state_rate_hz: float = Field(10.0, gt=0, le=200)
+
+    @property
+    def options(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+class PlannerSection(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    db: str = "roomhear-map.sqlite"
+    driver_timeout_s: float = Field(30.0, gt=0, le=3600)
+
+
+class RigConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    robot: str = Field("rh1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    zenoh: ZenohSection = ZenohSection()
+    base: DriverSection
+    arms: DriverSection
+    audio: DriverSection
+    planner: PlannerSection = PlannerSection()
+
+
+def _describe(exc: ValidationError) -> str:
+    e = exc.errors()[0]
+    where = ".".join(str(p) for p in e.get("loc", ()))
+    return f"{where}: {e.get('msg')}"
+
+
+def parse_rig(data: dict[str, Any], check_backends: bool = True) -> RigConfig:
+    try:
+        rig = RigConfig.model_validate(data)
+    except ValidationError as exc:
+        raise RigError(_describe(exc)) from exc
+    if check_backends:
+        from roomhear_svc.registry import available
+
+        for kind in ("base", "arms", "audio"):
+            name = getattr(rig, kind).backend
+            have = available(kind)
+            if name not in have:
+                raise RigError(f"{kind}.backend: no {kind} backend named {name!r} (installed: {', '.join(have)})")
+    return rig
+
+
+def load_rig(path: str | Path, check_backends: bool = True) -> RigConfig:
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except OSError as exc:
+        raise RigError(f"--rig: cannot read {path}: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"--rig: {path} is not valid TOML: {exc}") from exc
+    return parse_rig(data, check_backends)

@@ -1,0 +1,181 @@
+"""Zenoh in one place: sessions, request/reply, publications, liveliness.
+
+Conventions (docs/protocol.md): payloads are UTF-8 JSON; a reply is either the
+answer's JSON or a ``reply_err`` whose payload is ``{"error": {"code", "field",
+"message"}}``. Query handlers never run in Zenoh's callback threads: the
+callback only queues the query, and a worker thread per queryable answers it,
+so a slow driver cannot block the session and one driver's commands run in
+order. (Workers wait on a Python queue, not on Zenoh's channel receivers,
+which would have to poll for signals and contend for the GIL.)
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+DEFAULT_TIMEOUT_S = 10.0
+
+
+def key(robot: str, service: str, verb: str) -> str:
+    return f"roomhear/{robot}/{service}/{verb}"
+
+
+def alive_key(robot: str, service: str) -> str:
+    return f"roomhear/{robot}/alive/{service}"
+
+
+def config(
+    mode: str = "client", connect: list[str] | None = None, listen: list[str] | None = None, extra: str | None = None
+) -> zenoh.Config:
+    """A Zenoh config with explicit endpoints and multicast scouting off (these machines have no multicast)."""
+    cfg = zenoh.Config.from_file(extra) if extra else zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    return cfg
+
+
+@contextmanager
+def session(cfg: zenoh.Config) -> Iterator[zenoh.Session]:
+    s = zenoh.open(cfg)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@dataclass
+class RemoteError(RuntimeError):
+    """A structured error reply: ``code`` (invalid_request, fault, busy, ...), ``field`` (or None), ``message``."""
+
+    code: str
+    message: str
+    field: str | None = None
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.field + ': ' if self.field else ''}{self.message}"
+
+
+class NoReply(TimeoutError):
+    pass
+
+
+def error_payload(code: str, message: str, field: str | None = None) -> bytes:
+    return json.dumps({"error": {"code": code, "field": field, "message": message}}).encode()
+
+
+def validation_error(exc: ValidationError) -> bytes:
+    """The first problem of a pydantic error, with the field path named (``extensions_m.2``)."""
+    first = exc.errors()[0]
+    field = ".".join(str(p) for p in first.get("loc", ())) or None
+    return error_payload("invalid_request", first.get("msg", str(exc)), field)
+
+
+@dataclass(frozen=True)
+class Answer:
+    """A reply with binary data beside the JSON (arrays travel as the attachment)."""
+
+    payload: bytes
+    attachment: bytes | None = None
+
+
+Handler = Callable[[bytes], "bytes | Answer"]
+
+
+class Service:
+    """Serve queryables from worker threads; publish; hold a liveliness token. Close to undeclare all."""
+
+    def __init__(self, s: zenoh.Session, robot: str, name: str) -> None:
+        self.session = s
+        self.robot = robot
+        self.name = name
+        self._queryables: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self._token: Any = None
+        self._stop = threading.Event()
+
+    def serve(self, verb: str, handler: Handler, key_expr: str | None = None) -> None:
+        inbox: queue.Queue[Any] = queue.Queue()
+        q = self.session.declare_queryable(key_expr or key(self.robot, self.name, verb), inbox.put)
+        self._queryables.append((q, inbox))
+        t = threading.Thread(target=self._loop, args=(inbox, handler), name=f"{self.name}/{verb}", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _loop(self, inbox: queue.Queue[Any], handler: Handler) -> None:
+        while True:
+            query = inbox.get()
+            if query is None:  # closed
+                return
+            with query:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                try:
+                    out = handler(payload)
+                except ValidationError as exc:
+                    query.reply_err(validation_error(exc))
+                except RemoteError as exc:
+                    query.reply_err(error_payload(exc.code, exc.message, exc.field))
+                except json.JSONDecodeError as exc:
+                    query.reply_err(error_payload("invalid_request", f"payload is not JSON: {exc}"))
+                except Exception as exc:  # a fault of the backend: reported, the service lives on
+                    query.reply_err(error_payload("fault", f"{type(exc).__name__}: {exc}"))
+                else:
+                    if isinstance(out, Answer):
+                        query.reply(query.key_expr, out.payload, attachment=out.attachment)
+                    else:
+                        query.reply(query.key_expr, out)
+
+    def alive(self) -> None:
+        self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
+
+    def publisher(self, verb: str) -> Any:
+        return self.session.declare_publisher(key(self.robot, self.name, verb))
+
+    def close(self) -> None:
+        self._stop.set()
+        for q, inbox in self._queryables:
+            q.undeclare()
+            inbox.put(None)
+        for t in self._threads:
+            t.join(5.0)
+        if self._token is not None:
+            self._token.undeclare()
+
+
+def call(s: zenoh.Session, key_expr: str, payload: bytes = b"", timeout_s: float = DEFAULT_TIMEOUT_S) -> bytes:
+    """One request, one answer; RemoteError for an error reply, NoReply when nobody answers in time."""
+    return call_full(s, key_expr, payload, timeout_s).payload
+
+
+def call_full(s: zenoh.Session, key_expr: str, payload: bytes = b"", timeout_s: float = DEFAULT_TIMEOUT_S) -> Answer:
+    """As ``call``, keeping the reply's attachment."""
+    for reply in s.get(key_expr, payload=payload, timeout=timeout_s):
+        if reply.ok is not None:
+            att = reply.ok.attachment
+            return Answer(reply.ok.payload.to_bytes(), att.to_bytes() if att is not None else None)
+        err = reply.err.payload.to_bytes()
+        try:
+            e = json.loads(err)["error"]
+            raise RemoteError(e.get("code", "error"), e.get("message", ""), e.get("field"))
+        except (json.JSONDecodeError, KeyError, TypeError):
+            raise RemoteError("error", err.decode(errors="replace")) from None
+    raise NoReply(f"{key_expr}: no reply within {timeout_s} s (is the service running?)")
+
+
+def call_model(
+    s: zenoh.Session, key_expr: str, req: BaseModel | None, reply_type: type[Any], timeout_s: float = DEFAULT_TIMEOUT_S
+) -> Any:
+    out = call(s, key_expr, req.model_dump_json().encode() if req is not None else b"", timeout_s)
+    return reply_type.model_validate_json(out)
