@@ -70,7 +70,7 @@ def run_mission(
                     continue
                 k.rig_time_s += rig.arms(state.rotation_rad - rot, max(state.extensions_m) - ext)
                 rot, ext = state.rotation_rad, max(state.extensions_m)
-                meas = audio.measure(MeasureRequest(rir_length_s=cfg.rir_length_s))
+                meas = audio.measure(MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions()))
                 k.measurements += 1
                 k.rig_time_s += rig.measurement()
                 configs.append(configuration(meas.rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))

@@ -83,10 +83,27 @@ class ArmsState(Message):
     ok: bool = True
     detail: str = ""
 
+    def mic_positions(self) -> list[list[float]]:
+        """Microphones in the robot frame, source at the origin: arm k at rotation + k * 90 degrees."""
+        return [
+            [e * math.cos(self.rotation_rad + k * math.pi / 2), e * math.sin(self.rotation_rad + k * math.pi / 2)]
+            for k, e in enumerate(self.extensions_m)
+        ]
+
 
 class MeasureRequest(Message):
     rir_length_s: float = Field(0.1, ge=0.005, le=2.0)
     sweep: SweepConfig | None = None
+    mics_m: list[list[float]] | None = Field(
+        None, description="microphone positions (robot frame) from the arms' state; a real audio device needs them"
+    )
+
+    @field_validator("mics_m")
+    @classmethod
+    def _mics(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is not None and (len(v) != N_MICS or any(len(p) != 2 or not all(abs(x) <= 2.0 for x in p) for p in v)):
+            raise ValueError(f"mics_m must be {N_MICS} [x, y] pairs within 2 m of the source")
+        return v
 
 
 class Measurement(BaseModel):

@@ -1,0 +1,135 @@
+"""Arms on ODrive axes over CAN: one turret axis and four extension axes (lead screws).
+
+rotation_rad = 2 pi * turret_turns / turret_gear_ratio
+extension_m  = extension_zero_m + extension_turns * lead_m_per_turn
+
+With ``simulate_axes = true`` (rig ``sim-can.toml``) simulated ODrive axes run on
+the same python-can bus inside this process and are tied to the simulated
+world: when an arm move finishes, the world's arms follow, and a move the
+world refuses (an arm would touch a wall) comes back as MAX_ENDSTOP_PRESSED.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.can import cansimple as cs
+from drivers.can.odrive import AxisFault, ODriveBus
+from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, ArmsSet, ArmsState
+
+
+class ArmsCanOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    interface: str = "virtual"
+    channel: str = "roomhear-arms"
+    bitrate: int | None = Field(1_000_000, gt=0)
+    turret_node: int = Field(0, ge=0, le=63)
+    extension_nodes: list[int] = Field([1, 2, 3, 4], min_length=4, max_length=4)
+    turret_gear_ratio: float = Field(20.0, gt=0, description="motor turns per turret turn")
+    lead_m_per_turn: float = Field(0.004, gt=0, description="lead-screw travel per motor turn")
+    extension_zero_m: float = Field(EXTENSION_MIN_M, ge=0, description="extension at encoder zero")
+    traj_vel_turns_s: float = Field(40.0, gt=0)
+    traj_accel_turns_s2: float = Field(200.0, gt=0)
+    move_timeout_s: float = Field(20.0, gt=0)
+    reply_timeout_s: float = Field(0.1, gt=0)
+    heartbeat_timeout_s: float = Field(0.5, gt=0)
+    can_log: str | None = None
+    simulate_axes: bool = False
+    sim_time_scale: float = Field(1.0, gt=0)
+    sim_heartbeat_period_s: float = Field(0.1, gt=0)
+
+
+class ArmsODrive:
+    def __init__(self, opts: ArmsCanOptions, world: Any = None) -> None:
+        self.o = opts
+        self.nodes = [opts.turret_node, *opts.extension_nodes]
+        self.sim = None
+        if opts.simulate_axes:
+            from sim.odrive import simulated_from
+
+            self._world = world
+            self._settled = {n: 0.0 for n in self.nodes}
+            self._sim_lock = threading.Lock()
+            self.sim = simulated_from(opts.model_dump(), self.nodes, on_done=self._world_follows)
+        self.bus = ODriveBus(
+            opts.interface,
+            opts.channel,
+            self.nodes,
+            opts.bitrate,
+            opts.can_log,
+            opts.reply_timeout_s,
+            opts.heartbeat_timeout_s,
+        )
+        self.bus.wait_heartbeats(5.0)
+        for n in self.nodes:
+            self.bus.arm(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2)
+
+    # --- unit conversion -------------------------------------------------------------
+    def _turns(self, rotation_rad: float, extensions_m: list[float]) -> dict[int, float]:
+        o = self.o
+        t = {o.turret_node: rotation_rad / (2 * math.pi) * o.turret_gear_ratio}
+        for n, e in zip(o.extension_nodes, extensions_m, strict=True):
+            t[n] = (e - o.extension_zero_m) / o.lead_m_per_turn
+        return t
+
+    def _state_from(self, turns: dict[int, float], ok: bool = True, detail: str = "") -> ArmsState:
+        o = self.o
+        rot = turns[o.turret_node] / o.turret_gear_ratio * 2 * math.pi
+        ext = [o.extension_zero_m + turns[n] * o.lead_m_per_turn for n in o.extension_nodes]
+        return ArmsState(rotation_rad=rot, extensions_m=ext, ok=ok, detail=detail)
+
+    # --- the Arms protocol -------------------------------------------------------------
+    def set(self, cmd: ArmsSet) -> ArmsState:
+        for n in self.nodes:  # a limit switch from the last move is cleared by the next command
+            hb = self.bus.heartbeat(n)
+            if hb.axis_error & ~(cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED | cs.AXIS_ERROR_MIN_ENDSTOP_PRESSED):
+                raise AxisFault(
+                    n,
+                    f"ODrive error {cs.error_names(hb.axis_error)} (0x{hb.axis_error:x}); clear it first",
+                    hb.axis_error,
+                )
+            if hb.axis_error or hb.axis_state != cs.AXIS_STATE_CLOSED_LOOP_CONTROL:
+                self.bus.recover(n, self.o.traj_vel_turns_s, self.o.traj_accel_turns_s2)
+        try:
+            self.bus.move_to(self._turns(cmd.rotation_rad, cmd.extensions_m), self.o.move_timeout_s)
+        except AxisFault as exc:
+            if exc.code & (cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED | cs.AXIS_ERROR_MIN_ENDSTOP_PRESSED):
+                return self._state_from(self._read(), ok=False, detail=f"{exc}: an arm would touch a wall; stopped")
+            raise
+        return self.state()
+
+    def _read(self) -> dict[int, float]:
+        return {n: self.bus.estimates(n)[0] for n in self.nodes}
+
+    def state(self) -> ArmsState:
+        return self._state_from(self._read())
+
+    def stop(self) -> None:
+        """Hold where the axes are now."""
+        for n, p in self._read().items():
+            self.bus.send(n, cs.SET_INPUT_POS, cs.set_input_pos(p))
+
+    def close(self) -> None:
+        self.bus.close()
+        if self.sim is not None:
+            self.sim.close()
+
+    # --- simulated world glue (only with simulate_axes) ---------------------------------
+    def _world_follows(self, node: int, target: float) -> int:
+        with self._sim_lock:
+            trial = dict(self._settled)
+            trial[node] = target
+            st = self._state_from(trial)
+            ext = [min(max(e, EXTENSION_MIN_M), EXTENSION_MAX_M) for e in st.extensions_m]
+            if not self._world.set_arms(st.rotation_rad, ext):
+                return cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED
+            self._settled = trial
+            return 0
+
+
+def create(options: dict[str, Any], world: Any = None) -> ArmsODrive:
+    return ArmsODrive(ArmsCanOptions(**options), world)

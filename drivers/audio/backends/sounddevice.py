@@ -1,0 +1,84 @@
+"""A real audio device through ``sounddevice`` (PortAudio): play the sweep, record, deconvolve.
+
+Channel map (rig file): ``output_channel`` drives the loudspeaker; the same sweep
+goes out on ``loopback_output_channel``, wired straight back into
+``loopback_input_channel``, so every measurement carries its own latency
+(playback to capture, converters included); ``mic_channels`` are the four
+microphones in arm order. The latency is removed to the sample and its
+fraction goes into ``t0_s``, so sample 0 is the emission.
+
+``sounddevice`` is imported only when the backend starts, so this module loads
+(and is tested, with a stand-in device) on machines without PortAudio.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from roomhear_svc.contracts.messages import Measurement, MeasureRequest
+from roomhear_svc.estimation.toa import refine
+from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
+
+
+class SoundDeviceOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    device: str | int | None = Field(None, description="PortAudio device name or index; None: the default")
+    sweep: SweepConfig = SweepConfig()
+    output_channel: int = Field(0, ge=0, le=63)
+    loopback_output_channel: int = Field(1, ge=0, le=63)
+    loopback_input_channel: int = Field(0, ge=0, le=63)
+    mic_channels: list[int] = Field([1, 2, 3, 4], min_length=4, max_length=4)
+    max_latency_s: float = Field(0.2, gt=0, le=2.0)
+
+
+class SoundDeviceAudio:
+    def __init__(self, opts: SoundDeviceOptions, sd: Any = None) -> None:
+        if sd is None:
+            import sounddevice as sd  # noqa: PLC0415  (PortAudio is only needed on a rig)
+        self.sd = sd
+        self.o = opts
+        self.sweep = Sweep(opts.sweep)
+        self.seq = 0
+
+    def measure(self, req: MeasureRequest) -> Measurement:
+        if req.mics_m is None:
+            raise ValueError("mics_m: a real audio device needs the microphone positions from the arms' state")
+        o, sweep = self.o, self.sweep
+        cfg = req.sweep or o.sweep
+        if req.sweep is not None and req.sweep != o.sweep:
+            sweep = Sweep(cfg)
+        fs = cfg.fs_hz
+        n_rir = int(round(req.rir_length_s * fs))
+        tail = n_rir + int(o.max_latency_s * fs)
+        x = sweep.signal
+        n_out = max(o.output_channel, o.loopback_output_channel) + 1
+        out = np.zeros((x.size + tail, n_out), dtype=np.float32)
+        out[: x.size, o.output_channel] = x
+        out[: x.size, o.loopback_output_channel] = x
+        inputs = [o.loopback_input_channel, *o.mic_channels]
+        rec = self.sd.playrec(
+            out, samplerate=fs, input_mapping=[c + 1 for c in inputs], device=o.device, dtype="float32", blocking=True
+        )
+        rec = np.asarray(rec, dtype=float).T  # channels x samples
+        loop = deconvolve(rec[:1], sweep, int(o.max_latency_s * fs))[0]
+        k = int(np.argmax(loop))
+        lat, _ = refine(loop, np.array([k]))
+        whole = int(np.floor(lat[0]))
+        rirs = deconvolve(rec[1:], sweep, n_rir, latency_samples=whole)
+        self.seq += 1
+        return Measurement(
+            fs_hz=fs,
+            rirs=rirs,
+            mics_m=np.asarray(req.mics_m, dtype=float),
+            t0_s=-(float(lat[0]) - whole) / fs,
+            timestamp_s=time.time(),
+            seq=self.seq,
+        )
+
+
+def create(options: dict[str, Any], _world: Any = None) -> SoundDeviceAudio:
+    return SoundDeviceAudio(SoundDeviceOptions(**options))

@@ -1,0 +1,156 @@
+"""A differential-drive base on two ODrive wheel axes over CAN.
+
+A relative move is turn-drive-turn; wheel turns from the geometry
+(``wheel_radius_m``, ``track_m``, ``wheel_gear_ratio``), odometry integrated
+from the wheel encoders. A drive that ends short of its target (the wheels
+stopped: a bumper, a wall) is reported as contact.
+
+With ``simulate_axes = true`` the simulated wheels are tied to the simulated
+world: a straight segment is asked of the world first, and the wheels are
+retargeted to what it allows.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.can import cansimple as cs
+from drivers.can.odrive import ODriveBus
+from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
+
+
+class BaseCanOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    interface: str = "virtual"
+    channel: str = "roomhear-base"
+    bitrate: int | None = Field(1_000_000, gt=0)
+    left_node: int = Field(5, ge=0, le=63)
+    right_node: int = Field(6, ge=0, le=63)
+    wheel_radius_m: float = Field(0.05, gt=0)
+    track_m: float = Field(0.3, gt=0, description="distance between the wheels")
+    wheel_gear_ratio: float = Field(1.0, gt=0, description="motor turns per wheel turn")
+    left_sign: float = Field(-1.0, description="+1 or -1: mirrored motors on a differential base")
+    traj_vel_turns_s: float = Field(4.0, gt=0)
+    traj_accel_turns_s2: float = Field(8.0, gt=0)
+    move_timeout_s: float = Field(60.0, gt=0)
+    reply_timeout_s: float = Field(0.1, gt=0)
+    heartbeat_timeout_s: float = Field(0.5, gt=0)
+    can_log: str | None = None
+    simulate_axes: bool = False
+    sim_time_scale: float = Field(1.0, gt=0)
+    sim_heartbeat_period_s: float = Field(0.1, gt=0)
+
+
+class BaseODrive:
+    def __init__(self, opts: BaseCanOptions, world: Any = None) -> None:
+        self.o = opts
+        self.nodes = [opts.left_node, opts.right_node]
+        self.turns_per_m = opts.wheel_gear_ratio / (2 * math.pi * opts.wheel_radius_m)
+        self.sim = None
+        if opts.simulate_axes:
+            from sim.odrive import simulated_from
+
+            self._world = world
+            self._pending: dict[int, tuple[float, float]] = {}
+            self._sim_lock = threading.Lock()
+            self.sim = simulated_from(opts.model_dump(), self.nodes, on_setpoint=self._world_moves)
+        self.bus = ODriveBus(
+            opts.interface,
+            opts.channel,
+            self.nodes,
+            opts.bitrate,
+            opts.can_log,
+            opts.reply_timeout_s,
+            opts.heartbeat_timeout_s,
+        )
+        self.bus.wait_heartbeats(5.0)
+        for n in self.nodes:
+            self.bus.arm(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2)
+        self.odometry = np.zeros(3)
+
+    def _wheels(self) -> tuple[float, float]:
+        """Wheel travel in metres (forward positive) from the encoders."""
+        left = self.bus.estimates(self.o.left_node)[0] * self.o.left_sign / self.turns_per_m
+        right = self.bus.estimates(self.o.right_node)[0] / self.turns_per_m
+        return left, right
+
+    def _segment(self, d_left_m: float, d_right_m: float) -> tuple[float, float]:
+        """Move each wheel by the given distance; returns what they really travelled."""
+        l0, r0 = self._wheels()
+        targets = {
+            self.o.left_node: (l0 + d_left_m) * self.turns_per_m * self.o.left_sign,
+            self.o.right_node: (r0 + d_right_m) * self.turns_per_m,
+        }
+        try:
+            self.bus.move_to(targets, self.o.move_timeout_s)
+        except Exception:
+            self.stop()
+            raise
+        l1, r1 = self._wheels()
+        return l1 - l0, r1 - r0
+
+    def _integrate(self, dl: float, dr: float) -> None:
+        d = (dl + dr) / 2
+        dth = (dr - dl) / self.o.track_m
+        th = self.odometry[2] + dth / 2
+        self.odometry += np.array([d * math.cos(th), d * math.sin(th), dth])
+
+    def move(self, cmd: BaseMove) -> BaseMoveResult:
+        dist = math.hypot(cmd.dx_m, cmd.dy_m)
+        face = math.atan2(cmd.dy_m, cmd.dx_m) if dist > 0 else 0.0
+        half = self.o.track_m / 2
+        self._integrate(*self._segment(-face * half, face * half))
+        dl, dr = self._segment(dist, dist)
+        self._integrate(dl, dr)
+        travelled = (dl + dr) / 2
+        contact = travelled < dist - 1e-3
+        if not contact:
+            back = cmd.dtheta_rad - face
+            self._integrate(*self._segment(-back * half, back * half))
+        return BaseMoveResult(odometry=Pose2D.of(self.odometry), travelled_m=max(travelled, 0.0), contact=contact)
+
+    def pose(self) -> Pose2D:
+        return Pose2D.of(self.odometry)
+
+    def stop(self) -> None:
+        """Hold where the wheels are now."""
+        for n in self.nodes:
+            self.bus.send(n, cs.SET_INPUT_POS, cs.set_input_pos(self.bus.estimates(n)[0]))
+
+    def close(self) -> None:
+        self.bus.close()
+        if self.sim is not None:
+            self.sim.close()
+
+    # --- simulated world glue (only with simulate_axes) ---------------------------------
+    def _world_moves(self, node: int, start: float, target: float) -> None:
+        """Both wheels' setpoints make one segment: ask the world, then stop the wheels where it allows."""
+        with self._sim_lock:
+            sign = self.o.left_sign if node == self.o.left_node else 1.0
+            self._pending[node] = (start * sign / self.turns_per_m, target * sign / self.turns_per_m)
+            if len(self._pending) < 2:
+                return
+            (l0, l1), (r0, r1) = self._pending[self.o.left_node], self._pending[self.o.right_node]
+            self._pending = {}
+            dl, dr = l1 - l0, r1 - r0
+            tol = 1e-4 * (abs(dl) + abs(dr)) + 1e-6  # setpoints travel as float32
+            if abs(dl) + abs(dr) < 1e-6:
+                return
+            if abs(dl - dr) < tol:  # straight
+                dl = dr = (dl + dr) / 2
+                out = self._world.move(dl, 0.0, 0.0) if abs(dl) > 0 else None
+                if out is not None and out.contact:
+                    got = out.travelled_m * math.copysign(1.0, dl)
+                    self.sim.retarget(self.o.left_node, (l0 + got) * self.turns_per_m * self.o.left_sign)
+                    self.sim.retarget(self.o.right_node, (r0 + got) * self.turns_per_m)
+            elif abs(dl + dr) < tol:  # turn on the spot
+                self._world.move(0.0, 0.0, (dr - dl) / self.o.track_m)
+
+
+def create(options: dict[str, Any], world: Any = None) -> BaseODrive:
+    return BaseODrive(BaseCanOptions(**options), world)

@@ -1,0 +1,1 @@
+"""ODrive "CAN Simple" over python-can: the protocol, an axis client, and simulated axes."""

@@ -1,0 +1,197 @@
+"""The host side of ODrive CAN Simple: one bus, several axes, their last heartbeat and estimates.
+
+Any python-can interface (socketcan, pcan, slcan, virtual, ...) by name. Every
+frame on the bus can be logged to a file python-can reads (``.log`` is candump's
+format, ``.asc`` Vector's).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+
+from drivers.can import cansimple as cs
+
+
+class AxisFault(RuntimeError):
+    """An axis cannot do what was asked: the ODrive error code, or a timeout, in the message."""
+
+    def __init__(self, node_id: int, message: str, code: int = 0) -> None:
+        super().__init__(f"axis {node_id}: {message}")
+        self.node_id = node_id
+        self.code = code
+
+
+@dataclass
+class AxisStatus:
+    last_heartbeat: float = 0.0
+    heartbeat: cs.Heartbeat | None = None
+    estimates: tuple[float, float] | None = None
+    estimates_at: float = 0.0
+    event: threading.Event = field(default_factory=threading.Event)
+
+
+class ODriveBus:
+    def __init__(
+        self,
+        interface: str,
+        channel: str,
+        node_ids: list[int],
+        bitrate: int | None = None,
+        log_file: str | None = None,
+        reply_timeout_s: float = 0.1,
+        heartbeat_timeout_s: float = 0.5,
+    ) -> None:
+        kw = {"bitrate": bitrate} if bitrate and interface != "virtual" else {}
+        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=bool(log_file), **kw)
+        self.status = {n: AxisStatus() for n in node_ids}
+        self.reply_timeout_s = reply_timeout_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._lock = threading.Lock()
+        listeners: list[can.Listener] = [_Callback(self._on_message)]
+        self._logger = can.Logger(log_file) if log_file else None
+        if self._logger is not None:
+            listeners.append(self._logger)
+        self.notifier = can.Notifier(self.bus, listeners)
+        self.started = time.monotonic()
+
+    def _on_message(self, msg: can.Message) -> None:
+        if not msg.is_rx or msg.is_extended_id:
+            return  # our own frames (seen only for the log)
+        node, cmd = cs.split_id(msg.arbitration_id)
+        st = self.status.get(node)
+        if st is None:
+            return
+        now = time.monotonic()
+        with self._lock:
+            if cmd == cs.HEARTBEAT:
+                st.heartbeat = cs.Heartbeat.decode(bytes(msg.data))
+                st.last_heartbeat = now
+            elif cmd == cs.GET_ENCODER_ESTIMATES and not msg.is_remote_frame:
+                st.estimates = cs.decode_estimates(bytes(msg.data))
+                st.estimates_at = now
+                st.event.set()
+
+    def send(self, node_id: int, cmd: int, data: bytes = b"", remote: bool = False) -> None:
+        msg = can.Message(
+            arbitration_id=cs.frame_id(node_id, cmd),
+            data=data if not remote else None,
+            dlc=8 if remote else len(data),
+            is_extended_id=False,
+            is_remote_frame=remote,
+        )
+        try:
+            self.bus.send(msg, timeout=self.reply_timeout_s)
+        except can.CanError as exc:
+            raise AxisFault(node_id, f"CAN bus error on send: {exc}") from exc
+
+    def estimates(self, node_id: int) -> tuple[float, float]:
+        """Ask for and wait for one encoder estimate (position in turns, velocity in turns/s)."""
+        st = self.status[node_id]
+        st.event.clear()
+        self.send(node_id, cs.GET_ENCODER_ESTIMATES, remote=True)
+        if not st.event.wait(self.reply_timeout_s):
+            raise AxisFault(node_id, f"no encoder estimate within {self.reply_timeout_s * 1000:.0f} ms (frame timeout)")
+        with self._lock:
+            assert st.estimates is not None
+            return st.estimates
+
+    def heartbeat(self, node_id: int) -> cs.Heartbeat:
+        """The last heartbeat; an AxisFault if it is older than the heartbeat timeout."""
+        st = self.status[node_id]
+        with self._lock:
+            hb, age = st.heartbeat, time.monotonic() - st.last_heartbeat
+        if hb is None or age > self.heartbeat_timeout_s:
+            raise AxisFault(node_id, f"no heartbeat for {age:.2f} s (timeout {self.heartbeat_timeout_s} s)")
+        return hb
+
+    def wait_heartbeats(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        for n in self.status:
+            while self.status[n].heartbeat is None:
+                if time.monotonic() > deadline:
+                    raise AxisFault(n, f"no heartbeat within {timeout_s} s of start-up: is the axis powered?")
+                time.sleep(0.005)
+
+    def arm(self, node_id: int, vel: float, accel: float) -> None:
+        """Position control with trapezoidal trajectories, closed loop."""
+        self.send(
+            node_id, cs.SET_CONTROLLER_MODE, cs.set_controller_mode(cs.CONTROL_MODE_POSITION, cs.INPUT_MODE_TRAP_TRAJ)
+        )
+        self.send(node_id, cs.SET_TRAJ_VEL_LIMIT, cs.set_traj_vel_limit(vel))
+        self.send(node_id, cs.SET_TRAJ_ACCEL_LIMITS, cs.set_traj_accel_limits(accel, accel))
+        self.send(node_id, cs.SET_AXIS_STATE, cs.set_axis_state(cs.AXIS_STATE_CLOSED_LOOP_CONTROL))
+
+    def clear_errors(self, node_id: int) -> None:
+        self.send(node_id, cs.CLEAR_ERRORS)
+
+    def recover(self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0) -> None:
+        """Clear errors and re-arm; wait for a heartbeat sent after that saying all is well."""
+        sent = time.monotonic()
+        self.clear_errors(node_id)
+        self.arm(node_id, vel, accel)
+        st = self.status[node_id]
+        while time.monotonic() - sent < timeout_s:
+            with self._lock:
+                hb, at = st.heartbeat, st.last_heartbeat
+            if (
+                at > sent + 1e-3
+                and hb is not None
+                and not hb.axis_error
+                and hb.axis_state == cs.AXIS_STATE_CLOSED_LOOP_CONTROL
+            ):
+                return
+            time.sleep(0.005)
+        hb = self.heartbeat(node_id)
+        raise AxisFault(
+            node_id,
+            f"could not re-arm: ODrive error {cs.error_names(hb.axis_error)} "
+            f"(0x{hb.axis_error:x}), state {hb.axis_state}",
+            hb.axis_error,
+        )
+
+    def estop(self, node_id: int) -> None:
+        self.send(node_id, cs.ESTOP)
+
+    def move_to(self, targets: dict[int, float], timeout_s: float, tol_turns: float = 2e-4) -> dict[int, float]:
+        """Send position setpoints and wait until every axis holds its target, or fault."""
+        for n, p in targets.items():
+            self.send(n, cs.SET_INPUT_POS, cs.set_input_pos(p))
+        deadline = time.monotonic() + timeout_s
+        pending = dict(targets)
+        final: dict[int, float] = {}
+        time.sleep(0.002)
+        while pending:
+            for n in list(pending):
+                hb = self.heartbeat(n)
+                if hb.axis_error:
+                    raise AxisFault(
+                        n, f"ODrive error {cs.error_names(hb.axis_error)} (0x{hb.axis_error:x})", hb.axis_error
+                    )
+                pos, vel = self.estimates(n)
+                if abs(pos - pending[n]) <= tol_turns and abs(vel) < 1e-3:
+                    final[n] = pos
+                    del pending[n]
+            if pending:
+                if time.monotonic() > deadline:
+                    n = next(iter(pending))
+                    raise AxisFault(n, f"did not reach its target within {timeout_s} s")
+                time.sleep(0.002)
+        return final
+
+    def close(self) -> None:
+        self.notifier.stop()
+        if self._logger is not None:
+            self._logger.stop()
+        self.bus.shutdown()
+
+
+class _Callback(can.Listener):
+    def __init__(self, f: object) -> None:
+        self.f = f
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.f(msg)  # type: ignore[operator]
