@@ -235,6 +235,23 @@ def cmd_up(args: argparse.Namespace) -> int:
     return up(rig_path, rig, args.listen, wopts, aopts, args.db)
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    """A Zenoh router for a robot (what `roomhear up` hosts in-process), until SIGTERM."""
+    import signal
+    import threading
+
+    from roomhear_svc import transport
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    cfg = transport.config("router", listen=None if args.config else [args.listen], extra=args.config)
+    with transport.session(cfg):
+        print(f"roomhear router: listening ({args.config or args.listen})", flush=True)
+        stop.wait()
+    return 0
+
+
 def cmd_map(args: argparse.Namespace) -> int:
     from roomhear_svc import transport
 
@@ -280,6 +297,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
     u.add_argument("--db", help="map database (default: the rig file's planner.db)")
     u.set_defaults(func=cmd_up)
+
+    ro = sub.add_parser("router", help="run a Zenoh router for the robot's services")
+    ro.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    ro.add_argument("--config", help="a zenoh JSON5 config (TLS, access control), e.g. deploy/zenoh/router.json5")
+    ro.set_defaults(func=cmd_router)
 
     mp = sub.add_parser("map", help="print the current map (roomhear.map/1 JSON) from a running planner")
     mp.add_argument("--connect", required=True)

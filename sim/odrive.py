@@ -9,10 +9,9 @@ answers encoder-estimate requests, and can be made to fail on purpose.
 ``time_scale`` runs the axes' clocks faster than real time (CI missions would
 otherwise spend most of their time watching arms turn). Two hooks tie the
 axes to a simulated world: ``on_setpoint(node, start, target)`` sees every
-new target (and may ``retarget`` an axis: a wheel blocked by a wall), and
-``on_done(node, target)`` may refuse a finished move by returning an axis
-error code (a limit switch), which is how the world keeps the arms off the
-walls.
+new target, may ``retarget`` an axis (a wheel blocked by a wall) or refuse
+the move by returning an axis error code (a limit switch: how the world keeps
+the arms off the walls); ``on_done(node, target)`` sees every finished move.
 """
 
 from __future__ import annotations
@@ -103,7 +102,7 @@ class SimulatedODrives:
         heartbeat_period_s: float = 0.1,
         on_done: Callable[[int, float], int] | None = None,
         initial: dict[int, float] | None = None,
-        on_setpoint: Callable[[int, float, float], None] | None = None,
+        on_setpoint: Callable[[int, float, float], int | None] | None = None,
     ) -> None:
         self.axes = {n: SimAxis(n, pos=(initial or {}).get(n, 0.0)) for n in node_ids}
         self.bus = can.Bus(interface=interface, channel=channel)
@@ -226,8 +225,11 @@ class SimulatedODrives:
             ax.pos = p
             v = min(ax.traj_vel, ax.vel_limit)
             ax.traj = Trajectory(self.now(), p, target, v, ax.traj_accel)
-            if self.on_setpoint:
-                self.on_setpoint(node, p, target)
+            refused = self.on_setpoint(node, p, target) if self.on_setpoint else 0
+            if refused:  # a limit switch on the way: the axis disarms before it moves
+                ax.traj = None
+                ax.error |= refused
+                ax.state = IDLE
         elif cmd == GET_ENCODER_ESTIMATES:
             if "reply" in ax.faults:
                 return

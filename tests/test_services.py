@@ -62,3 +62,13 @@ def test_a_plain_zenoh_client_reads_the_map_during_and_after_a_mission(tmp_path)
     assert np.allclose(after["corners"], done[0]["corners"])
     for w in after["walls"]:
         assert len(w["confirmations"]) == 3 and abs(np.linalg.norm(w["normal"]) - 1) < 1e-9
+
+
+def test_a_mission_on_the_can_rig_maps_the_room(tmp_path):
+    """sim-can.toml: base and arms on odrive_can against simulated ODrive axes, audio on sim."""
+    world = {"room": ROOM, "seed": 4, "engine": "fast"}
+    with services(world, AUDIO, rig="deploy/rigs/sim-can.toml", db=str(tmp_path / "map.sqlite")) as ep:
+        res = _remote_mission(ep, "rh1", MissionConfig(seed=4))
+    assert res["success"], res["reason"]
+    err = res["errors"]
+    assert err["shape_correct"] and max(err["side_error_m"]) < 0.01

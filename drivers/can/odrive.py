@@ -130,8 +130,11 @@ class ODriveBus:
 
     def recover(self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0) -> None:
         """Clear errors and re-arm; wait for a heartbeat sent after that saying all is well."""
-        sent = time.monotonic()
         self.clear_errors(node_id)
+        self.arm_and_wait(node_id, vel, accel, timeout_s)
+
+    def arm_and_wait(self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0) -> None:
+        sent = time.monotonic()
         self.arm(node_id, vel, accel)
         st = self.status[node_id]
         while time.monotonic() - sent < timeout_s:
@@ -157,10 +160,17 @@ class ODriveBus:
         self.send(node_id, cs.ESTOP)
 
     def move_to(self, targets: dict[int, float], timeout_s: float, tol_turns: float = 2e-4) -> dict[int, float]:
-        """Send position setpoints and wait until every axis holds its target, or fault."""
+        """Send position setpoints and wait until every axis has stopped; returns where each stopped.
+
+        An axis is done at its target, or when a heartbeat sent after the
+        setpoint says its trajectory is done while it stands still short of it
+        (a wheel against an obstacle): the caller compares. Errors and
+        timeouts are faults.
+        """
+        sent = time.monotonic()
         for n, p in targets.items():
             self.send(n, cs.SET_INPUT_POS, cs.set_input_pos(p))
-        deadline = time.monotonic() + timeout_s
+        deadline = sent + timeout_s
         pending = dict(targets)
         final: dict[int, float] = {}
         time.sleep(0.002)
@@ -172,7 +182,9 @@ class ODriveBus:
                         n, f"ODrive error {cs.error_names(hb.axis_error)} (0x{hb.axis_error:x})", hb.axis_error
                     )
                 pos, vel = self.estimates(n)
-                if abs(pos - pending[n]) <= tol_turns and abs(vel) < 1e-3:
+                with self._lock:
+                    fresh = self.status[n].last_heartbeat > sent + 0.005
+                if abs(vel) < 1e-3 and (abs(pos - pending[n]) <= tol_turns or (fresh and hb.trajectory_done)):
                     final[n] = pos
                     del pending[n]
             if pending:

@@ -5,8 +5,8 @@ extension_m  = extension_zero_m + extension_turns * lead_m_per_turn
 
 With ``simulate_axes = true`` (rig ``sim-can.toml``) simulated ODrive axes run on
 the same python-can bus inside this process and are tied to the simulated
-world: when an arm move finishes, the world's arms follow, and a move the
-world refuses (an arm would touch a wall) comes back as MAX_ENDSTOP_PRESSED.
+world: each setpoint moves the world's arms, and one the world refuses (an
+arm would touch a wall) comes back as MAX_ENDSTOP_PRESSED before the axis moves.
 """
 
 from __future__ import annotations
@@ -54,7 +54,8 @@ class ArmsODrive:
             self._world = world
             self._settled = {n: 0.0 for n in self.nodes}
             self._sim_lock = threading.Lock()
-            self.sim = simulated_from(opts.model_dump(), self.nodes, on_done=self._world_follows)
+            hooks = {"on_setpoint": self._world_follows} if world is not None else {}
+            self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
         self.bus = ODriveBus(
             opts.interface,
             opts.channel,
@@ -66,7 +67,7 @@ class ArmsODrive:
         )
         self.bus.wait_heartbeats(5.0)
         for n in self.nodes:
-            self.bus.arm(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2)
+            self.bus.arm_and_wait(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2, 2.0)
 
     # --- unit conversion -------------------------------------------------------------
     def _turns(self, rotation_rad: float, extensions_m: list[float]) -> dict[int, float]:
@@ -97,6 +98,7 @@ class ArmsODrive:
         try:
             self.bus.move_to(self._turns(cmd.rotation_rad, cmd.extensions_m), self.o.move_timeout_s)
         except AxisFault as exc:
+            self.stop()  # whatever went wrong with one axis, the others hold where they are
             if exc.code & (cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED | cs.AXIS_ERROR_MIN_ENDSTOP_PRESSED):
                 return self._state_from(self._read(), ok=False, detail=f"{exc}: an arm would touch a wall; stopped")
             raise
@@ -119,7 +121,8 @@ class ArmsODrive:
             self.sim.close()
 
     # --- simulated world glue (only with simulate_axes) ---------------------------------
-    def _world_follows(self, node: int, target: float) -> int:
+    def _world_follows(self, node: int, _start: float, target: float) -> int:
+        """The world's arms take each new target at once; one it refuses trips the axis' limit switch."""
         with self._sim_lock:
             trial = dict(self._settled)
             trial[node] = target

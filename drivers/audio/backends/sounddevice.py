@@ -67,7 +67,7 @@ class SoundDeviceAudio:
         loop = deconvolve(rec[:1], sweep, int(o.max_latency_s * fs))[0]
         k = int(np.argmax(loop))
         lat, _ = refine(loop, np.array([k]))
-        whole = int(np.floor(lat[0]))
+        whole = int(np.round(lat[0]))  # the rest, within half a sample, goes into t0_s
         rirs = deconvolve(rec[1:], sweep, n_rir, latency_samples=whole)
         self.seq += 1
         return Measurement(

@@ -58,7 +58,8 @@ class BaseODrive:
             self._world = world
             self._pending: dict[int, tuple[float, float]] = {}
             self._sim_lock = threading.Lock()
-            self.sim = simulated_from(opts.model_dump(), self.nodes, on_setpoint=self._world_moves)
+            hooks = {"on_setpoint": self._world_moves} if world is not None else {}
+            self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
         self.bus = ODriveBus(
             opts.interface,
             opts.channel,
@@ -70,7 +71,7 @@ class BaseODrive:
         )
         self.bus.wait_heartbeats(5.0)
         for n in self.nodes:
-            self.bus.arm(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2)
+            self.bus.arm_and_wait(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2, 2.0)
         self.odometry = np.zeros(3)
 
     def _wheels(self) -> tuple[float, float]:

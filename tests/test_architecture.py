@@ -1,0 +1,46 @@
+"""The dependency rules of ARCHITECTURE.md, checked by reading every import."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OURS = ("sim", "drivers", "roomhear_svc")
+DRIVERS_MAY_USE = (
+    "roomhear_svc.contracts",
+    "roomhear_svc.transport",
+    "roomhear_svc.registry",
+    "roomhear_svc.measurement",
+    "roomhear_svc.estimation.toa",
+)
+
+
+def imports(package: str) -> list[tuple[str, str]]:
+    out = []
+    for path in (ROOT / package).rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                out += [(str(path.relative_to(ROOT)), a.name) for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                # `from pkg import name` may import a module: count pkg.name
+                out += [(str(path.relative_to(ROOT)), f"{node.module}.{a.name}") for a in node.names]
+    return out
+
+
+def test_sim_imports_nothing_of_ours():
+    bad = [(f, m) for f, m in imports("sim") if m.split(".")[0] in OURS and not m.startswith("sim")]
+    assert bad == []
+
+
+def test_roomhear_svc_never_imports_drivers_or_sim():
+    bad = [(f, m) for f, m in imports("roomhear_svc") if m.split(".")[0] in ("drivers", "sim")]
+    assert bad == []
+
+
+def test_drivers_use_only_the_contracts_side_of_roomhear_svc():
+    bad = [
+        (f, m)
+        for f, m in imports("drivers")
+        if m.startswith("roomhear_svc") and not any(m == p or m.startswith(p + ".") for p in DRIVERS_MAY_USE)
+    ]
+    assert bad == []

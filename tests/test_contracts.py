@@ -1,0 +1,199 @@
+"""One behavioural suite per driver Protocol, run against every backend and through Zenoh.
+
+Backends: the sim backends in-process; odrive_can on simulated ODrive axes
+(python-can virtual bus); sounddevice with a stand-in device; and the Zenoh
+proxies in front of the sim backends served by driver services.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from drivers.audio.backends.sounddevice import SoundDeviceAudio, SoundDeviceOptions
+from drivers.service import handlers
+from drivers.world.client import WorldClient
+from drivers.world.service import serve_world
+from roomhear_svc import registry, transport
+from roomhear_svc.contracts.messages import ArmsSet, BaseMove, MeasureRequest
+from roomhear_svc.contracts.protocols import Arms, Audio, Base
+from roomhear_svc.estimation.toa import direct_index, pick
+from roomhear_svc.measurement.sweep import SweepConfig
+from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
+from sim.acoustics import render_rirs
+from sim.room import Room
+from sim.world import create as create_world
+from tests.services import free_port
+
+ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
+WORLD = {"room": ROOM, "seed": 2, "start": [1.0, 2.5], "heading_deg": 180.0}
+CAN_SIM = {"simulate_axes": True, "sim_time_scale": 50.0}
+
+
+@contextmanager
+def zenoh_rig(kind: str) -> Iterator[tuple[object, object]]:
+    """A world service and one driver service (sim backend) on a router; yields (proxy, world)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with ExitStack() as st:
+        st.enter_context(transport.session(transport.config("router", listen=[ep])))
+        srv = st.enter_context(transport.session(transport.config("client", [ep])))
+        cli = st.enter_context(transport.session(transport.config("client", [ep])))
+        world = create_world(WORLD)
+        wsvc = serve_world(srv, "t", world)
+        st.callback(wsvc.close)
+        backend = registry.create(kind, "sim", {} if kind != "audio" else {"fidelity": "rir"}, WorldClient(srv, "t"))
+        dsvc = transport.Service(srv, "t", kind)
+        for verb, h in handlers(kind, backend, threading.Lock()).items():
+            dsvc.serve(verb, h)
+        st.callback(dsvc.close)
+        time.sleep(0.2)
+        proxy = {"base": BaseProxy, "arms": ArmsProxy, "audio": AudioProxy}[kind](cli, "t", 10.0)
+        yield proxy, world
+
+
+@contextmanager
+def backend(kind: str, name: str) -> Iterator[tuple[object, object]]:
+    if name == "zenoh":
+        with zenoh_rig(kind) as got:
+            yield got
+        return
+    world = create_world(WORLD)
+    if name == "odrive_can":
+        b = registry.create(kind, name, {**CAN_SIM, "channel": f"{kind}-{time.monotonic_ns()}"}, world)
+        try:
+            yield b, world
+        finally:
+            b.close()
+        return
+    yield registry.create(kind, name, {"fidelity": "rir"} if kind == "audio" else {}, world), world
+
+
+# --- Base --------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["sim", "odrive_can", "zenoh"])
+def test_base_contract(name):
+    with backend("base", name) as (base, world):
+        assert isinstance(base, Base)
+        p0 = base.pose()
+        assert (p0.x_m, p0.y_m, p0.heading_rad) == (0.0, 0.0, 0.0)  # odometry starts at the start pose
+        r = base.move(BaseMove(dx_m=0.3, dy_m=0.2, dtheta_rad=0.0))
+        assert not r.contact and r.travelled_m == pytest.approx(np.hypot(0.3, 0.2), abs=1e-4)
+        assert (r.odometry.x_m, r.odometry.y_m) == pytest.approx((0.3, 0.2), abs=1e-4)
+        assert r.odometry.heading_rad == pytest.approx(0.0, abs=1e-4)
+        pose = base.pose()
+        assert (pose.x_m, pose.y_m) == pytest.approx((0.3, 0.2), abs=1e-4)
+        # the world moved the robot accordingly (start at (1, 2.5) heading 180 degrees)
+        assert world.pose[:2] == pytest.approx([0.7, 2.3], abs=1e-4)
+        # a move into the wall behind the start stops at contact and says so
+        moves = [base.move(BaseMove(dx_m=0.5, dy_m=0.0)) for _ in range(2)]  # 0.7 m of room left
+        assert not moves[0].contact and moves[1].contact and moves[1].travelled_m < 0.1
+        assert world.room.contains(world.pose[None, :2], margin=world.clearance_radius() - 1e-3)[0]
+        base.stop()
+
+
+def test_base_refuses_a_step_that_is_too_long():
+    with pytest.raises(ValidationError, match="step length"):
+        BaseMove(dx_m=0.4, dy_m=0.4)
+
+
+# --- Arms --------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["sim", "odrive_can", "zenoh"])
+def test_arms_contract(name):
+    with backend("arms", name) as (arms, world):
+        assert isinstance(arms, Arms)
+        st = arms.set(ArmsSet(rotation_rad=0.7, extensions_m=[0.2, 0.3, 0.4, 0.25]))
+        assert st.ok
+        assert st.rotation_rad == pytest.approx(0.7, abs=1e-4)
+        assert st.extensions_m == pytest.approx([0.2, 0.3, 0.4, 0.25], abs=1e-4)
+        assert world.rotation_rad == pytest.approx(0.7, abs=1e-4)
+        again = arms.state()
+        assert again.extensions_m == pytest.approx(st.extensions_m, abs=1e-6)
+        # the robot starts 1 m from a wall: fully extended arms would touch it
+        world.move(0.5, 0.0, 0.0)  # now 0.5 m from it
+        bad = arms.set(ArmsSet(rotation_rad=0.0, extensions_m=[0.5] * 4))
+        assert not bad.ok and "wall" in bad.detail
+        assert np.max(world.extensions_m) < 0.5  # nothing reached the wall
+        ok = arms.set(ArmsSet(rotation_rad=0.0, extensions_m=[0.3] * 4))  # and it recovers
+        assert ok.ok and world.extensions_m == pytest.approx([0.3] * 4, abs=1e-4)
+        arms.stop()
+
+
+@pytest.mark.parametrize("ext", [[0.05, 0.3, 0.3, 0.3], [0.3, 0.3, 0.3, 0.6], [0.3, 0.3, float("nan"), 0.3]])
+def test_arms_refuse_extensions_out_of_range(ext):
+    with pytest.raises(ValidationError, match=r"extensions_m"):
+        ArmsSet(rotation_rad=0.0, extensions_m=ext)
+
+
+# --- Audio -------------------------------------------------------------------------------
+class FakeDevice:
+    """A stand-in for the sounddevice module: a room of known RIRs behind a device with latency."""
+
+    def __init__(self, rirs: np.ndarray, latency: int, fs: float):
+        self.rirs, self.latency, self.fs = rirs, latency, fs
+
+    def playrec(self, out, samplerate, input_mapping, device, dtype, blocking):
+        assert samplerate == self.fs and len(input_mapping) == 5 and blocking
+        x = out[:, 0].astype(float)
+        n = out.shape[0]
+        rec = np.zeros((n, 5))
+        rec[self.latency :, 0] = out[: n - self.latency, 1]  # the electrical loopback
+        for m in range(4):
+            y = np.convolve(x, self.rirs[m])[: n - self.latency]
+            rec[self.latency :, 1 + m] = y
+        return rec.astype(np.float32)
+
+
+def sounddevice_backend():
+    room = Room.rectangle(6, 5)
+    src = np.array([2.0, 2.0])
+    mics = np.array([[0.3, 0], [0, 0.3], [-0.3, 0], [0, -0.3]])
+    rirs = render_rirs(room, src, src + mics, 48_000, 0.05, "fast")
+    dev = FakeDevice(rirs, latency=317, fs=48_000)
+    opts = SoundDeviceOptions(sweep=SweepConfig(fs_hz=48_000, duration_s=0.5))
+    return SoundDeviceAudio(opts, sd=dev), rirs, mics
+
+
+@pytest.mark.parametrize("name", ["sim", "zenoh", "sounddevice"])
+def test_audio_contract(name):
+    if name == "sounddevice":
+        audio, rirs, mics = sounddevice_backend()
+        req = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())
+        m = audio.measure(req)
+        assert m.rirs.shape == (4, 2400) and m.fs_hz == 48_000
+        assert abs(m.t0_s) <= 0.5 / 48_000  # whole samples of latency removed, the rest in t0
+        for k in range(4):
+            assert np.corrcoef(m.rirs[k, :2000], rirs[k, :2000])[0, 1] > 0.98
+            arr = pick(m.rirs[k], 48_000)
+            true = np.linalg.norm(mics[k]) / 343.0
+            d = direct_index(arr, true - m.t0_s, 1e-4)
+            assert d is not None and abs(arr.toa_s[d] + m.t0_s - true) * 48_000 < 0.05
+        with pytest.raises(ValueError, match="mics_m"):
+            audio.measure(MeasureRequest(rir_length_s=0.05))
+        return
+    with backend("audio", name) as (audio, world):
+        assert isinstance(audio, Audio)
+        world.set_arms(0.2, np.array([0.3, 0.3, 0.3, 0.3]))
+        m = audio.measure(MeasureRequest(rir_length_s=0.05))
+        assert m.rirs.shape == (4, 4800) and m.fs_hz == 96_000
+        assert m.mics_m.shape == (4, 2)
+        assert np.linalg.norm(m.mics_m, axis=1) == pytest.approx([0.3] * 4)
+        d = np.linalg.norm(m.mics_m[0]) / 343.0 * 96_000
+        assert int(np.argmax(m.rirs[0])) in (int(np.floor(d)), int(np.ceil(d)))  # sample 0 is the emission
+
+
+def test_a_proxy_reports_a_structured_error_and_nothing_moves():
+    with backend("arms", "zenoh") as (arms, world):
+        before = (world.rotation_rad, world.extensions_m.copy())
+        raw = transport.call
+        with pytest.raises(transport.RemoteError) as e:
+            raw(arms.s, "roomhear/t/arms/set", b'{"rotation_rad": 0.1, "extensions_m": [0.3, 0.3, 0.9, 0.3]}')
+        assert e.value.code == "invalid_request" and e.value.field == "extensions_m"
+        with pytest.raises(transport.RemoteError) as e2:
+            raw(arms.s, "roomhear/t/arms/set", b"not json")
+        assert e2.value.code == "invalid_request"
+        assert (world.rotation_rad, world.extensions_m.tolist()) == (before[0], before[1].tolist())
