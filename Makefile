@@ -16,8 +16,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/roomhear mission --room 6x5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 \
-		--out out/mission.json --plot out/map.png
+	$(BIN)/roomhear demo --room 6x5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 --out out
 
 test: $(STAMP)
 	$(BIN)/ruff check .
@@ -26,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/render_speed.py
 	$(BIN)/python bench/toa_accuracy.py
+	$(BIN)/python bench/services_overhead.py
 
 clean:
 	rm -rf $(VENV) out

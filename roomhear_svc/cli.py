@@ -252,6 +252,57 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The main job: services up on the sim backends, a mission through them, the map printed, a picture."""
+    import socket
+    import threading
+
+    from roomhear_svc import transport
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.contracts.rig import load_rig
+    from roomhear_svc.up import default_rig, up
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.listen:
+        endpoint = args.listen
+    else:
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            endpoint = f"tcp/127.0.0.1:{sk.getsockname()[1]}"
+    rig_path = args.rig or default_rig()
+    wopts, aopts = world_options(args)
+    ready, stop = threading.Event(), threading.Event()
+    db = str(out / "map.sqlite")
+    rc: list[int] = []
+    t = threading.Thread(
+        target=lambda: rc.append(up(rig_path, load_rig(rig_path), endpoint, wopts, aopts, db, ready, stop)), daemon=True
+    )
+    t.start()
+    try:
+        while not ready.wait(0.2):
+            if not t.is_alive():
+                raise CliError(f"the services did not start (exit {rc})")
+        res = _remote_mission(endpoint, "rh1", MissionConfig(planner=args.planner, seed=args.seed))
+        with transport.session(transport.config("client", [endpoint])) as s:
+            the_map = json.loads(transport.call(s, "roomhear/rh1/map"))
+    finally:
+        stop.set()
+        t.join(30)
+    print(_summary(res))
+    print(
+        "map (roomhear/rh1/map): "
+        + json.dumps({k: the_map[k] for k in ("mission_id", "status", "corners", "dimensions")})
+    )
+    (out / "mission.json").write_text(json.dumps(res, indent=1))
+    (out / "map.json").write_text(json.dumps(the_map, indent=1))
+    from roomhear_svc.plots import plot_map
+
+    plot_map(str(out / "map.png"), res, title=f"roomhear: a mission through the services (seed {args.seed})")
+    print(f"wrote {out / 'mission.json'}, {out / 'map.json'}, {out / 'map.png'}")
+    return 0 if res["success"] else 1
+
+
 def cmd_map(args: argparse.Namespace) -> int:
     from roomhear_svc import transport
 
@@ -297,6 +348,14 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
     u.add_argument("--db", help="map database (default: the rig file's planner.db)")
     u.set_defaults(func=cmd_up)
+
+    de = sub.add_parser("demo", help="the main job: services up, a mission through them, the map, a picture")
+    add_world_options(de)
+    de.add_argument("--planner", default="paper")
+    de.add_argument("--rig", help="rig file (default deploy/rigs/sim.toml)")
+    de.add_argument("--listen", help="Zenoh endpoint (default: a free loopback port)")
+    de.add_argument("--out", default="out", help="directory for mission.json, map.json, map.png")
+    de.set_defaults(func=cmd_demo)
 
     ro = sub.add_parser("router", help="run a Zenoh router for the robot's services")
     ro.add_argument("--listen", default="tcp/127.0.0.1:7447")

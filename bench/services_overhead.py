@@ -1,0 +1,75 @@
+"""Wall time of one mission through the Zenoh services divided by the same mission in one process.
+
+The same room, start and seed both ways (6 x 5 m, planner paper); the services
+run as `roomhear up` starts them (world, three drivers, planner, each its own
+process, on loopback); start-up is not counted. Run:
+
+    python bench/services_overhead.py [--fidelity sweep|rir]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from roomhear_svc.cli import _remote_mission  # noqa: E402
+from roomhear_svc.config import MissionConfig  # noqa: E402
+from roomhear_svc.contracts.rig import load_rig  # noqa: E402
+from roomhear_svc.inprocess import sim_rig  # noqa: E402
+from roomhear_svc.mission import run_mission  # noqa: E402
+from roomhear_svc.up import default_rig, up  # noqa: E402
+from tests.services import free_port  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--fidelity", choices=["sweep", "rir"], default="sweep")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    world = {
+        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]},
+        "start": [2.0, 1.5],
+        "heading_deg": 20.0,
+        "seed": args.seed,
+        "engine": "fast",
+    }
+    audio = {"fidelity": args.fidelity, "snr_db": 40.0}
+    cfg = MissionConfig(seed=args.seed)
+
+    t = time.perf_counter()
+    rig = sim_rig(world, audio)
+    local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    t_local = time.perf_counter() - t
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    ready, stop = threading.Event(), threading.Event()
+    rig_path = default_rig()
+    th = threading.Thread(
+        target=up,
+        args=(rig_path, load_rig(rig_path), endpoint, world, audio, "/tmp/bench-map.sqlite", ready, stop),
+        daemon=True,
+    )
+    th.start()
+    ready.wait(120)
+    t = time.perf_counter()
+    remote = _remote_mission(endpoint, "rh1", cfg)
+    t_remote = time.perf_counter() - t
+    stop.set()
+    th.join(30)
+    same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
+    print(
+        f"mission: 6 x 5 m, planner paper, fidelity {args.fidelity}, {local['stops']} stops, "
+        f"{local['measurements']} sweeps; identical results: {same}"
+    )
+    print(f"  in one process:      {t_local:7.1f} s")
+    print(f"  through the services:{t_remote:7.1f} s")
+    print(f"  ratio: {t_remote / t_local:.2f}   (target <= 1.2)")
+
+
+if __name__ == "__main__":
+    main()
