@@ -1,6 +1,7 @@
 import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -72,3 +73,66 @@ def test_a_mission_on_the_can_rig_maps_the_room(tmp_path):
     assert res["success"], res["reason"]
     err = res["errors"]
     assert err["shape_correct"] and max(err["side_error_m"]) < 0.01
+
+
+def test_up_publishes_states_answers_map_and_stops_cleanly_on_sigterm(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.services import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cmd = [
+        sys.executable,
+        "-m",
+        "roomhear_svc.cli",
+        "up",
+        "--room",
+        "6x5",
+        "--seed",
+        "1",
+        "--listen",
+        ep,
+        "--db",
+        str(tmp_path / "m.sqlite"),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "listening on " + ep in line, line
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        got = {"base": 0, "arms": 0}
+        with zenoh.open(conf) as s:
+            subs = [
+                s.declare_subscriber(f"roomhear/rh1/{k}/state", lambda smp, k=k: got.__setitem__(k, got[k] + 1))
+                for k in got
+            ]
+            time.sleep(1.5)
+            for sub in subs:
+                sub.undeclare()
+            alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get("roomhear/rh1/alive/*"))
+        assert got["base"] >= 8 and got["arms"] >= 8  # 10 Hz publications
+        assert alive == ["arms", "audio", "base", "planner", "sim"]
+        out = subprocess.run(
+            [sys.executable, "-m", "roomhear_svc.cli", "map", "--connect", ep],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert out.returncode == 0 and json.loads(out.stdout)["status"] == "idle"
+        children = [int(p) for p in os.popen(f"pgrep -P {proc.pid}").read().split()]
+        assert len(children) == 5
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+        assert "stopped" in proc.stdout.read()
+        for c in children:  # every child is gone
+            stat = Path(f"/proc/{c}/stat")
+            assert not stat.exists() or stat.read_text().split()[2] == "Z"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
