@@ -62,6 +62,10 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--snr", type=float, default=None, help="direct-path peak to noise RMS, dB (default: no noise)")
     g.add_argument("--fidelity", choices=["rir", "sweep"], default="sweep", help="simulate the sweep or hand RIRs on")
     g.add_argument("--engine", choices=["fast", "pra"], default="fast", help="acoustic renderer")
+    g.add_argument("--odometry-error", type=float, default=None, help="odometry distance error, fraction (1-sigma)")
+    g.add_argument("--heading-drift", type=float, default=None, help="odometry heading drift, degrees per metre")
+    g.add_argument("--mic-error", type=float, default=None, help="microphone mounting error, metres (uniform)")
+    g.add_argument("--c-true", type=float, default=None, help="the air's real speed of sound, m/s")
 
 
 def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -70,6 +74,14 @@ def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, A
         world["start"] = _parse_xy(args.start, "--start")
     if args.heading is not None:
         world["heading_deg"] = args.heading
+    for opt, key, scale in (
+        ("odometry_error", "odometry_error_frac", 1.0),
+        ("heading_drift", "odometry_heading_error_rad_per_m", math.pi / 180),
+        ("mic_error", "mic_position_error_m", 1.0),
+        ("c_true", "c_true_m_s", 1.0),
+    ):
+        if getattr(args, opt, None) is not None:
+            world[key] = getattr(args, opt) * scale
     audio: dict[str, Any] = {"fidelity": args.fidelity, "snr_db": args.snr}
     return world, audio
 
@@ -303,6 +315,42 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0 if res["success"] else 1
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    """Monte-Carlo evaluation (roomhear.eval/1)."""
+    from roomhear_svc.montecarlo import SCENARIOS, evaluate
+
+    if args.scenario not in SCENARIOS:
+        raise CliError(f"--scenario: one of {', '.join(SCENARIOS)}, got {args.scenario!r}")
+    if not 1 <= args.trials <= 1_000_000:
+        raise CliError(f"--trials: must be in [1, 1000000], got {args.trials}")
+    if not 1 <= args.jobs <= 256:
+        raise CliError(f"--jobs: must be in [1, 256], got {args.jobs}")
+    planners = [p.strip() for p in args.planner.split(",") if p.strip()]
+    executor = None
+    client = None
+    if args.scheduler:
+        from distributed import Client
+
+        client = Client(args.scheduler)
+        executor = client.get_executor()
+    try:
+        summary = evaluate(
+            args.scenario, args.trials, planners, args.seed, args.out, args.jobs, args.fidelity, args.resume, executor
+        )
+    finally:
+        if client is not None:
+            client.close()
+    for p, st in summary["planners"].items():
+        de, sp = st["dimension_error_cm"], st["stops"]
+        p95 = de["p95"] if de["p95"] is not None else float("nan")
+        print(
+            f"{p}: success {st['success_rate'] * 100:.1f} % of {st['trials']}; dimension error p95 {p95:.4f} cm; "
+            f"stops median {sp['median']}, p95 {sp['p95']}"
+        )
+    print(f"wrote {Path(args.out) / 'summary.json'}, errors.png, steps.png")
+    return 0
+
+
 def cmd_map(args: argparse.Namespace) -> int:
     from roomhear_svc import transport
 
@@ -356,6 +404,18 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--listen", help="Zenoh endpoint (default: a free loopback port)")
     de.add_argument("--out", default="out", help="directory for mission.json, map.json, map.png")
     de.set_defaults(func=cmd_demo)
+
+    ev = sub.add_parser("eval", help="Monte-Carlo evaluation of planners over a scenario")
+    ev.add_argument("--scenario", required=True, help="fixed, random, polygon or noisy")
+    ev.add_argument("--trials", type=int, default=100)
+    ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--planner", default="paper,fast", help="comma-separated planners")
+    ev.add_argument("--out", required=True, help="directory for summary.json, trials.jsonl, errors.png, steps.png")
+    ev.add_argument("--fidelity", choices=["rir", "sweep"], default="rir")
+    ev.add_argument("--resume", action="store_true", help="keep the finished trials of an interrupted run")
+    ev.add_argument("--scheduler", help="run the trials on a Dask cluster (dask.distributed scheduler address)")
+    ev.set_defaults(func=cmd_eval)
 
     ro = sub.add_parser("router", help="run a Zenoh router for the robot's services")
     ro.add_argument("--listen", default="tcp/127.0.0.1:7447")

@@ -120,9 +120,10 @@ class Planner(Protocol):
 
 
 def make_planner(cfg: MissionConfig) -> Planner:
+    from roomhear_svc.planning.fast import FastPlanner
     from roomhear_svc.planning.paper import PaperPlanner
 
-    planners = {"paper": PaperPlanner}
+    planners = {"paper": PaperPlanner, "fast": FastPlanner}
     if cfg.planner not in planners:
         raise ValueError(f"planner: unknown planner {cfg.planner!r} (available: {', '.join(sorted(planners))})")
     return planners[cfg.planner](cfg)

@@ -1,0 +1,272 @@
+"""``roomhear eval``: Monte-Carlo trials of the paper's experiment, for any planners, in parallel.
+
+Every trial draws its room and its seed from (seed, scenario, index) alone, so
+the numbers depend neither on ``--jobs`` nor on the executor (local processes
+or a Dask cluster); each row records the ``roomhear mission`` command that
+reruns it alone. Finished trials are appended to ``DIR/trials.jsonl`` as they
+end, which is what ``--resume`` keeps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SCHEMA = "roomhear.eval/1"
+SCENARIOS = ("fixed", "random", "polygon", "noisy")
+FS = 96_000
+
+
+def trial_seed(seed: int, scenario: str, index: int) -> int:
+    ss = np.random.SeedSequence([seed & 0xFFFFFFFF, SCENARIOS.index(scenario), index])
+    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def random_convex(rng: np.random.Generator, n: int, area: float) -> list[list[float]]:
+    """A convex n-gon inscribed in a circle (so always convex), no sliver corners, of the given area."""
+    while True:
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+        if gaps.min() > 0.45 and gaps.max() < np.pi - 0.3:
+            break
+    pts = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    a = 0.5 * abs(np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]))
+    pts *= math.sqrt(area / a)
+    pts -= pts.min(axis=0)
+    return np.round(pts, 6).tolist()
+
+
+def scenario_trial(scenario: str, seed: int) -> dict[str, Any]:
+    """The world and audio options of one trial (everything ``roomhear mission`` needs to rerun it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x726F6F6D]))
+    world: dict[str, Any] = {"seed": seed, "engine": "fast"}
+    audio: dict[str, Any] = {"fidelity": "rir", "snr_db": None}
+    if scenario == "fixed":
+        corners = [[0, 0], [6, 0], [6, 5], [0, 5]]
+    elif scenario in ("random", "noisy"):
+        w, h = (float(round(v, 4)) for v in rng.uniform(3.0, 10.0, 2))
+        corners = [[0, 0], [w, 0], [w, h], [0, h]]
+    elif scenario == "polygon":
+        corners = random_convex(rng, 5 + seed % 2, float(rng.uniform(15.0, 60.0)))
+    else:
+        raise ValueError(f"--scenario: one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    world["room"] = {"corners": corners}
+    if scenario == "noisy":
+        audio["snr_db"] = 30.0
+        world.update(
+            odometry_error_frac=0.01,
+            odometry_heading_error_rad_per_m=math.radians(0.5),
+            mic_position_error_m=0.001,
+            c_true_m_s=float(round(343.0 * (1 + rng.uniform(-0.01, 0.01)), 4)),
+        )
+    return {"world": world, "audio": audio}
+
+
+def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
+    w, a = spec["world"], spec["audio"]
+    parts = [
+        "roomhear mission",
+        f"--room-file {room_file}",
+        f"--seed {w['seed']}",
+        f"--planner {planner}",
+        f"--fidelity {a['fidelity']}",
+    ]
+    if a.get("snr_db") is not None:
+        parts.append(f"--snr {a['snr_db']}")
+    for opt, key in (
+        ("--odometry-error", "odometry_error_frac"),
+        ("--mic-error", "mic_position_error_m"),
+        ("--c-true", "c_true_m_s"),
+    ):
+        if key in w:
+            parts.append(f"{opt} {w[key]}")
+    if "odometry_heading_error_rad_per_m" in w:
+        parts.append(f"--heading-drift {math.degrees(w['odometry_heading_error_rad_per_m']):.6g}")
+    return " ".join(parts)
+
+
+def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
+    """One trial, in whatever process runs it."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.inprocess import sim_rig
+    from roomhear_svc.mission import run_mission
+
+    spec = scenario_trial(scenario, seed)
+    spec["audio"]["fidelity"] = fidelity
+    rig = sim_rig(spec["world"], spec["audio"])
+    t = time.process_time()
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=seed, planner=planner), truth=rig.world.truth())
+    err = res.get("errors", {})
+    ok = bool(res["success"] and err.get("shape_correct"))
+    return {
+        "scenario": scenario,
+        "planner": planner,
+        "index": index,
+        "seed": seed,
+        "success": ok,
+        "reason": res["reason"],
+        "stops": res["stops"],
+        "measurements": res["measurements"],
+        "rig_time_s": res["rig_time_s"],
+        "compute_time_s": time.process_time() - t,
+        "side_error_cm": [e * 100 for e in err.get("side_error_m", [])] if ok else [],
+        "corner_error_cm": [e * 100 for e in err.get("corner_error_m", [])] if ok else [],
+        "room": spec["world"]["room"]["corners"],
+        "spec": spec,
+    }
+
+
+def _stats(x: list[float]) -> dict[str, float | None]:
+    if not x:
+        return {"median": None, "mean": None, "p95": None, "max": None}
+    a = np.asarray(x, dtype=float)
+    return {
+        "median": float(np.median(a)),
+        "mean": float(a.mean()),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+    }
+
+
+def summarise(rows: list[dict[str, Any]], planners: list[str]) -> dict[str, Any]:
+    out = {}
+    for p in planners:
+        r = sorted((x for x in rows if x["planner"] == p), key=lambda x: x["index"])
+        ok = [x for x in r if x["success"]]
+        out[p] = {
+            "trials": len(r),
+            "success_rate": len(ok) / len(r) if r else None,
+            "dimension_error_cm": _stats([e for x in ok for e in x["side_error_cm"]]),
+            "corner_error_cm": _stats([e for x in ok for e in x["corner_error_cm"]]),
+            "stops": _stats([x["stops"] for x in r]),
+            "sweeps": _stats([x["measurements"] for x in r]),
+            "rig_time_s": _stats([x["rig_time_s"] for x in r]),
+            "compute_time_s": _stats([x["compute_time_s"] for x in r]),
+        }
+    return out
+
+
+class Progress:
+    """A bar with an ETA on a terminal, a plain line per trial in a log."""
+
+    def __init__(self, total: int, done: int = 0) -> None:
+        self.total, self.done, self.t0, self.start_done = total, done, time.monotonic(), done
+        self.tty = sys.stderr.isatty()
+
+    def step(self, row: dict[str, Any]) -> None:
+        self.done += 1
+        rate = (self.done - self.start_done) / max(time.monotonic() - self.t0, 1e-9)
+        eta = (self.total - self.done) / rate if rate > 0 else math.inf
+        if self.tty:
+            width = 30
+            fill = int(width * self.done / self.total)
+            sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} ETA {eta:6.0f} s")
+            if self.done == self.total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+        else:
+            print(
+                f"trial {self.done}/{self.total}: {row['planner']} #{row['index']} seed {row['seed']} "
+                f"{'ok' if row['success'] else 'FAILED'} stops {row['stops']} ETA {eta:.0f} s",
+                flush=True,
+            )
+
+
+def evaluate(
+    scenario: str,
+    trials: int,
+    planners: list[str],
+    seed: int,
+    out_dir: str | Path,
+    jobs: int = 1,
+    fidelity: str = "rir",
+    resume: bool = False,
+    executor: Executor | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rooms").mkdir(exist_ok=True)
+    jsonl = out / "trials.jsonl"
+    rows: list[dict[str, Any]] = []
+    if resume and jsonl.exists():
+        for line in jsonl.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                break  # a line cut short by the interruption: that trial runs again
+        rows = [r for r in rows if r["scenario"] == scenario and r["planner"] in planners and r["index"] < trials]
+    else:
+        jsonl.write_text("")
+    done = {(r["planner"], r["index"]) for r in rows}
+    todo = [(p, i) for p in planners for i in range(trials) if (p, i) not in done]
+    prog = Progress(len(planners) * trials, len(done))
+    own = executor is None
+    ex = executor or ProcessPoolExecutor(max_workers=jobs)
+    try:
+        futs = [ex.submit(run_trial, scenario, p, i, trial_seed(seed, scenario, i), fidelity) for p, i in todo]
+        with jsonl.open("a") as f:
+            for fut in _completed(futs):
+                row = fut.result()
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+                rows.append(row)
+                prog.step(row)
+    finally:
+        if own:
+            ex.shutdown(cancel_futures=True)
+    rows.sort(key=lambda r: (planners.index(r["planner"]), r["index"]))
+    for r in rows:
+        room_file = out / "rooms" / f"{scenario}-{r['index']}.json"
+        room_file.write_text(json.dumps({"corners": r["room"]}))
+        r["command"] = command_for(r["spec"], r["planner"], str(room_file))
+    summary = {
+        "schema": SCHEMA,
+        "scenario": scenario,
+        "trials": trials,
+        "seed": seed,
+        "fidelity": fidelity,
+        "planners": summarise(rows, planners),
+        "rows": [{k: v for k, v in r.items() if k != "spec"} for r in rows],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    histograms(rows, planners, out, scenario)
+    return summary
+
+
+def _completed(futs: Iterable[Any]) -> Iterable[Any]:
+    return as_completed(list(futs))
+
+
+def histograms(rows: list[dict[str, Any]], planners: list[str], out: Path, scenario: str) -> None:
+    from roomhear_svc.plots import plt
+
+    for name, key, xlabel in (
+        ("errors.png", "side_error_cm" if scenario != "polygon" else "corner_error_cm", "absolute error (cm)"),
+        ("steps.png", "stops", "robot steps (stops) to finish"),
+    ):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for p in planners:
+            vals = [
+                v
+                for r in rows
+                if r["planner"] == p and (key == "stops" or r["success"])
+                for v in (r[key] if isinstance(r[key], list) else [r[key]])
+            ]
+            if vals:
+                ax.hist(vals, bins=40, alpha=0.6, label=f"{p} ({len(vals)})")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("count")
+        ax.set_title(f"{scenario}: {xlabel}")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)

@@ -1,0 +1,200 @@
+"""Planner ``fast`` (ours): every cluster of every stop, walls confirmed by consistency across stops.
+
+- Each stop reports *all* its first-order candidates (the reflective-point
+  consistency rule of the engine: an image whose wall would lie behind an
+  accepted nearer wall is of higher order), not only the nearest.
+- Candidates of all stops are tracked in the start frame; a wall is accepted
+  once three stops at distinct places saw it ("approximately equal" views),
+  so it is never less safe than ``paper``.
+- The arms turn only until the clusters are stable: batches of three
+  orientations (the cross repeats itself every 90 degrees), stopping when a
+  new batch changes no candidate.
+- Where two candidate walls meet near the robot (first- and second-order
+  echoes crowd), the next scan uses a shorter extension.
+- The next stop is chosen for what it will confirm: a full step towards the
+  middle of the walls heard so far (away from corners), kept clear of them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
+from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local, transform
+from roomhear_svc.planning.base import (
+    Action,
+    ConfirmedWall,
+    Finish,
+    Heard,
+    MapState,
+    Move,
+    MoveResult,
+    Observation,
+    Scan,
+    ScanResult,
+)
+
+BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
+
+
+@dataclass
+class Track:
+    views: list[tuple[int, Wall]] = field(default_factory=list)
+
+    @property
+    def wall(self) -> Wall:
+        return mean_wall([w for _, w in self.views])
+
+    @property
+    def stops(self) -> set[int]:
+        return {s for s, _ in self.views}
+
+
+class FastPlanner:
+    name = "fast"
+
+    def __init__(self, cfg: MissionConfig) -> None:
+        self.cfg = cfg
+        self.map = MapState()
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed & 0xFFFFFFFF, 0x6661]))
+        self.prm = StopParams(c_m_s=cfg.c_m_s)
+        self.pose = np.zeros(3)
+        self.stop_no = 0
+        self.new_stop = True
+        self.batches = 0
+        self.configs: list[ConfigCandidates] = []
+        self.last: list[np.ndarray] = []
+        self.tracks: list[Track] = []
+        self.extension = max(cfg.extensions_m)
+        self.since_progress = 0
+
+    def _tols(self) -> tuple[float, float]:
+        return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
+
+    def _scan(self) -> Scan:
+        offset = (self.batches * 15.0) % 90.0 if self.batches < 2 else (self.batches * 7.0) % 90.0
+        return Scan(self.extension, tuple(math.radians(d + offset) for d in BATCH_DEG))
+
+    def start(self) -> Action:
+        return self._scan()
+
+    def observe(self, obs: Observation) -> Action:
+        if isinstance(obs, MoveResult):
+            self.pose = obs.pose
+            self.new_stop = True
+            return self._scan()
+        assert isinstance(obs, ScanResult)
+        self.pose = obs.pose
+        if self.new_stop:
+            self.stop_no += 1
+            self.since_progress += 1
+            self.map.stops.append(obs.pose.copy())
+            self.new_stop, self.batches, self.configs, self.last = False, 0, [], []
+        self.batches += 1
+        self.configs.extend(obs.analysis.configs)
+        stop = analyse(self.configs, self.prm)
+        known = [to_local(w, obs.pose) for w in self.map.walls()]
+        fo = first_order_candidates(stop, self.prm, known)
+        positions = [cl.position for cl, _ in fo]
+        stable = (
+            self.batches >= 2
+            and len(positions) == len(self.last)
+            and all(min((np.linalg.norm(p - q) for q in self.last), default=np.inf) < 2e-3 for p in positions)
+        )
+        self.last = positions
+        if not stable and self.batches * len(BATCH_DEG) < self.cfg.rotations:
+            return self._scan()
+        return self._after_stop(obs, stop, fo)
+
+    def _after_stop(self, obs: ScanResult, stop: object, fo: list) -> Action:
+        c, s = math.cos(obs.pose[2]), math.sin(obs.pose[2])
+        rot = np.array([[c, -s], [s, c]])
+        walls = []
+        for cl, w in fo:
+            ws = transform(w, obs.pose)
+            walls.append(ws)
+            img = obs.pose[:2] + rot @ cl.position
+            self.map.clusters.append((self.stop_no, img, cl.support))
+            mics = obs.pose[:2] + stop.mics_of(cl) @ rot.T  # type: ignore[attr-defined]
+            self.map.examined.append(Heard(self.stop_no, img, obs.pose[:2].copy(), mics, ws))
+            self._add_view(ws)
+        before = len(self.map.confirmed)
+        self._confirm()
+        if len(self.map.confirmed) > before:
+            self.since_progress = 0
+        if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
+            self.map.status = "success"
+            return Finish(True, "room closed: every wall meets two others (Theorem 1), nothing heard inside it")
+        if self.stop_no >= self.cfg.max_stops:
+            self.map.status = "failed"
+            return Finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
+        if self.since_progress >= self.cfg.no_progress_stops:
+            self.map.status = "failed"
+            return Finish(False, f"no progress: no new wall in {self.since_progress} stops")
+        self.extension = self._next_extension(walls)
+        return self._next_move(walls)
+
+    def _add_view(self, w: Wall) -> None:
+        for t in self.tracks:
+            if approx_equal(t.wall, w, *self._tols()):
+                if self.stop_no not in t.stops:
+                    t.views.append((self.stop_no, w))
+                return
+        self.tracks.append(Track([(self.stop_no, w)]))
+
+    def _confirm(self) -> None:
+        """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
+        confirmed = [t for t in self.tracks if len(t.stops) >= 3]
+        self.map.confirmed = [ConfirmedWall(t.wall, list(t.views)) for t in confirmed]
+        self.map.polygon = room_polygon(self.map.walls())
+
+    def _next_extension(self, walls: list[Wall]) -> float:
+        """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
+        near = [w for w in walls if abs(float(w.signed_distance(self.pose[:2])[0])) < 1.0]
+        for i in range(len(near)):
+            for j in range(i + 1, len(near)):
+                if abs(math.sin(near[i].angle_rad - near[j].angle_rad)) > 0.5:
+                    return min(self.cfg.extensions_m)
+        return max(self.cfg.extensions_m)
+
+    def _clearance(self) -> float:
+        return max(self.cfg.robot_radius_m, max(self.cfg.extensions_m) + 0.02) + 0.05
+
+    def _reach(self, d: np.ndarray, walls: list[Wall]) -> float:
+        p = self.pose[:2]
+        s = self.cfg.step_m
+        for w in walls:
+            nd = float(w.normal @ d)
+            if nd > 1e-9:
+                s = min(s, (w.offset_m - self._clearance() - float(w.normal @ p)) / nd)
+        return max(s, 0.0)
+
+    def _next_move(self, walls: list[Wall]) -> Action:
+        heard = [t.wall for t in self.tracks]
+        obstacles = self.map.walls() + walls
+        poly = room_polygon(heard) if len(heard) >= 3 else None
+        here = self.pose[:2]
+        if poly is not None:
+            goal = poly.corners.mean(axis=0)
+        elif walls:  # away from the nearest heard wall
+            w = min(walls, key=lambda w: abs(float(w.signed_distance(here)[0])))
+            goal = here - w.normal
+        else:
+            goal = here + self.rng.normal(size=2)
+        d = goal - here
+        dist = float(np.linalg.norm(d))
+        candidates = []
+        if dist > 0.2:
+            candidates.append(d / dist)
+        a0 = self.rng.uniform(0, 2 * math.pi)
+        candidates += [np.array([math.cos(a0 + k * math.pi / 4), math.sin(a0 + k * math.pi / 4)]) for k in range(8)]
+        for u in candidates:
+            s = self._reach(u, obstacles)
+            if s >= 0.2:
+                return Move(float(u[0] * s), float(u[1] * s))
+        a = self.rng.uniform(0, 2 * math.pi)
+        return Move(0.1 * math.cos(a), 0.1 * math.sin(a))
