@@ -204,8 +204,8 @@ def evaluate(
             except json.JSONDecodeError:
                 break  # a line cut short by the interruption: that trial runs again
         rows = [r for r in rows if r["scenario"] == scenario and r["planner"] in planners and r["index"] < trials]
-    else:
-        jsonl.write_text("")
+    # rewrite what is kept, so that a line torn by the interruption does not stay in the file
+    jsonl.write_text("".join(json.dumps(r) + "\n" for r in rows))
     done = {(r["planner"], r["index"]) for r in rows}
     todo = [(p, i) for p in planners for i in range(trials) if (p, i) not in done]
     prog = Progress(len(planners) * trials, len(done))

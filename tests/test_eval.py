@@ -1,0 +1,101 @@
+"""Small versions of each Monte-Carlo scenario, and the properties of the runner."""
+
+import json
+import shlex
+
+import pytest
+
+from roomhear_svc.cli import main
+from roomhear_svc.montecarlo import evaluate, scenario_trial, trial_seed
+from sim.room import Room
+
+
+def strip(summary: dict) -> dict:
+    """Everything but CPU times, which depend on the load, not on the trials."""
+    s = json.loads(json.dumps(summary))
+    for st in s["planners"].values():
+        st.pop("compute_time_s")
+    for r in s["rows"]:
+        r.pop("compute_time_s")
+        r["command"] = r["command"].split(" --room-file ")[0]
+    return s
+
+
+@pytest.mark.parametrize(
+    ("scenario", "trials", "max_err_cm"),
+    [("fixed", 4, 0.1), ("random", 4, 0.1), ("polygon", 3, 0.5)],
+)
+def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm):
+    s = evaluate(scenario, trials, ["fast"], 3, tmp_path, jobs=1)
+    st = s["planners"]["fast"]
+    assert st["success_rate"] == 1.0
+    key = "corner_error_cm" if scenario == "polygon" else "dimension_error_cm"
+    assert st[key]["max"] <= max_err_cm
+    assert st["stops"]["max"] <= 8
+    assert (tmp_path / "errors.png").stat().st_size > 5000 and (tmp_path / "steps.png").stat().st_size > 5000
+
+
+def test_the_paper_planner_runs_in_the_same_evaluation(tmp_path):
+    s = evaluate("fixed", 2, ["paper", "fast"], 5, tmp_path, jobs=2)
+    assert s["planners"]["paper"]["success_rate"] == 1.0 and s["planners"]["fast"]["success_rate"] == 1.0
+    assert s["planners"]["fast"]["stops"]["mean"] < s["planners"]["paper"]["stops"]["mean"]
+
+
+def test_noisy_scenario_draws_the_documented_errors():
+    spec = scenario_trial("noisy", trial_seed(0, "noisy", 7))
+    w, a = spec["world"], spec["audio"]
+    assert a["snr_db"] == 30.0 and w["odometry_error_frac"] == 0.01 and w["mic_position_error_m"] == 0.001
+    assert abs(w["c_true_m_s"] / 343.0 - 1) <= 0.01
+    sides = Room.from_dict(w["room"]).side_lengths
+    assert all(3.0 <= x <= 10.0 for x in sides)
+
+
+def test_polygon_rooms_are_convex_with_5_or_6_walls_and_the_right_area():
+    for i in range(20):
+        spec = scenario_trial("polygon", trial_seed(1, "polygon", i))
+        room = Room.from_dict(spec["world"]["room"])
+        assert room.is_convex and room.n_walls in (5, 6) and 15.0 - 1e-6 <= room.area <= 60.0 + 1e-6
+
+
+def test_jobs_1_and_2_give_identical_summaries(tmp_path):
+    a = evaluate("random", 4, ["fast"], 11, tmp_path / "a", jobs=1)
+    b = evaluate("random", 4, ["fast"], 11, tmp_path / "b", jobs=2)
+    assert strip(a) == strip(b)
+
+
+def test_resume_keeps_finished_trials(tmp_path):
+    full = evaluate("fixed", 3, ["fast"], 2, tmp_path / "full", jobs=1)
+    part = tmp_path / "part"
+    evaluate("fixed", 2, ["fast"], 2, part, jobs=1)
+    lines = (part / "trials.jsonl").read_text().splitlines()
+    (part / "trials.jsonl").write_text("\n".join(lines) + '\n{"cut short')  # an interrupted write
+    resumed = evaluate("fixed", 3, ["fast"], 2, part, jobs=1, resume=True)
+    kept = (part / "trials.jsonl").read_text().splitlines()
+    assert len(kept) == 3 and all(json.loads(x) for x in kept)  # 2 kept, the torn line dropped, 1 new
+    assert strip(resumed) == strip(full)
+
+
+def test_a_dask_cluster_gives_the_same_numbers(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = evaluate("fixed", 2, ["fast"], 9, tmp_path / "local", jobs=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        with distributed.Client(cl) as client:
+            remote = evaluate("fixed", 2, ["fast"], 9, tmp_path / "dask", executor=client.get_executor())
+    assert strip(remote) == strip(local)
+
+
+def test_a_row_reruns_alone_with_roomhear_mission(tmp_path, capsys):
+    s = evaluate("random", 1, ["fast"], 4, tmp_path, jobs=1)
+    row = s["rows"][0]
+    args = shlex.split(row["command"])[1:] + ["--out", str(tmp_path / "again.json")]
+    assert main(args) == 0
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert again["stops"] == row["stops"] and again["measurements"] == row["measurements"]
+    assert [e * 100 for e in again["errors"]["side_error_m"]] == pytest.approx(row["side_error_cm"])
+
+
+def test_eval_refuses_bad_options(capsys, tmp_path):
+    assert main(["eval", "--scenario", "moon", "--out", str(tmp_path)]) == 2
+    assert "--scenario" in capsys.readouterr().err
+    assert main(["eval", "--scenario", "fixed", "--trials", "0", "--out", str(tmp_path)]) == 2
+    assert "--trials" in capsys.readouterr().err
