@@ -76,11 +76,14 @@ def test_resume_keeps_finished_trials(tmp_path):
 
 
 def test_a_dask_cluster_gives_the_same_numbers(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed
+
     local = evaluate("fixed", 2, ["fast"], 9, tmp_path / "local", jobs=1)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
-        with distributed.Client(cl) as client:
-            remote = evaluate("fixed", 2, ["fast"], 9, tmp_path / "dask", executor=client.get_executor())
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl,
+        distributed.Client(cl) as client,
+    ):
+        remote = evaluate("fixed", 2, ["fast"], 9, tmp_path / "dask", executor=client.get_executor())
     assert strip(remote) == strip(local)
 
 
