@@ -55,6 +55,22 @@ class MissionConfig(BaseModel):
     offset_tol_m: float = Field(0.03, gt=0, le=1)
     robot_radius_m: float = Field(0.15, gt=0, le=2, description="base footprint")
     no_progress_stops: int = Field(80, ge=1, description="stops without a new wall before giving up")
+    measure_c: bool | None = Field(
+        None, description="estimate the speed of sound from the direct paths (default: only for planner fast)"
+    )
+
+    max_peaks: int | None = Field(
+        None, ge=4, le=200, description="echo peaks picked per RIR (default: 20 for paper as in the paper, 40 for fast)"
+    )
+
+    @property
+    def peaks(self) -> int:
+        return self.max_peaks if self.max_peaks is not None else (40 if self.planner == "fast" else 20)
+
+    @property
+    def measures_c(self) -> bool:
+        return self.planner == "fast" if self.measure_c is None else self.measure_c
+
     rig_time: RigTimeModel = RigTimeModel()
 
     @field_validator("extensions_m")

@@ -18,6 +18,7 @@ from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.messages import ArmsSet, BaseMove, MeasureRequest
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
+from roomhear_svc.estimation.toa import direct_index, pick
 from roomhear_svc.evaluation import errors
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult, make_planner
 
@@ -50,12 +51,13 @@ def run_mission(
     """
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
-    prm = StopParams(c_m_s=cfg.c_m_s)
+    prm = StopParams(c_m_s=cfg.c_m_s, max_peaks=cfg.peaks)
     rig = cfg.rig_time
     k = Counters()
     st = arms.state()
     rot, ext = st.rotation_rad, max(st.extensions_m)
     trajectory = [base.pose().as_array().tolist()]
+    c_seen: list[float] = []
     action = planner.start()
     while not isinstance(action, Finish):
         if isinstance(action, Scan):
@@ -73,6 +75,10 @@ def run_mission(
                 meas = audio.measure(MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions()))
                 k.measurements += 1
                 k.rig_time_s += rig.measurement()
+                if cfg.measures_c:
+                    c_seen.extend(direct_path_speeds(meas.rirs, meas.mics_m, meas.fs_hz, meas.t0_s, cfg.c_m_s))
+                    if c_seen:
+                        prm = StopParams(c_m_s=float(np.median(c_seen)), max_peaks=cfg.peaks)
                 configs.append(configuration(meas.rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
             pose = base.pose().as_array()
             obs = ScanResult(pose, used, analyse(configs, prm))
@@ -99,7 +105,26 @@ def run_mission(
         action = planner.observe(obs)
         if observer:
             observer(planner, trajectory, k)
-    return build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
+    out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
+    out["c_m_s"] = prm.c_m_s
+    return out
+
+
+def direct_path_speeds(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_nominal: float) -> list[float]:
+    """Speed of sound from each microphone's direct path: known distance over measured time.
+
+    The arms' extensions are known to the encoder, so the direct path times the
+    air's real speed of sound; a 1 % error of c would scale the whole map by 1 %.
+    """
+    out = []
+    for m in range(rirs.shape[0]):
+        d = float(np.linalg.norm(mics[m]))
+        guess = d / c_nominal
+        arr = pick(rirs[m], fs, max_peaks=3, t_min_s=max(guess * 0.9 - t0_s, 0.0), t_max_s=guess * 1.1 - t0_s)
+        i = direct_index(arr, guess - t0_s, 0.05 * guess)
+        if i is not None:
+            out.append(d / (arr.toa_s[i] + t0_s))
+    return out
 
 
 def build_result(

@@ -136,9 +136,14 @@ class Polygon:
         return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
 
 
-def room_polygon(walls: list[Wall], box_m: float = 1e3) -> Polygon | None:
+def room_polygon(walls: list[Wall], box_m: float = 1e3, drop_redundant: bool = False) -> Polygon | None:
     """Theorem 1 for convex rooms: the half-planes of the walls intersect in a closed polygon on
-    which every wall line meets two others. None while that is not yet so."""
+    which every wall line meets two others. None while that is not yet so.
+
+    ``drop_redundant``: a line that bounds nothing (it lies outside the others'
+    polygon) cannot be a wall of a convex room; it is the bisector of a
+    higher-order image, and is left out instead of keeping the room open.
+    """
     if len(walls) < 3:
         return None
     poly = np.array([[-box_m, -box_m], [box_m, -box_m], [box_m, box_m], [-box_m, box_m]])
@@ -155,7 +160,8 @@ def room_polygon(walls: list[Wall], box_m: float = 1e3) -> Polygon | None:
         mid = (a + b) / 2
         dist = [abs(float(w.signed_distance(mid)[0])) for w in walls]
         edge_wall.append(int(np.argmin(dist)))
-    if sorted(edge_wall) != list(range(len(walls))):
+    redundant_only = drop_redundant and len(set(edge_wall)) == len(edge_wall) >= 3
+    if sorted(edge_wall) != list(range(len(walls))) and not redundant_only:
         return None
     ordered = [walls[i] for i in edge_wall]
     sides = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)

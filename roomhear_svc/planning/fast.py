@@ -44,6 +44,7 @@ BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the c
 @dataclass
 class Track:
     views: list[tuple[int, Wall]] = field(default_factory=list)
+    places: list[np.ndarray] = field(default_factory=list)  # where each view was heard from
 
     @property
     def wall(self) -> Wall:
@@ -52,6 +53,14 @@ class Track:
     @property
     def stops(self) -> set[int]:
         return {s for s, _ in self.views}
+
+    def independent(self, apart_m: float = 0.2) -> int:
+        """Views from places at least ``apart_m`` apart (a revisited place adds nothing)."""
+        kept: list[np.ndarray] = []
+        for p in self.places:
+            if all(np.linalg.norm(p - q) >= apart_m for q in kept):
+                kept.append(p)
+        return len(kept)
 
 
 class FastPlanner:
@@ -139,18 +148,23 @@ class FastPlanner:
         return self._next_move(walls)
 
     def _add_view(self, w: Wall) -> None:
+        here = self.pose[:2].copy()
         for t in self.tracks:
             if approx_equal(t.wall, w, *self._tols()):
                 if self.stop_no not in t.stops:
                     t.views.append((self.stop_no, w))
+                    t.places.append(here)
                 return
-        self.tracks.append(Track([(self.stop_no, w)]))
+        self.tracks.append(Track([(self.stop_no, w)], [here]))
 
     def _confirm(self) -> None:
         """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
-        confirmed = [t for t in self.tracks if len(t.stops) >= 3]
-        self.map.confirmed = [ConfirmedWall(t.wall, list(t.views)) for t in confirmed]
-        self.map.polygon = room_polygon(self.map.walls())
+        confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
+        poly = room_polygon([w for _, w in confirmed], drop_redundant=True)
+        if poly is not None:  # keep the walls that bound the room
+            confirmed = [(t, w) for t, w in confirmed if any(w is e for e in poly.walls)]
+        self.map.confirmed = [ConfirmedWall(w, list(t.views)) for t, w in confirmed]
+        self.map.polygon = poly
 
     def _next_extension(self, walls: list[Wall]) -> float:
         """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
@@ -180,11 +194,16 @@ class FastPlanner:
         here = self.pose[:2]
         if poly is not None:
             goal = poly.corners.mean(axis=0)
-        elif walls:  # away from the nearest heard wall
-            w = min(walls, key=lambda w: abs(float(w.signed_distance(here)[0])))
-            goal = here - w.normal
+        elif heard:  # pushed away from the walls heard, nearest hardest: along a corridor, out of a corner
+            push = -sum(w.normal / max(abs(float(w.signed_distance(here)[0])), 0.1) ** 2 for w in heard)
+            goal = here + push / max(float(np.linalg.norm(push)), 1e-9)
         else:
             goal = here + self.rng.normal(size=2)
+        for p in self.map.stops[:-1]:  # and away from where it has already listened
+            gap = here - p[:2]
+            dist_p = float(np.linalg.norm(gap))
+            if 1e-6 < dist_p < 0.6:
+                goal = goal + 0.3 * gap / dist_p
         d = goal - here
         dist = float(np.linalg.norm(d))
         candidates = []

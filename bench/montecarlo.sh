@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# The Monte-Carlo table of the README: both planners over the four scenarios.
+# Usage: bash bench/montecarlo.sh [OUT_DIR]   (each command prints its summary; see OUT_DIR/*/summary.json)
+set -euo pipefail
+OUT=${1:-out/eval}
+RH=${RH:-roomhear}
+# ours at full size: the compute target is these two runs together
+time $RH eval --scenario fixed --trials 1000 --jobs 2 --seed 1 --planner fast --out "$OUT/fixed-fast"
+time $RH eval --scenario random --trials 1000 --jobs 2 --seed 1 --planner fast --out "$OUT/random-fast"
+$RH eval --scenario polygon --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/polygon-fast"
+$RH eval --scenario noisy --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/noisy-fast"
+# the paper's planner takes ~20x longer per trial: PAPER_TRIALS (default 100) per scenario
+P=${PAPER_TRIALS:-100}
+$RH eval --scenario fixed --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/fixed-paper"
+$RH eval --scenario random --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/random-paper"
+$RH eval --scenario polygon --trials "$((P / 2))" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
+$RH eval --scenario noisy --trials "$((P / 2))" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"
