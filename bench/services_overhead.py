@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -19,11 +18,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from roomhear_svc.cli import _remote_mission  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
-from roomhear_svc.contracts.rig import load_rig  # noqa: E402
 from roomhear_svc.inprocess import sim_rig  # noqa: E402
 from roomhear_svc.mission import run_mission  # noqa: E402
-from roomhear_svc.up import default_rig, up  # noqa: E402
-from tests.services import free_port  # noqa: E402
+from roomhear_svc.up import default_rig, running  # noqa: E402
 
 
 def main() -> None:
@@ -46,21 +43,10 @@ def main() -> None:
     local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     t_local = time.perf_counter() - t
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    ready, stop = threading.Event(), threading.Event()
-    rig_path = default_rig()
-    th = threading.Thread(
-        target=up,
-        args=(rig_path, load_rig(rig_path), endpoint, world, audio, "/tmp/bench-map.sqlite", ready, stop),
-        daemon=True,
-    )
-    th.start()
-    ready.wait(120)
-    t = time.perf_counter()
-    remote = _remote_mission(endpoint, "rh1", cfg)
-    t_remote = time.perf_counter() - t
-    stop.set()
-    th.join(30)
+    with running(default_rig(), world, audio, ":memory:") as endpoint:
+        t = time.perf_counter()
+        remote = _remote_mission(endpoint, "rh1", cfg)
+        t_remote = time.perf_counter() - t
     same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
     print(
         f"mission: 6 x 5 m, planner paper, fidelity {args.fidelity}, {local['stops']} stops, "

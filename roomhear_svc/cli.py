@@ -266,41 +266,17 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: services up on the sim backends, a mission through them, the map printed, a picture."""
-    import socket
-    import threading
-
     from roomhear_svc import transport
     from roomhear_svc.config import MissionConfig
-    from roomhear_svc.contracts.rig import load_rig
-    from roomhear_svc.up import default_rig, up
+    from roomhear_svc.up import default_rig, running
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.listen:
-        endpoint = args.listen
-    else:
-        with socket.socket() as sk:
-            sk.bind(("127.0.0.1", 0))
-            endpoint = f"tcp/127.0.0.1:{sk.getsockname()[1]}"
-    rig_path = args.rig or default_rig()
     wopts, aopts = world_options(args)
-    ready, stop = threading.Event(), threading.Event()
-    db = str(out / "map.sqlite")
-    rc: list[int] = []
-    t = threading.Thread(
-        target=lambda: rc.append(up(rig_path, load_rig(rig_path), endpoint, wopts, aopts, db, ready, stop)), daemon=True
-    )
-    t.start()
-    try:
-        while not ready.wait(0.2):
-            if not t.is_alive():
-                raise CliError(f"the services did not start (exit {rc})")
+    with running(args.rig or default_rig(), wopts, aopts, str(out / "map.sqlite"), args.listen) as endpoint:
         res = _remote_mission(endpoint, "rh1", MissionConfig(planner=args.planner, seed=args.seed))
         with transport.session(transport.config("client", [endpoint])) as s:
             the_map = json.loads(transport.call(s, "roomhear/rh1/map"))
-    finally:
-        stop.set()
-        t.join(30)
     print(_summary(res))
     print(
         "map (roomhear/rh1/map): "

@@ -8,15 +8,18 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from roomhear_svc import transport
-from roomhear_svc.contracts.rig import RigConfig
+from roomhear_svc.contracts.rig import RigConfig, load_rig
 
 SERVICES = ("sim", "base", "arms", "audio", "planner")
 
@@ -94,6 +97,32 @@ def up(
                     p.kill()
                     p.wait()
             print("roomhear up: stopped", flush=True)
+
+
+@contextmanager
+def running(
+    rig_path: str, world: dict[str, Any] | None, audio: dict[str, Any], db: str, endpoint: str | None = None
+) -> Iterator[str]:
+    """`up` in a background thread: yields the endpoint once every service is alive, stops them all after."""
+    if endpoint is None:
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            endpoint = f"tcp/127.0.0.1:{sk.getsockname()[1]}"
+    ready, stop = threading.Event(), threading.Event()
+    rc: list[int] = []
+    rig = load_rig(rig_path)
+    t = threading.Thread(
+        target=lambda: rc.append(up(rig_path, rig, endpoint, world, audio, db, ready, stop)), daemon=True
+    )
+    t.start()
+    try:
+        while not ready.wait(0.2):
+            if not t.is_alive():
+                raise RuntimeError(f"the services did not start (exit {rc})")
+        yield endpoint
+    finally:
+        stop.set()
+        t.join(30)
 
 
 def default_rig() -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 
@@ -199,6 +200,31 @@ class ODriveBus:
         if self._logger is not None:
             self._logger.stop()
         self.bus.shutdown()
+
+
+def armed_bus(opts: Any, node_ids: list[int]) -> ODriveBus:
+    """Open the bus an options model describes, wait for every axis' heartbeat, arm them all.
+
+    ``opts`` is a backend's options model (interface, channel, bitrate, can_log,
+    timeouts, trajectory limits): the arms' and the base's share these names.
+    """
+    bus = ODriveBus(
+        opts.interface,
+        opts.channel,
+        node_ids,
+        opts.bitrate,
+        opts.can_log,
+        opts.reply_timeout_s,
+        opts.heartbeat_timeout_s,
+    )
+    try:
+        bus.wait_heartbeats(5.0)
+        for n in node_ids:
+            bus.arm_and_wait(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2, 2.0)
+    except Exception:
+        bus.close()
+        raise
+    return bus
 
 
 class _Callback(can.Listener):

@@ -18,7 +18,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import AxisFault, ODriveBus
+from drivers.can.odrive import AxisFault, armed_bus
 from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, ArmsSet, ArmsState
 
 
@@ -56,18 +56,7 @@ class ArmsODrive:
             self._sim_lock = threading.Lock()
             hooks = {"on_setpoint": self._world_follows} if world is not None else {}
             self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
-        self.bus = ODriveBus(
-            opts.interface,
-            opts.channel,
-            self.nodes,
-            opts.bitrate,
-            opts.can_log,
-            opts.reply_timeout_s,
-            opts.heartbeat_timeout_s,
-        )
-        self.bus.wait_heartbeats(5.0)
-        for n in self.nodes:
-            self.bus.arm_and_wait(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2, 2.0)
+        self.bus = armed_bus(opts, self.nodes)
 
     # --- unit conversion -------------------------------------------------------------
     def _turns(self, rotation_rad: float, extensions_m: list[float]) -> dict[int, float]:

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import ODriveBus
+from drivers.can.odrive import armed_bus
 from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
 
 
@@ -60,18 +60,7 @@ class BaseODrive:
             self._sim_lock = threading.Lock()
             hooks = {"on_setpoint": self._world_moves} if world is not None else {}
             self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
-        self.bus = ODriveBus(
-            opts.interface,
-            opts.channel,
-            self.nodes,
-            opts.bitrate,
-            opts.can_log,
-            opts.reply_timeout_s,
-            opts.heartbeat_timeout_s,
-        )
-        self.bus.wait_heartbeats(5.0)
-        for n in self.nodes:
-            self.bus.arm_and_wait(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2, 2.0)
+        self.bus = armed_bus(opts, self.nodes)
         self.odometry = np.zeros(3)
 
     def _wheels(self) -> tuple[float, float]:
