@@ -8,10 +8,11 @@ RH=${RH:-roomhear}
 time $RH eval --scenario fixed --trials 1000 --jobs 2 --seed 1 --planner fast --out "$OUT/fixed-fast"
 time $RH eval --scenario random --trials 1000 --jobs 2 --seed 1 --planner fast --out "$OUT/random-fast"
 $RH eval --scenario polygon --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/polygon-fast"
-$RH eval --scenario noisy --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/noisy-fast"
-# the paper's planner takes ~20x longer per trial: PAPER_TRIALS (default 100) per scenario
+# noisy missions do not close yet (no coherent detection): each runs to its no-progress limit, so few trials
+$RH eval --scenario noisy --trials "${NOISY_TRIALS:-20}" --jobs 2 --seed 1 --planner fast --out "$OUT/noisy-fast"
+# the paper's planner takes ~20x longer per trial: PAPER_TRIALS (default 100) for the rectangles
 P=${PAPER_TRIALS:-100}
 $RH eval --scenario fixed --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/fixed-paper"
 $RH eval --scenario random --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/random-paper"
-$RH eval --scenario polygon --trials "$((P / 2))" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
-$RH eval --scenario noisy --trials "$((P / 2))" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"
+$RH eval --scenario polygon --trials "$((P / 5))" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
+$RH eval --scenario noisy --trials "$((P / 10))" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.contracts.messages import ArmsSet, BaseMove, MeasureRequest
+from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
 from roomhear_svc.estimation.toa import direct_index, pick
@@ -94,6 +94,8 @@ def run_mission(
             pose = base.pose().as_array()
             c, s = math.cos(pose[2]), math.sin(pose[2])
             dx, dy = c * action.dx_m + s * action.dy_m, -s * action.dx_m + c * action.dy_m  # into the robot frame
+            shrink = min(1.0, (MAX_STEP_M - 1e-9) / max(math.hypot(dx, dy), 1e-12))  # rounding must not refuse it
+            dx, dy = dx * shrink, dy * shrink
             res = base.move(BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0))
             k.path_length_m += res.travelled_m
             k.contacts += int(res.contact)

@@ -94,7 +94,30 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
 
 
 def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
-    """One trial, in whatever process runs it."""
+    """One trial, in whatever process runs it; an exception is a failed trial with its reason, not a lost run."""
+    try:
+        return _run_trial(scenario, planner, index, seed, fidelity)
+    except Exception as exc:  # noqa: BLE001  (recorded, and visible in the summary)
+        spec = scenario_trial(scenario, seed)
+        return {
+            "scenario": scenario,
+            "planner": planner,
+            "index": index,
+            "seed": seed,
+            "success": False,
+            "reason": f"error: {type(exc).__name__}: {exc}",
+            "stops": 0,
+            "measurements": 0,
+            "rig_time_s": 0.0,
+            "compute_time_s": 0.0,
+            "side_error_cm": [],
+            "corner_error_cm": [],
+            "room": spec["world"]["room"]["corners"],
+            "spec": spec,
+        }
+
+
+def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
     from roomhear_svc.config import MissionConfig
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission

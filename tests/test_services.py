@@ -136,3 +136,40 @@ def test_up_publishes_states_answers_map_and_stops_cleanly_on_sigterm(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_the_map_survives_a_restart_of_the_planner_service(tmp_path):
+    from roomhear_svc import transport
+    from roomhear_svc.mapstore import MapStore
+    from roomhear_svc.planner_service import PlannerService
+    from tests.services import free_port
+
+    db = tmp_path / "map.sqlite"
+    store = MapStore(db)
+    snap = {
+        "schema": "roomhear.map/1",
+        "mission_id": "m1",
+        "status": "success",
+        "stops": 3,
+        "measurements": 9,
+        "walls": [{"point": [1.0, 0.0], "normal": [1.0, 0.0], "offset_m": 1.0}],
+        "corners": [[1, 1]],
+        "dimensions": [2.0],
+        "trajectory": [[0, 0, 0]],
+    }
+    store.begin("m1", {"seed": 1}, {**snap, "status": "running"})
+    store.save("m1", snap, {"schema": "roomhear.mission/1", "success": True})
+    store.close()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        transport.session(transport.config("router", listen=[ep])),
+        transport.session(transport.config("client", [ep])) as s,
+    ):
+        svc = PlannerService(s, "rh1", str(db))  # a fresh process would do exactly this
+        time.sleep(0.2)
+        try:
+            assert json.loads(transport.call(s, "roomhear/rh1/map")) == snap
+            res = json.loads(transport.call(s, "roomhear/rh1/planner/result", b'{"mission_id": "m1"}'))
+            assert res["status"] == "success" and res["result"]["success"] is True
+        finally:
+            svc.close()
