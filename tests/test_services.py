@@ -100,8 +100,11 @@ def test_up_publishes_states_answers_map_and_stops_cleanly_on_sigterm(tmp_path):
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        line = proc.stdout.readline()
-        assert "listening on " + ep in line, line
+        lines = []
+        while not any("listening on " + ep in x for x in lines):  # other lines (start-up reports) may come first
+            line = proc.stdout.readline()
+            assert line, "".join(lines)
+            lines.append(line)
         conf = zenoh.Config()
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([ep]))
