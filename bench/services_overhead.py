@@ -27,6 +27,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fidelity", choices=["sweep", "rir"], default="sweep")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--rig", default=None, help="rig file (default deploy/rigs/sim.toml)")
     args = ap.parse_args()
     world = {
         "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]},
@@ -43,7 +44,7 @@ def main() -> None:
     local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     t_local = time.perf_counter() - t
 
-    with running(default_rig(), world, audio, ":memory:") as endpoint:
+    with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
         t = time.perf_counter()
         remote = _remote_mission(endpoint, "rh1", cfg)
         t_remote = time.perf_counter() - t

@@ -10,9 +10,9 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import can
+from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.can import cansimple as cs
 
@@ -202,12 +202,26 @@ class ODriveBus:
         self.bus.shutdown()
 
 
-def armed_bus(opts: Any, node_ids: list[int]) -> ODriveBus:
-    """Open the bus an options model describes, wait for every axis' heartbeat, arm them all.
+class CanBusOptions(BaseModel):
+    """What every ODrive CAN backend's rig section holds besides its geometry."""
 
-    ``opts`` is a backend's options model (interface, channel, bitrate, can_log,
-    timeouts, trajectory limits): the arms' and the base's share these names.
-    """
+    model_config = ConfigDict(extra="forbid")
+    interface: str = Field("virtual", description="any python-can interface: socketcan, pcan, slcan, virtual, ...")
+    channel: str = "roomhear"
+    bitrate: int | None = Field(1_000_000, gt=0)
+    traj_vel_turns_s: float = Field(4.0, gt=0)
+    traj_accel_turns_s2: float = Field(8.0, gt=0)
+    move_timeout_s: float = Field(20.0, gt=0)
+    reply_timeout_s: float = Field(0.1, gt=0)
+    heartbeat_timeout_s: float = Field(0.5, gt=0)
+    can_log: str | None = Field(None, description="log every frame: .log (candump) or .asc (Vector)")
+    simulate_axes: bool = Field(False, description="run simulated ODrive axes on the bus in this process")
+    sim_time_scale: float = Field(1.0, gt=0)
+    sim_heartbeat_period_s: float = Field(0.1, gt=0)
+
+
+def armed_bus(opts: CanBusOptions, node_ids: list[int]) -> ODriveBus:
+    """Open the bus the options describe, wait for every axis' heartbeat, arm them all."""
     bus = ODriveBus(
         opts.interface,
         opts.channel,

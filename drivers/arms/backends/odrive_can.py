@@ -15,18 +15,15 @@ import math
 import threading
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import AxisFault, armed_bus
+from drivers.can.odrive import AxisFault, CanBusOptions, armed_bus
 from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, ArmsSet, ArmsState
 
 
-class ArmsCanOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    interface: str = "virtual"
+class ArmsCanOptions(CanBusOptions):
     channel: str = "roomhear-arms"
-    bitrate: int | None = Field(1_000_000, gt=0)
     turret_node: int = Field(0, ge=0, le=63)
     extension_nodes: list[int] = Field([1, 2, 3, 4], min_length=4, max_length=4)
     turret_gear_ratio: float = Field(20.0, gt=0, description="motor turns per turret turn")
@@ -35,12 +32,6 @@ class ArmsCanOptions(BaseModel):
     traj_vel_turns_s: float = Field(40.0, gt=0)
     traj_accel_turns_s2: float = Field(200.0, gt=0)
     move_timeout_s: float = Field(20.0, gt=0)
-    reply_timeout_s: float = Field(0.1, gt=0)
-    heartbeat_timeout_s: float = Field(0.5, gt=0)
-    can_log: str | None = None
-    simulate_axes: bool = False
-    sim_time_scale: float = Field(1.0, gt=0)
-    sim_heartbeat_period_s: float = Field(0.1, gt=0)
 
 
 class ArmsODrive:

@@ -17,18 +17,15 @@ import threading
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import armed_bus
+from drivers.can.odrive import CanBusOptions, armed_bus
 from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
 
 
-class BaseCanOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    interface: str = "virtual"
+class BaseCanOptions(CanBusOptions):
     channel: str = "roomhear-base"
-    bitrate: int | None = Field(1_000_000, gt=0)
     left_node: int = Field(5, ge=0, le=63)
     right_node: int = Field(6, ge=0, le=63)
     wheel_radius_m: float = Field(0.05, gt=0)
@@ -38,12 +35,6 @@ class BaseCanOptions(BaseModel):
     traj_vel_turns_s: float = Field(4.0, gt=0)
     traj_accel_turns_s2: float = Field(8.0, gt=0)
     move_timeout_s: float = Field(60.0, gt=0)
-    reply_timeout_s: float = Field(0.1, gt=0)
-    heartbeat_timeout_s: float = Field(0.5, gt=0)
-    can_log: str | None = None
-    simulate_axes: bool = False
-    sim_time_scale: float = Field(1.0, gt=0)
-    sim_heartbeat_period_s: float = Field(0.1, gt=0)
 
 
 class BaseODrive:
