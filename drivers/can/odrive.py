@@ -89,16 +89,23 @@ class ODriveBus:
         except can.CanError as exc:
             raise AxisFault(node_id, f"CAN bus error on send: {exc}") from exc
 
-    def estimates(self, node_id: int) -> tuple[float, float]:
-        """Ask for and wait for one encoder estimate (position in turns, velocity in turns/s)."""
+    def estimates(self, node_id: int, attempts: int = 3) -> tuple[float, float]:
+        """Ask for and wait for one encoder estimate (position in turns, velocity in turns/s).
+
+        A lost frame is asked for again (``attempts`` in all); only then is it a frame timeout.
+        """
         st = self.status[node_id]
-        st.event.clear()
-        self.send(node_id, cs.GET_ENCODER_ESTIMATES, remote=True)
-        if not st.event.wait(self.reply_timeout_s):
-            raise AxisFault(node_id, f"no encoder estimate within {self.reply_timeout_s * 1000:.0f} ms (frame timeout)")
-        with self._lock:
-            assert st.estimates is not None
-            return st.estimates
+        for _ in range(attempts):
+            st.event.clear()
+            self.send(node_id, cs.GET_ENCODER_ESTIMATES, remote=True)
+            if st.event.wait(self.reply_timeout_s):
+                with self._lock:
+                    assert st.estimates is not None
+                    return st.estimates
+        raise AxisFault(
+            node_id,
+            f"no encoder estimate in {attempts} requests of {self.reply_timeout_s * 1000:.0f} ms (frame timeout)",
+        )
 
     def heartbeat(self, node_id: int) -> cs.Heartbeat:
         """The last heartbeat; an AxisFault if it is older than the heartbeat timeout."""
