@@ -119,6 +119,22 @@ class Planner(Protocol):
     def observe(self, obs: Observation) -> Action: ...
 
 
+def clearance(cfg: MissionConfig) -> float:
+    """How far the robot's centre keeps from any wall: footprint or full arms, whichever reaches farther, + 5 cm."""
+    return max(cfg.robot_radius_m, max(cfg.extensions_m) + 0.02) + 0.05
+
+
+def reach(pose: np.ndarray, d: np.ndarray, walls: list[Wall], cfg: MissionConfig) -> float:
+    """How far (up to one step) the robot may go along unit ``d`` and keep its clearance from ``walls``."""
+    p = pose[:2]
+    s = cfg.step_m
+    for w in walls:
+        nd = float(w.normal @ d)
+        if nd > 1e-9:
+            s = min(s, (w.offset_m - clearance(cfg) - float(w.normal @ p)) / nd)
+    return max(s, 0.0)
+
+
 def make_planner(cfg: MissionConfig) -> Planner:
     from roomhear_svc.planning.fast import FastPlanner
     from roomhear_svc.planning.paper import PaperPlanner

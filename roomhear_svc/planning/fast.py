@@ -36,6 +36,7 @@ from roomhear_svc.planning.base import (
     Observation,
     Scan,
     ScanResult,
+    reach,
 )
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
@@ -175,18 +176,6 @@ class FastPlanner:
                     return min(self.cfg.extensions_m)
         return max(self.cfg.extensions_m)
 
-    def _clearance(self) -> float:
-        return max(self.cfg.robot_radius_m, max(self.cfg.extensions_m) + 0.02) + 0.05
-
-    def _reach(self, d: np.ndarray, walls: list[Wall]) -> float:
-        p = self.pose[:2]
-        s = self.cfg.step_m
-        for w in walls:
-            nd = float(w.normal @ d)
-            if nd > 1e-9:
-                s = min(s, (w.offset_m - self._clearance() - float(w.normal @ p)) / nd)
-        return max(s, 0.0)
-
     def _next_move(self, walls: list[Wall]) -> Action:
         heard = [t.wall for t in self.tracks]
         obstacles = self.map.walls() + walls
@@ -212,7 +201,7 @@ class FastPlanner:
         a0 = self.rng.uniform(0, 2 * math.pi)
         candidates += [np.array([math.cos(a0 + k * math.pi / 4), math.sin(a0 + k * math.pi / 4)]) for k in range(8)]
         for u in candidates:
-            s = self._reach(u, obstacles)
+            s = reach(self.pose, u, obstacles, self.cfg)
             if s >= 0.2:
                 return Move(float(u[0] * s), float(u[1] * s))
         a = self.rng.uniform(0, 2 * math.pi)

@@ -42,6 +42,7 @@ from roomhear_svc.planning.base import (
     Observation,
     Scan,
     ScanResult,
+    reach,
 )
 
 
@@ -171,18 +172,9 @@ class PaperPlanner:
         self.chain = []
         return self._random_move()
 
-    def _clearance(self) -> float:
-        return max(self.cfg.robot_radius_m, max(self.cfg.extensions_m) + 0.02) + 0.05
-
     def _reach(self, d: np.ndarray) -> float:
         """How far the robot may go along ``d`` without nearing a known or candidate wall."""
-        p = self.pose[:2]
-        s = self.cfg.step_m
-        for w in self.map.walls() + self.obstacles:
-            nd = float(w.normal @ d)
-            if nd > 1e-9:
-                s = min(s, (w.offset_m - self._clearance() - float(w.normal @ p)) / nd)
-        return max(s, 0.0)
+        return reach(self.pose, d, self.map.walls() + self.obstacles, self.cfg)
 
     def _along(self, d: np.ndarray | None) -> Action:
         assert d is not None
