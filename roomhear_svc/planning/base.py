@@ -6,14 +6,16 @@ a displacement in that frame; the mission turns it into a base command.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
+from roomhear_svc.estimation.clusters import Cluster
 from roomhear_svc.estimation.stop import StopAnalysis
-from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok
+from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok, transform
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,7 @@ class Heard:
     source: np.ndarray
     mics: np.ndarray
     wall: Wall
+    support: int = 0
 
 
 @dataclass
@@ -117,6 +120,23 @@ class Planner(Protocol):
 
     def start(self) -> Action: ...
     def observe(self, obs: Observation) -> Action: ...
+
+
+def hear(stop_no: int, pose: np.ndarray, analysis: StopAnalysis, fo: list[tuple[Cluster, Wall]]) -> list[Heard]:
+    """A stop's first-order candidates (robot frame) carried into the start frame by the stop's pose."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    return [
+        Heard(
+            stop_no,
+            pose[:2] + rot @ cl.position,
+            pose[:2].copy(),
+            pose[:2] + analysis.mics_of(cl) @ rot.T,
+            transform(w, pose),
+            cl.support,
+        )
+        for cl, w in fo
+    ]
 
 
 def clearance(cfg: MissionConfig) -> float:

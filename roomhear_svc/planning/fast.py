@@ -24,18 +24,18 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
-from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local, transform
+from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
     Finish,
-    Heard,
     MapState,
     Move,
     MoveResult,
     Observation,
     Scan,
     ScanResult,
+    hear,
     reach,
 )
 
@@ -121,17 +121,12 @@ class FastPlanner:
         return self._after_stop(obs, stop, fo)
 
     def _after_stop(self, obs: ScanResult, stop: object, fo: list) -> Action:
-        c, s = math.cos(obs.pose[2]), math.sin(obs.pose[2])
-        rot = np.array([[c, -s], [s, c]])
-        walls = []
-        for cl, w in fo:
-            ws = transform(w, obs.pose)
-            walls.append(ws)
-            img = obs.pose[:2] + rot @ cl.position
-            self.map.clusters.append((self.stop_no, img, cl.support))
-            mics = obs.pose[:2] + stop.mics_of(cl) @ rot.T  # type: ignore[attr-defined]
-            self.map.examined.append(Heard(self.stop_no, img, obs.pose[:2].copy(), mics, ws))
-            self._add_view(ws)
+        heard = hear(self.stop_no, obs.pose, stop, fo)  # type: ignore[arg-type]
+        self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
+        self.map.examined += heard
+        walls = [h.wall for h in heard]
+        for w in walls:
+            self._add_view(w)
         before = len(self.map.confirmed)
         self._confirm()
         if len(self.map.confirmed) > before:

@@ -29,19 +29,18 @@ from roomhear_svc.estimation.walls import (
     mean_wall,
     room_polygon,
     to_local,
-    transform,
 )
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
     Finish,
-    Heard,
     MapState,
     Move,
     MoveResult,
     Observation,
     Scan,
     ScanResult,
+    hear,
     reach,
 )
 
@@ -126,21 +125,14 @@ class PaperPlanner:
         """The stop's first-order candidates in the start frame, confirmed walls left out."""
         known = [to_local(w, obs.pose) for w in self.map.walls()]
         fo = first_order_candidates(obs.analysis, self.prm, known)
-        c, s = math.cos(obs.pose[2]), math.sin(obs.pose[2])
-        rot = np.array([[c, -s], [s, c]])
-        for cl, _ in fo:
-            self.map.clusters.append((self.stop_no, obs.pose[:2] + rot @ cl.position, cl.support))
-        walls = [transform(w, obs.pose) for _, w in fo]
-        self.obstacles = walls
+        heard = hear(self.stop_no, obs.pose, obs.analysis, fo)
+        self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
+        self.obstacles = [h.wall for h in heard]
         fresh = []
-        for (cl, _), w in zip(fo, walls, strict=True):
-            if self._is_confirmed(w):
-                continue
-            fresh.append(w)
-            mics = obs.pose[:2] + obs.analysis.mics_of(cl) @ rot.T
-            self.map.examined.append(
-                Heard(self.stop_no, obs.pose[:2] + rot @ cl.position, obs.pose[:2].copy(), mics, w)
-            )
+        for h in heard:
+            if not self._is_confirmed(h.wall):
+                fresh.append(h.wall)
+                self.map.examined.append(h)
         return fresh
 
     def _confirm(self) -> None:
