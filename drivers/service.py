@@ -1,7 +1,16 @@
 """A driver service: one backend behind its Zenoh keys, a liveliness token and a state publication.
 
 ``roomhear driver base|arms|audio --rig RIG.toml [--connect ENDPOINT]``. The
-backend is whatever the rig file names; the service only moves messages.
+backend is whatever the rig file names; the service moves messages and keeps
+the rules no backend may skip:
+
+- Emergency stop: any sample on ``roomhear/<robot>/estop`` halts the backend
+  (``halt()``, from a thread of its own, so a command in progress cannot delay
+  it) and latches; motion verbs then answer ``estopped`` until a
+  ``roomhear/<robot>/<kind>/rearm`` query. Whether a command was cut by the
+  stop or refused after it, it reports ``estopped``, never success.
+- Recordings: a measurement whose recording is clipped, silent or hit by an
+  xrun is repeated up to the rig's ``max_attempts``, then reported.
 """
 
 from __future__ import annotations
@@ -11,9 +20,11 @@ import json
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from drivers.audio.quality import RecordingFault
 from drivers.world.client import WorldClient
 from roomhear_svc import registry, transport
 from roomhear_svc.contracts.messages import (
@@ -29,19 +40,111 @@ from roomhear_svc.contracts.rig import RigConfig, load_rig
 KINDS = ("base", "arms", "audio")
 
 
-def handlers(kind: str, backend: Any, lock: threading.Lock) -> dict[str, Callable[[bytes], bytes | transport.Answer]]:
+class Safety:
+    """The emergency-stop latch of one driver: tripped by any estop sample, cleared only by ``rearm``."""
+
+    def __init__(self, kind: str, robot: str, backend: Any, publish: Callable[[bytes], None] | None = None) -> None:
+        self.kind, self.robot, self.backend = kind, robot, backend
+        self.publish = publish
+        self.tripped = threading.Event()
+        self._wake = threading.Event()
+        self._closed = False
+        self.last_halt_s: float | None = None
+        self._seen = 0.0
+        self._thread = threading.Thread(target=self._halter, name=f"{kind}/estop", daemon=True)
+        self._thread.start()
+
+    def on_estop(self, _sample: Any = None) -> None:
+        """Zenoh callback: only sets flags, the halting happens on the halter thread."""
+        self._seen = time.monotonic()
+        self.tripped.set()
+        self._wake.set()
+
+    def _halter(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._closed:
+                return
+            seen = self._seen
+            try:
+                halt = getattr(self.backend, "halt", None)
+                (halt or self.backend.stop)()
+                self.last_halt_s = time.monotonic() - seen
+                detail = ""
+            except Exception as exc:  # a backend that cannot halt is the worst news: say it loudly
+                detail = f"halt failed: {type(exc).__name__}: {exc}"
+                print(f"roomhear driver {self.kind}: estop: {detail}", file=sys.stderr, flush=True)
+            self._announce(detail)
+
+    def _announce(self, detail: str = "") -> None:
+        if self.publish is not None:
+            st = {"estopped": self.tripped.is_set(), "halt_s": self.last_halt_s, "detail": detail}
+            self.publish(json.dumps(st).encode())
+
+    def check(self) -> None:
+        if self.tripped.is_set():
+            raise transport.RemoteError(
+                "estopped", f"emergency stop is latched; re-arm with roomhear/{self.robot}/{self.kind}/rearm"
+            )
+
+    def rearm(self, lock: threading.Lock) -> Callable[[bytes], bytes]:
+        """The ``rearm`` verb: clear the backend's faults and the latch (after the command in hand ends)."""
+
+        def run(p: bytes) -> bytes:
+            if p:
+                Empty.model_validate_json(p)
+            if not lock.acquire(timeout=30.0):
+                raise transport.RemoteError("busy", "a command is still running; try again")
+            try:
+                rearm = getattr(self.backend, "rearm", None)
+                if rearm is not None:
+                    rearm()
+                self.tripped.clear()
+            finally:
+                lock.release()
+            self._announce()
+            return Ack().model_dump_json().encode()
+
+        return run
+
+    def close(self) -> None:
+        self._closed = True
+        self._wake.set()
+        self._thread.join(2.0)
+
+
+def handlers(
+    kind: str, backend: Any, lock: threading.Lock, safety: Safety | None = None, max_attempts: int = 1
+) -> dict[str, Callable[[bytes], bytes | transport.Answer]]:
     """The verbs of one driver. Every request is validated before the backend sees it."""
 
-    def locked(f: Callable[[bytes], Any]) -> Callable[[bytes], bytes | transport.Answer]:
+    def locked(f: Callable[[bytes], Any], moves: bool = False) -> Callable[[bytes], bytes | transport.Answer]:
         def run(p: bytes) -> bytes | transport.Answer:
             with lock:
-                out = f(p)
+                if moves and safety is not None:
+                    safety.check()
+                    try:
+                        out = f(p)
+                    except Exception:
+                        safety.check()  # cut by an emergency stop: say that, not what it broke
+                        raise
+                    safety.check()
+                else:
+                    out = f(p)
             return out if isinstance(out, transport.Answer) else out.model_dump_json().encode()
 
         return run
 
     def measure(p: bytes) -> transport.Answer:
-        return transport.Answer(*MeasurementWire.encode(backend.measure(MeasureRequest.model_validate_json(p))))
+        req = MeasureRequest.model_validate_json(p)
+        for attempt in range(1, max_attempts + 1):
+            try:
+                return transport.Answer(*MeasurementWire.encode(backend.measure(req)))
+            except RecordingFault as exc:
+                print(f"roomhear driver audio: attempt {attempt}/{max_attempts}: {exc}", file=sys.stderr, flush=True)
+                last = exc
+        raise transport.RemoteError("recording_fault", f"{last} ({max_attempts} attempts)", "recording")
 
     def empty(p: bytes) -> None:
         if p:
@@ -54,18 +157,18 @@ def handlers(kind: str, backend: Any, lock: threading.Lock) -> dict[str, Callabl
 
     if kind == "base":
         return {
-            "move": locked(lambda p: backend.move(BaseMove.model_validate_json(p))),
+            "move": locked(lambda p: backend.move(BaseMove.model_validate_json(p)), moves=True),
             "pose": locked(lambda p: (empty(p), backend.pose())[1]),
             "stop": locked(stop),
         }
     if kind == "arms":
         return {
-            "set": locked(lambda p: backend.set(ArmsSet.model_validate_json(p))),
+            "set": locked(lambda p: backend.set(ArmsSet.model_validate_json(p)), moves=True),
             "get": locked(lambda p: (empty(p), backend.state())[1]),
             "stop": locked(stop),
         }
     if kind == "audio":
-        return {"measure": locked(measure)}
+        return {"measure": locked(measure, moves=True)}
     raise ValueError(f"kind: must be one of {KINDS}, got {kind!r}")
 
 
@@ -79,14 +182,19 @@ def state_of(kind: str, backend: Any) -> bytes | None:
 
 def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Event, options: dict[str, Any]) -> None:
     section = getattr(rig, kind)
-    cfg = transport.config(rig.zenoh.mode, connect or rig.zenoh.connect, rig.zenoh.listen, rig.zenoh.config_file)
+    z = rig.zenoh
+    cfg = transport.config(z.mode, connect or z.connect, z.listen, z.config_file, wait=True)
     with transport.session(cfg) as s:
         world = WorldClient(s, rig.robot)
         backend = registry.create(kind, section.backend, {**section.options, **options}, world)
         lock = threading.Lock()
         svc = transport.Service(s, rig.robot, kind)
-        for verb, h in handlers(kind, backend, lock).items():
+        safety_pub = svc.publisher("safety")
+        safety = Safety(kind, rig.robot, backend, safety_pub.put)
+        estop_sub = s.declare_subscriber(f"roomhear/{rig.robot}/estop", safety.on_estop)
+        for verb, h in handlers(kind, backend, lock, safety, section.max_attempts).items():
             svc.serve(verb, h)
+        svc.serve("rearm", safety.rearm(lock))
         svc.alive()
         pub = svc.publisher("state") if kind != "audio" else None
         period = 1.0 / section.state_rate_hz
@@ -100,7 +208,9 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
                     pub.put(st)
             except Exception as exc:  # a backend that cannot report its state is reported, not fatal
                 print(f"roomhear driver {kind}: state: {exc}", file=sys.stderr, flush=True)
+        estop_sub.undeclare()
         svc.close()
+        safety.close()
         close = getattr(backend, "close", None)
         if close:
             close()

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -335,6 +336,27 @@ def cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_estop(args: argparse.Namespace) -> int:
+    """Publish on the estop key: every driver halts and stays halted until ``roomhear rearm``."""
+    from roomhear_svc import transport
+
+    with transport.session(transport.config("client", [args.connect])) as s:
+        s.put(f"roomhear/{args.robot}/estop", b"estop")
+        time.sleep(0.2)  # let the sample leave before the session closes
+    print(f"roomhear: emergency stop sent to {args.robot}")
+    return 0
+
+
+def cmd_rearm(args: argparse.Namespace) -> int:
+    """Re-arm every driver through the planner (which then resumes a paused mission)."""
+    from roomhear_svc import transport
+
+    with transport.session(transport.config("client", [args.connect])) as s:
+        transport.call(s, f"roomhear/{args.robot}/rearm", b"", args.timeout)
+    print(f"roomhear: {args.robot} re-armed")
+    return 0
+
+
 def cmd_service(args: argparse.Namespace, rest: list[str]) -> int:
     """``driver`` and ``world`` come from the drivers package, found by entry point."""
     from importlib.metadata import entry_points
@@ -403,6 +425,16 @@ def build_parser() -> argparse.ArgumentParser:
     mp.add_argument("--robot", default="rh1")
     mp.add_argument("--timeout", type=float, default=5.0)
     mp.set_defaults(func=cmd_map)
+
+    es = sub.add_parser("estop", help="emergency stop: halt every axis until re-armed")
+    es.add_argument("--connect", required=True)
+    es.add_argument("--robot", default="rh1")
+    es.set_defaults(func=cmd_estop)
+    ra = sub.add_parser("rearm", help="re-arm after an emergency stop; a paused mission resumes")
+    ra.add_argument("--connect", required=True)
+    ra.add_argument("--robot", default="rh1")
+    ra.add_argument("--timeout", type=float, default=30.0)
+    ra.set_defaults(func=cmd_rearm)
 
     for name, what in (("driver", "run one driver service (base, arms or audio)"), ("world", "run the sim world")):
         sp = sub.add_parser(name, help=what, add_help=False)

@@ -2,12 +2,18 @@
 
 SQLite's transactions make every write all-or-nothing (a kill mid-write leaves
 the previous row readable), WAL mode lets map queries read while the mission
-writes, and the file survives a restart of the planner service.
+writes, and the file survives a restart of the planner service. Beside the
+map, each mission keeps what a restarted planner needs to resume it: its
+state (trajectory, counters, the move in progress: JSON) and its observations,
+one row each, appended (pickled: they are the planner's own numpy-laden
+dataclasses, written and read only by this code). A map, its state and the
+observation that produced them are written in one transaction.
 """
 
 from __future__ import annotations
 
 import json
+import pickle
 import sqlite3
 import threading
 import time
@@ -22,9 +28,19 @@ CREATE TABLE IF NOT EXISTS missions (
     status TEXT NOT NULL,
     config TEXT NOT NULL,
     map TEXT NOT NULL,
-    result TEXT
-)
+    result TEXT,
+    state TEXT
+);
+CREATE TABLE IF NOT EXISTS observations (
+    mission_id TEXT NOT NULL,
+    seq INTEGER NOT NULL,
+    data BLOB NOT NULL,
+    PRIMARY KEY (mission_id, seq)
+);
 """
+
+
+RESUMABLE = ("running", "paused", "interrupted")  # a mission whose planner stopped before it ended
 
 
 class MapStore:
@@ -34,7 +50,10 @@ class MapStore:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute(SCHEMA_SQL)
+        self._db.executescript(SCHEMA_SQL)
+        cols = {r[1] for r in self._db.execute("PRAGMA table_info(missions)")}
+        if "state" not in cols:  # a database from before resumable missions
+            self._db.execute("ALTER TABLE missions ADD COLUMN state TEXT")
 
     def begin(self, mission_id: str, config: dict[str, Any], snapshot: dict[str, Any]) -> None:
         now = time.time()
@@ -44,18 +63,46 @@ class MapStore:
                 (mission_id, now, now, snapshot["status"], json.dumps(config), json.dumps(snapshot)),
             )
 
-    def save(self, mission_id: str, snapshot: dict[str, Any], result: dict[str, Any] | None = None) -> None:
+    def save(
+        self,
+        mission_id: str,
+        snapshot: dict[str, Any] | None,
+        result: dict[str, Any] | None = None,
+        state: dict[str, Any] | None = None,
+        observation: tuple[int, Any] | None = None,
+    ) -> None:
+        """Map, result, state and a new ``(seq, observation)`` in one transaction (None: unchanged)."""
         with self._lock, self._db:
             self._db.execute(
-                "UPDATE missions SET updated = ?, status = ?, map = ?, result = COALESCE(?, result) WHERE id = ?",
+                "UPDATE missions SET updated = ?, status = COALESCE(?, status), map = COALESCE(?, map), "
+                "result = COALESCE(?, result), state = COALESCE(?, state) WHERE id = ?",
                 (
                     time.time(),
-                    snapshot["status"],
-                    json.dumps(snapshot),
+                    snapshot["status"] if snapshot else None,
+                    json.dumps(snapshot) if snapshot else None,
                     json.dumps(result) if result else None,
+                    json.dumps(state) if state is not None else None,
                     mission_id,
                 ),
             )
+            if observation is not None:
+                self._db.execute(
+                    "INSERT OR REPLACE INTO observations (mission_id, seq, data) VALUES (?, ?, ?)",
+                    (mission_id, observation[0], pickle.dumps(observation[1])),
+                )
+
+    def unfinished(self) -> tuple[str, dict[str, Any], dict[str, Any] | None, list[Any]] | None:
+        """The latest mission if it never ended (its planner died): id, config, state, observations."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT id, status, config, state FROM missions ORDER BY started DESC LIMIT 1"
+            ).fetchone()
+            if not row or row[1] not in RESUMABLE:
+                return None
+            obs = self._db.execute(
+                "SELECT data FROM observations WHERE mission_id = ? ORDER BY seq", (row[0],)
+            ).fetchall()
+        return row[0], json.loads(row[2]), json.loads(row[3]) if row[3] else None, [pickle.loads(o[0]) for o in obs]
 
     def latest(self) -> dict[str, Any] | None:
         with self._lock:

@@ -9,13 +9,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest
+from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest, Pose2D, remaining_move
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
 from roomhear_svc.estimation.toa import direct_index, pick
@@ -33,6 +33,23 @@ class Counters:
     contacts: int = 0
 
 
+@dataclass
+class MissionLog:
+    """Everything a mission has done, enough to rebuild it after a restart of the planner.
+
+    The planners are deterministic functions of their observations, so
+    replaying ``observations`` gives back the same planner and its next
+    action. ``move_from`` is the odometry a move in progress started from (a
+    relative move cut by a restart is finished, not repeated).
+    """
+
+    observations: list[Any] = field(default_factory=list)
+    trajectory: list[list[float]] = field(default_factory=list)
+    counters: Counters = field(default_factory=Counters)
+    c_seen: list[float] = field(default_factory=list)
+    move_from: list[float] | None = None
+
+
 def run_mission(
     base: Base,
     arms: Arms,
@@ -42,23 +59,32 @@ def run_mission(
     progress: Callable[[str], None] | None = None,
     planner: Planner | None = None,
     observer: Callable[[Planner, list[list[float]], Counters], None] | None = None,
+    log: MissionLog | None = None,
+    journal: Callable[[MissionLog], None] | None = None,
 ) -> dict[str, Any]:
     """Run a mission to its end and return the ``roomhear.mission/1`` result.
 
     ``truth``: the simulator's ``truth()`` dict (``corners_start_frame``, ``start_pose``), only
     used to report errors; the planner never sees it. ``observer`` is called after every
-    observation (the planner service persists and publishes the map there).
+    observation (the planner service persists and publishes the map there). ``log``: a
+    mission to resume (replayed into a fresh planner); ``journal`` is called with the log
+    after every observation and before every move, for persisting it.
     """
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
-    prm = StopParams(c_m_s=cfg.c_m_s, max_peaks=cfg.peaks)
+    log = log or MissionLog()
     rig = cfg.rig_time
-    k = Counters()
+    k = log.counters
+    c_seen = log.c_seen
+    prm = StopParams(c_m_s=float(np.median(c_seen)) if c_seen else cfg.c_m_s, max_peaks=cfg.peaks)
     st = arms.state()
     rot, ext = st.rotation_rad, max(st.extensions_m)
-    trajectory = [base.pose().as_array().tolist()]
-    c_seen: list[float] = []
+    if not log.trajectory:
+        log.trajectory.append(base.pose().as_array().tolist())
+    trajectory = log.trajectory
     action = planner.start()
+    for past in log.observations:  # a resumed mission: the planner as it was
+        action = planner.observe(past)
     while not isinstance(action, Finish):
         if isinstance(action, Scan):
             configs: list[ConfigCandidates] = []
@@ -91,12 +117,18 @@ def run_mission(
                 )
         else:
             assert isinstance(action, Move)
-            pose = base.pose().as_array()
+            now = base.pose()
+            resumed = log.move_from is not None
+            pose = np.asarray(log.move_from) if resumed else now.as_array()
             c, s = math.cos(pose[2]), math.sin(pose[2])
             dx, dy = c * action.dx_m + s * action.dy_m, -s * action.dx_m + c * action.dy_m  # into the robot frame
             shrink = min(1.0, (MAX_STEP_M - 1e-9) / max(math.hypot(dx, dy), 1e-12))  # rounding must not refuse it
             dx, dy = dx * shrink, dy * shrink
-            res = base.move(BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0))
+            cmd = BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0)
+            log.move_from = pose.tolist()
+            if journal:
+                journal(log)
+            res = base.move(cmd) if not resumed else finish_move(base, Pose2D.of(pose), cmd, now)
             k.path_length_m += res.travelled_m
             k.contacts += int(res.contact)
             turn = abs(math.atan2(dy, dx)) if res.travelled_m > 0 else 0.0
@@ -104,12 +136,26 @@ def run_mission(
             new_pose = res.odometry.as_array()
             trajectory.append(new_pose.tolist())
             obs = MoveResult(new_pose, res.travelled_m, res.contact)
+            log.move_from = None
         action = planner.observe(obs)
+        log.observations.append(obs)
+        if journal:
+            journal(log)
         if observer:
             observer(planner, trajectory, k)
     out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
     out["c_m_s"] = prm.c_m_s
     return out
+
+
+def finish_move(base: Base, start: Pose2D, cmd: BaseMove, now: Pose2D) -> Any:
+    """The rest of a move that a planner restart cut short (it may have ended already)."""
+    from roomhear_svc.contracts.messages import BaseMoveResult
+
+    rest = remaining_move(start, cmd, now)
+    out = base.move(rest) if rest is not None else BaseMoveResult(odometry=now, travelled_m=0.0, contact=False)
+    travelled = math.hypot(out.odometry.x_m - start.x_m, out.odometry.y_m - start.y_m)
+    return out.model_copy(update={"travelled_m": travelled})
 
 
 def direct_path_speeds(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_nominal: float) -> list[float]:

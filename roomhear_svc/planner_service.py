@@ -2,28 +2,50 @@
 
 Keys: ``roomhear/<robot>/planner/start`` (a MissionConfig -> ``{"mission_id"}``),
 ``roomhear/<robot>/planner/result`` (``{"mission_id"?}`` -> status and result),
-``roomhear/<robot>/map`` (the current or last map, any time), publication
-``roomhear/<robot>/planner/progress``, liveliness ``roomhear/<robot>/alive/planner``.
+``roomhear/<robot>/map`` (the current or last map, any time),
+``roomhear/<robot>/rearm`` (after an emergency stop: re-arm every driver and
+resume), publication ``roomhear/<robot>/planner/progress``, liveliness
+``roomhear/<robot>/alive/planner``.
+
+Faults (docs/reliability.md): a driver that dies or an emergency stop pauses
+the mission (status ``paused``, with ``paused_reason``) and every motion is
+stopped; it resumes when the driver is back or the robot is re-armed. A
+planner that dies mid-mission finds the mission unfinished in its database
+when it starts again, rebuilds the planner by replaying the logged
+observations, and carries on from there.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 import threading
 import traceback
 import uuid
+from dataclasses import asdict
 from typing import Any
 
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
+from roomhear_svc.contracts.messages import Ack, Empty
 from roomhear_svc.mapstore import MapStore
-from roomhear_svc.mission import Counters, map_snapshot, run_mission
+from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner, make_planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
+from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
 
 
 class PlannerService:
-    def __init__(self, session: Any, robot: str, db_path: str, driver_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        session: Any,
+        robot: str,
+        db_path: str,
+        driver_timeout_s: float = 30.0,
+        pause_timeout_s: float = 600.0,
+        resume: bool = True,
+    ) -> None:
         self.s = session
         self.robot = robot
         self.store = MapStore(db_path)
@@ -31,13 +53,18 @@ class PlannerService:
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._mission_id: str | None = None
+        self._paused: str | None = None
         self._snapshot: dict[str, Any] | None = self.store.latest()  # survives a restart
+        self.watch = DriverWatch(session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s)
         self.svc = transport.Service(session, robot, "planner")
         self.svc.serve("start", self._start)
         self.svc.serve("result", self._result)
         self.svc.serve("map", self._map, key_expr=f"roomhear/{robot}/map")
+        self.svc.serve("rearm", self._rearm, key_expr=f"roomhear/{robot}/rearm")
         self.progress = self.svc.publisher("progress")
         self.svc.alive()
+        if resume:
+            self._resume_unfinished()
 
     # --- queries -------------------------------------------------------------------
     def _start(self, payload: bytes) -> bytes:
@@ -82,43 +109,143 @@ class PlannerService:
             ).encode()
         return json.dumps(snap).encode()
 
-    # --- the mission thread ---------------------------------------------------------
-    def _run(self, mid: str, cfg: MissionConfig) -> None:
-        planner = make_planner(cfg)
-        base = BaseProxy(self.s, self.robot, self.timeout_s)
-        arms = ArmsProxy(self.s, self.robot, self.timeout_s)
-        audio = AudioProxy(self.s, self.robot, self.timeout_s)
-        first = map_snapshot(planner, [], Counters(), mid)
-        self.store.begin(mid, cfg.model_dump(mode="json"), first)
-        self._publish(first)
+    def _rearm(self, payload: bytes) -> bytes:
+        """Re-arm every driver after an emergency stop, then let a paused mission go on."""
+        if payload:
+            Empty.model_validate_json(payload)
+        for d in DRIVERS:
+            transport.call_model(self.s, transport.key(self.robot, d, "rearm"), Empty(), Ack, self.timeout_s)
+        self.watch.rearmed()
+        return Ack().model_dump_json().encode()
 
-        def observe(p: Planner, trajectory: list[list[float]], k: Counters) -> None:
-            snap = map_snapshot(p, trajectory, k, mid)
-            self.store.save(mid, snap)
+    # --- pausing: a driver lost, an emergency stop -----------------------------------
+    def _on_pause(self, why: str) -> None:
+        print(f"roomhear planner: paused: {why}", file=sys.stderr, flush=True)
+        alive = self.watch.alive()
+        for d in ("base", "arms"):  # stop all motion that can still be stopped
+            if d in alive:
+                with contextlib.suppress(Exception):
+                    transport.call_model(self.s, transport.key(self.robot, d, "stop"), Empty(), Ack, 2.0)
+        with self._lock:
+            self._paused = why
+            snap = self._snapshot
+        if snap is not None and snap.get("status") == "running":
             self._publish(snap)
 
+    def _on_resume(self) -> None:
+        print("roomhear planner: resumed", file=sys.stderr, flush=True)
+        with self._lock:
+            self._paused = None
+            snap = self._snapshot
+        if snap is not None:
+            self._publish(snap)
+
+    # --- the mission thread ---------------------------------------------------------
+    def _resume_unfinished(self) -> None:
+        got = self.store.unfinished()
+        if got is None:
+            return
+        mid, cfg_json, state, observations = got
+        cfg = MissionConfig.model_validate(cfg_json)
+        log = MissionLog()
+        if state is not None:
+            n = int(state["observations"])
+            log = MissionLog(
+                observations=observations[:n],
+                trajectory=state["trajectory"],
+                counters=Counters(**state["counters"]),
+                c_seen=state["c_seen"],
+                move_from=state["move_from"],
+            )
+        print(f"roomhear planner: resuming mission {mid} after {len(log.observations)} observations", flush=True)
+        with self._lock:
+            self._mission_id = mid
+            self._thread = threading.Thread(target=self._run, args=(mid, cfg, log), name=f"mission-{mid}", daemon=True)
+            self._thread.start()
+
+    def _run(self, mid: str, cfg: MissionConfig, log: MissionLog | None = None) -> None:
+        with self._lock:
+            self._paused = None
+        planner = make_planner(cfg)
+        base = BaseProxy(self.s, self.robot, self.timeout_s, self.watch)
+        arms = ArmsProxy(self.s, self.robot, self.timeout_s, self.watch)
+        audio = AudioProxy(self.s, self.robot, self.timeout_s, self.watch)
+        if log is None:
+            first = map_snapshot(planner, [], Counters(), mid)
+            self.store.begin(mid, cfg.model_dump(mode="json"), first)
+            self._publish(first)
+        saved = len(log.observations) if log is not None else 0
+
+        def state_of(lg: MissionLog) -> dict[str, Any]:
+            return {
+                "observations": len(lg.observations),
+                "trajectory": lg.trajectory,
+                "counters": asdict(lg.counters),
+                "c_seen": lg.c_seen,
+                "move_from": lg.move_from,
+            }
+
+        def journal(lg: MissionLog) -> None:
+            nonlocal saved
+            if len(lg.observations) > saved:  # saved with its map, by observe() just after
+                return
+            self.store.save(mid, None, state=state_of(lg))  # a move about to start
+
+        current: list[MissionLog] = []
+
+        def observe(p: Planner, trajectory: list[list[float]], k: Counters) -> None:
+            nonlocal saved
+            snap = map_snapshot(p, trajectory, k, mid)
+            lg = current[0]
+            new = (len(lg.observations) - 1, lg.observations[-1])
+            self.store.save(mid, snap, state=state_of(lg), observation=new)
+            saved = len(lg.observations)
+            self._publish(snap)
+
+        log = log or MissionLog()
+        current.append(log)
         try:
-            result = run_mission(base, arms, audio, cfg, planner=planner, observer=observe)
+            result = run_mission(base, arms, audio, cfg, planner=planner, observer=observe, log=log, journal=journal)
             result["mission_id"] = mid
             snap = map_snapshot(planner, result["trajectory"], Counters(measurements=result["measurements"]), mid)
             self.store.save(mid, snap, result)
-        except Exception as exc:  # a driver fault ends the mission; the map so far is kept
-            planner.map.status = "failed"
-            snap = map_snapshot(planner, [], Counters(), mid)
-            snap["error"] = f"{type(exc).__name__}: {exc}"
-            with self._lock:
-                old = self._snapshot or {}
-            snap["trajectory"] = old.get("trajectory", [])
+        except MissionAborted as exc:
+            if not self.watch.closed:
+                self._fail(mid, planner, exc)
+                return
+            snap = {**(self._snapshot or {}), "status": "interrupted"}  # resumed when the planner starts again
             self.store.save(mid, snap)
+            print(f"roomhear planner: mission {mid} interrupted; it resumes when the planner starts", flush=True)
+        except Exception as exc:  # a driver fault ends the mission; the map so far is kept
             traceback.print_exc()
+            self._fail(mid, planner, exc)
+            return
+        self._publish(snap)
+
+    def _fail(self, mid: str, planner: Planner, exc: Exception) -> None:
+        planner.map.status = "failed"
+        snap = map_snapshot(planner, [], Counters(), mid)
+        snap["error"] = f"{type(exc).__name__}: {exc}"
+        with self._lock:
+            old = self._snapshot or {}
+        snap["trajectory"] = old.get("trajectory", [])
+        snap["measurements"] = old.get("measurements", 0)
+        self.store.save(mid, snap)
         self._publish(snap)
 
     def _publish(self, snap: dict[str, Any]) -> None:
         with self._lock:
+            if self._paused and snap.get("status") == "running":
+                snap = {**snap, "status": "paused", "paused_reason": self._paused}
+            else:
+                snap = {k: v for k, v in snap.items() if k != "paused_reason"} | (
+                    {"status": "running"} if snap.get("status") == "paused" else {}
+                )
             self._snapshot = snap
         self.progress.put(
             json.dumps(
-                {k: snap[k] for k in ("mission_id", "status", "stops", "measurements")} | {"walls": len(snap["walls"])}
+                {k: snap[k] for k in ("mission_id", "status", "stops", "measurements")}
+                | {"walls": len(snap["walls"]), "paused_reason": snap.get("paused_reason")}
             ).encode()
         )
 
@@ -128,6 +255,8 @@ class PlannerService:
             t.join(timeout_s)
 
     def close(self) -> None:
+        self.watch.close()
+        self.wait(10.0)
         self.svc.close()
         self.store.close()
 
@@ -148,9 +277,11 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    cfg = transport.config(rig.zenoh.mode, args.connect or rig.zenoh.connect, rig.zenoh.listen, rig.zenoh.config_file)
+    z = rig.zenoh
+    cfg = transport.config(z.mode, args.connect or z.connect, z.listen, z.config_file, wait=True)
     with transport.session(cfg) as s:
-        svc = PlannerService(s, rig.robot, args.db or rig.planner.db, rig.planner.driver_timeout_s)
+        p = rig.planner
+        svc = PlannerService(s, rig.robot, args.db or p.db, p.driver_timeout_s, p.pause_timeout_s, p.resume)
         stop.wait()
         svc.close()
     return 0

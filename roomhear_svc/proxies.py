@@ -1,8 +1,15 @@
-"""Zenoh client proxies of the driver services: the same Protocols as the backends."""
+"""Zenoh client proxies of the driver services: the same Protocols as the backends.
+
+With a ``DriverWatch`` they pause through a driver's death or an emergency stop
+and repeat the command that was cut (see ``roomhear_svc.watch``).
+"""
 
 from __future__ import annotations
 
+import math
 from typing import Any
+
+import zenoh
 
 from roomhear_svc.contracts.messages import (
     Ack,
@@ -15,49 +22,89 @@ from roomhear_svc.contracts.messages import (
     MeasurementWire,
     MeasureRequest,
     Pose2D,
+    remaining_move,
 )
 from roomhear_svc.transport import call_full, call_model, key
+from roomhear_svc.watch import DriverWatch
 
 
 class _Proxy:
     service = ""
 
-    def __init__(self, session: Any, robot: str, timeout_s: float = 30.0) -> None:
-        self.s, self.robot, self.timeout_s = session, robot, timeout_s
+    def __init__(self, session: Any, robot: str, timeout_s: float = 30.0, watch: DriverWatch | None = None) -> None:
+        self.s, self.robot, self.timeout_s, self.watch = session, robot, timeout_s, watch
 
     def _k(self, verb: str) -> str:
         return key(self.robot, self.service, verb)
 
+    def _model(self, verb: str, req: Any, reply: type[Any], tok: zenoh.CancellationToken | None = None) -> Any:
+        return call_model(self.s, self._k(verb), req, reply, self.timeout_s, tok)
+
+    def _call(self, verb: str, req: Any, reply: type[Any]) -> Any:
+        if self.watch is None:
+            return self._model(verb, req, reply)
+        return self.watch.call(self.service, lambda tok: self._model(verb, req, reply, tok))
+
 
 class BaseProxy(_Proxy):
     service = "base"
+    _last: Pose2D | None = None
 
     def move(self, cmd: BaseMove) -> BaseMoveResult:
-        return call_model(self.s, self._k("move"), cmd, BaseMoveResult, self.timeout_s)
+        if self.watch is None:
+            return self._model("move", cmd, BaseMoveResult)
+        start = self._last or self.pose()
+        attempts = 0
+
+        def go(tok: zenoh.CancellationToken) -> BaseMoveResult:
+            nonlocal attempts
+            attempts += 1
+            if attempts == 1:
+                return self._model("move", cmd, BaseMoveResult, tok)
+            now = self._model("pose", Empty(), Pose2D, tok)  # a cut move: drive what is left of it
+            rest = remaining_move(start, cmd, now)
+            if rest is None:
+                return BaseMoveResult(odometry=now, travelled_m=distance(start, now), contact=False)
+            out = self._model("move", rest, BaseMoveResult, tok)
+            return out.model_copy(update={"travelled_m": distance(start, out.odometry)})
+
+        out = self.watch.call(self.service, go)
+        self._last = out.odometry
+        return out
 
     def pose(self) -> Pose2D:
-        return call_model(self.s, self._k("pose"), Empty(), Pose2D, self.timeout_s)
+        self._last = self._call("pose", Empty(), Pose2D)
+        return self._last
 
     def stop(self) -> None:
-        call_model(self.s, self._k("stop"), Empty(), Ack, self.timeout_s)
+        self._call("stop", Empty(), Ack)
+
+
+def distance(a: Pose2D, b: Pose2D) -> float:
+    return math.hypot(b.x_m - a.x_m, b.y_m - a.y_m)
 
 
 class ArmsProxy(_Proxy):
     service = "arms"
 
     def set(self, cmd: ArmsSet) -> ArmsState:
-        return call_model(self.s, self._k("set"), cmd, ArmsState, self.timeout_s)
+        return self._call("set", cmd, ArmsState)
 
     def state(self) -> ArmsState:
-        return call_model(self.s, self._k("get"), Empty(), ArmsState, self.timeout_s)
+        return self._call("get", Empty(), ArmsState)
 
     def stop(self) -> None:
-        call_model(self.s, self._k("stop"), Empty(), Ack, self.timeout_s)
+        self._call("stop", Empty(), Ack)
 
 
 class AudioProxy(_Proxy):
     service = "audio"
 
     def measure(self, req: MeasureRequest) -> Measurement:
-        ans = call_full(self.s, self._k("measure"), req.model_dump_json().encode(), self.timeout_s)
-        return MeasurementWire.decode(ans.payload, ans.attachment)
+        body = req.model_dump_json().encode()
+
+        def go(tok: zenoh.CancellationToken | None) -> Measurement:
+            ans = call_full(self.s, self._k("measure"), body, self.timeout_s, tok)
+            return MeasurementWire.decode(ans.payload, ans.attachment)
+
+        return go(None) if self.watch is None else self.watch.call(self.service, go)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import queue
+import re
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -23,6 +24,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 DEFAULT_TIMEOUT_S = 10.0
+LEASE_MS = 1500
 
 
 def key(robot: str, service: str, verb: str) -> str:
@@ -34,12 +36,26 @@ def alive_key(robot: str, service: str) -> str:
 
 
 def config(
-    mode: str = "client", connect: list[str] | None = None, listen: list[str] | None = None, extra: str | None = None
+    mode: str = "client",
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    extra: str | None = None,
+    wait: bool = False,
 ) -> zenoh.Config:
-    """A Zenoh config with explicit endpoints and multicast scouting off (these machines have no multicast)."""
+    """A Zenoh config with explicit endpoints and multicast scouting off (these machines have no multicast).
+
+    ``wait``: a service waits for its router instead of failing at start-up (a
+    one-shot command line tool should fail and say so).
+    """
     cfg = zenoh.Config.from_file(extra) if extra else zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    # A peer that vanishes without closing its link (cable, power) is declared gone
+    # after the lease: 1.5 s instead of Zenoh's 10 s, so liveliness notices within 2 s.
+    cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    if mode == "client" and wait:
+        cfg.insert_json5("connect/timeout_ms", "-1")
+        cfg.insert_json5("connect/exit_on_failure", "false")
     if connect:
         cfg.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
@@ -76,11 +92,36 @@ def error_payload(code: str, message: str, field: str | None = None) -> bytes:
     return json.dumps({"error": {"code": code, "field": field, "message": message}}).encode()
 
 
+_LEADING_FIELD = re.compile(r"^(?:Value error, )?([a-z_][a-z0-9_]*)(?:\[\d+\])?:")
+
+
 def validation_error(exc: ValidationError) -> bytes:
-    """The first problem of a pydantic error, with the field path named (``extensions_m.2``)."""
+    """The first problem of a pydantic error, with the field path named (``extensions_m.2``).
+
+    A check across fields (a model validator) has no location of its own; by
+    our convention its message starts with the field it blames
+    (``dx_m: the step length ...``), and that name is reported.
+    """
     first = exc.errors()[0]
+    msg = first.get("msg", str(exc))
     field = ".".join(str(p) for p in first.get("loc", ())) or None
-    return error_payload("invalid_request", first.get("msg", str(exc)), field)
+    if field is None and (m := _LEADING_FIELD.match(msg)):
+        field = m.group(1)
+    return error_payload("invalid_request", msg, field)
+
+
+def handle(handler: Handler, payload: bytes) -> tuple[bool, bytes | Answer]:
+    """Run a handler the way a service does: ``(True, answer)`` or ``(False, structured error)``."""
+    try:
+        return True, handler(payload)
+    except ValidationError as exc:
+        return False, validation_error(exc)
+    except RemoteError as exc:
+        return False, error_payload(exc.code, exc.message, exc.field)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        return False, error_payload("invalid_request", f"payload is not JSON: {exc}")
+    except Exception as exc:  # a fault of the backend: reported, the service lives on
+        return False, error_payload("fault", f"{type(exc).__name__}: {exc}")
 
 
 @dataclass(frozen=True)
@@ -121,21 +162,14 @@ class Service:
                 return
             with query:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                try:
-                    out = handler(payload)
-                except ValidationError as exc:
-                    query.reply_err(validation_error(exc))
-                except RemoteError as exc:
-                    query.reply_err(error_payload(exc.code, exc.message, exc.field))
-                except json.JSONDecodeError as exc:
-                    query.reply_err(error_payload("invalid_request", f"payload is not JSON: {exc}"))
-                except Exception as exc:  # a fault of the backend: reported, the service lives on
-                    query.reply_err(error_payload("fault", f"{type(exc).__name__}: {exc}"))
+                ok, out = handle(handler, payload)
+                if not ok:
+                    assert isinstance(out, bytes)
+                    query.reply_err(out)
+                elif isinstance(out, Answer):
+                    query.reply(query.key_expr, out.payload, attachment=out.attachment)
                 else:
-                    if isinstance(out, Answer):
-                        query.reply(query.key_expr, out.payload, attachment=out.attachment)
-                    else:
-                        query.reply(query.key_expr, out)
+                    query.reply(query.key_expr, out)
 
     def alive(self) -> None:
         self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
@@ -159,9 +193,16 @@ def call(s: zenoh.Session, key_expr: str, payload: bytes = b"", timeout_s: float
     return call_full(s, key_expr, payload, timeout_s).payload
 
 
-def call_full(s: zenoh.Session, key_expr: str, payload: bytes = b"", timeout_s: float = DEFAULT_TIMEOUT_S) -> Answer:
-    """As ``call``, keeping the reply's attachment."""
-    for reply in s.get(key_expr, payload=payload, timeout=timeout_s):
+def call_full(
+    s: zenoh.Session,
+    key_expr: str,
+    payload: bytes = b"",
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    cancel: zenoh.CancellationToken | None = None,
+) -> Answer:
+    """As ``call``, keeping the reply's attachment. ``cancel`` abandons the wait (a driver seen to die)."""
+    kw = {"cancellation_token": cancel} if cancel is not None else {}
+    for reply in s.get(key_expr, payload=payload, timeout=timeout_s, **kw):
         if reply.ok is not None:
             att = reply.ok.attachment
             return Answer(reply.ok.payload.to_bytes(), att.to_bytes() if att is not None else None)
@@ -175,7 +216,12 @@ def call_full(s: zenoh.Session, key_expr: str, payload: bytes = b"", timeout_s: 
 
 
 def call_model(
-    s: zenoh.Session, key_expr: str, req: BaseModel | None, reply_type: type[Any], timeout_s: float = DEFAULT_TIMEOUT_S
+    s: zenoh.Session,
+    key_expr: str,
+    req: BaseModel | None,
+    reply_type: type[Any],
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    cancel: zenoh.CancellationToken | None = None,
 ) -> Any:
-    out = call(s, key_expr, req.model_dump_json().encode() if req is not None else b"", timeout_s)
-    return reply_type.model_validate_json(out)
+    out = call_full(s, key_expr, req.model_dump_json().encode() if req is not None else b"", timeout_s, cancel)
+    return reply_type.model_validate_json(out.payload)

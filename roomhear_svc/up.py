@@ -2,6 +2,13 @@
 
 A Zenoh router session in this process listens on the endpoint; every child
 connects to it as a client. Ctrl-C or SIGTERM stops them all.
+
+A child that dies is started again, as systemd's ``Restart=on-failure`` would:
+after 0.5 s, then 1, 2, 4, 8 s for each further death in a row (the back-off
+resets after a minute of health); more than ``MAX_RESTARTS`` deaths within
+``RESTART_WINDOW_S`` and ``up`` gives up, stops the rest and exits 1. The
+simulated world is the exception: it *is* the room and the robot's place in
+it, so a world that dies cannot come back as the same world, and ``up`` stops.
 """
 
 from __future__ import annotations
@@ -22,6 +29,39 @@ from roomhear_svc import transport
 from roomhear_svc.contracts.rig import RigConfig, load_rig
 
 SERVICES = ("sim", "base", "arms", "audio", "planner")
+BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
+HEALTHY_S = 60.0
+MAX_RESTARTS = 10
+RESTART_WINDOW_S = 120.0
+
+
+def describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+class Supervisor:
+    """Restart policy for one child: back-off in a row of deaths, a limit over a window."""
+
+    def __init__(self) -> None:
+        self.deaths: list[float] = []
+        self.in_a_row = 0
+        self.started = time.monotonic()
+
+    def died(self, now: float) -> float | None:
+        """Seconds to wait before the restart, or None: too many deaths, give up."""
+        if now - self.started > HEALTHY_S:
+            self.in_a_row = 0
+        self.deaths = [t for t in self.deaths if now - t < RESTART_WINDOW_S] + [now]
+        if len(self.deaths) > MAX_RESTARTS:
+            return None
+        delay = BACKOFF_S[min(self.in_a_row, len(BACKOFF_S) - 1)]
+        self.in_a_row += 1
+        return delay
 
 
 def child_commands(
@@ -54,6 +94,10 @@ def wait_alive(s: Any, robot: str, names: list[str], timeout_s: float) -> list[s
     return missing
 
 
+def log(msg: str) -> None:
+    print(f"roomhear up: {msg}", file=sys.stderr, flush=True)
+
+
 def up(
     rig_path: str,
     rig: RigConfig,
@@ -71,20 +115,39 @@ def up(
     procs: dict[str, subprocess.Popen[bytes]] = {}
     with transport.session(transport.config("router", listen=[endpoint])) as s:
         try:
-            for name, cmd in child_commands(rig_path, rig, endpoint, world, audio, db).items():
+            cmds = child_commands(rig_path, rig, endpoint, world, audio, db)
+            for name, cmd in cmds.items():
                 procs[name] = subprocess.Popen(cmd)
             missing = wait_alive(s, rig.robot, list(procs), 60.0)
             if missing:
-                print(f"roomhear up: {', '.join(missing)} did not come up", file=sys.stderr, flush=True)
+                log(f"{', '.join(missing)} did not come up")
                 return 1
             print(f"roomhear up: robot {rig.robot} listening on {endpoint} ({', '.join(procs)})", flush=True)
             if ready:
                 ready.set()
-            while not stop.wait(0.5):
-                dead = [n for n, p in procs.items() if p.poll() is not None]
-                if dead:
-                    print(f"roomhear up: {', '.join(dead)} exited", file=sys.stderr, flush=True)
-                    return 1
+            sup = {n: Supervisor() for n in procs}
+            due: dict[str, float] = {}  # child -> when to start it again
+            while not stop.wait(0.1):
+                now = time.monotonic()
+                for name, p in procs.items():
+                    if name in due or p.poll() is None:
+                        continue
+                    how = describe_exit(p.returncode)
+                    if name == "sim":
+                        log(f"the simulated world {how}; it cannot be restarted as the same world: stopping")
+                        return 1
+                    delay = sup[name].died(now)
+                    if delay is None:
+                        log(f"{name} {how}; {MAX_RESTARTS} restarts within {RESTART_WINDOW_S:.0f} s: giving up")
+                        return 1
+                    log(f"{name} {how}; restarting it in {delay:.1f} s (restart {len(sup[name].deaths)})")
+                    due[name] = now + delay
+                for name, at in list(due.items()):
+                    if now >= at:
+                        procs[name] = subprocess.Popen(cmds[name])
+                        sup[name].started = now
+                        del due[name]
+                        log(f"{name} restarted (pid {procs[name].pid})")
             return 0
         finally:
             for p in procs.values():

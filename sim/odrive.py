@@ -12,6 +12,10 @@ axes to a simulated world: ``on_setpoint(node, start, target)`` sees every
 new target, may ``retarget`` an axis (a wheel blocked by a wall) or refuse
 the move by returning an axis error code (a limit switch: how the world keeps
 the arms off the walls); ``on_done(node, target)`` sees every finished move.
+
+``watchdog_timeout_s`` models ``axis.config.enable_watchdog``: an armed axis
+that receives no frame for that long (real time: it guards against a host
+that stopped talking) disarms with WATCHDOG_TIMER_EXPIRED where it is.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ HEARTBEAT, ESTOP, SET_AXIS_STATE, GET_ENCODER_ESTIMATES = 0x01, 0x02, 0x07, 0x09
 SET_CONTROLLER_MODE, SET_INPUT_POS, SET_LIMITS = 0x0B, 0x0C, 0x0F
 SET_TRAJ_VEL_LIMIT, SET_TRAJ_ACCEL_LIMITS, CLEAR_ERRORS = 0x11, 0x12, 0x18
 IDLE, CLOSED_LOOP = 1, 8
-ERR_INVALID_STATE, ERR_ESTOP = 0x1, 0x4000
+ERR_INVALID_STATE, ERR_WATCHDOG, ERR_ESTOP = 0x1, 0x800, 0x4000
 
 
 @dataclass
@@ -82,6 +86,7 @@ class SimAxis:
     traj_accel: float = 4.0
     traj: Trajectory | None = None
     faults: set[str] = field(default_factory=set)  # "heartbeat", "reply", "stuck"
+    last_frame: float = 0.0  # real time of the last frame received (the watchdog's feed)
 
     def sample(self, now: float) -> tuple[float, float, bool]:
         if self.traj is None:
@@ -103,6 +108,7 @@ class SimulatedODrives:
         on_done: Callable[[int, float], int] | None = None,
         initial: dict[int, float] | None = None,
         on_setpoint: Callable[[int, float, float], int | None] | None = None,
+        watchdog_timeout_s: float | None = None,
     ) -> None:
         self.axes = {n: SimAxis(n, pos=(initial or {}).get(n, 0.0)) for n in node_ids}
         self.bus = can.Bus(interface=interface, channel=channel)
@@ -110,6 +116,7 @@ class SimulatedODrives:
         self.heartbeat_period_s = heartbeat_period_s
         self.on_done = on_done
         self.on_setpoint = on_setpoint
+        self.watchdog_timeout_s = watchdog_timeout_s
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._t0 = time.monotonic()
@@ -175,7 +182,13 @@ class SimulatedODrives:
 
     def _advance(self) -> None:
         now = self.now()
+        real = time.monotonic()
         for ax in self.axes.values():
+            wd = self.watchdog_timeout_s
+            if wd is not None and ax.state == CLOSED_LOOP and real - ax.last_frame > wd:
+                self._freeze(ax)
+                ax.error |= ERR_WATCHDOG
+                ax.state = IDLE
             if ax.traj is None or "stuck" in ax.faults:
                 continue
             p, _, done = ax.sample(now)
@@ -195,6 +208,7 @@ class SimulatedODrives:
         if ax is None or msg.is_extended_id:
             return
         data = bytes(msg.data)
+        ax.last_frame = time.monotonic()  # any frame to the axis feeds its watchdog
         if cmd == ESTOP:
             self._freeze(ax)
             ax.error |= ERR_ESTOP
@@ -249,5 +263,6 @@ def simulated_from(options: dict[str, Any], node_ids: list[int], **hooks: Any) -
         interface=str(options.get("interface", "virtual")),
         time_scale=float(options.get("sim_time_scale", 1.0)),
         heartbeat_period_s=float(options.get("sim_heartbeat_period_s", 0.1)),
+        watchdog_timeout_s=options.get("sim_watchdog_timeout_s"),
         **hooks,
     )

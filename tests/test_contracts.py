@@ -133,8 +133,13 @@ def test_arms_refuse_extensions_out_of_range(ext):
 class FakeDevice:
     """A stand-in for the sounddevice module: a room of known RIRs behind a device with latency."""
 
-    def __init__(self, rirs: np.ndarray, latency: int, fs: float):
+    def __init__(self, rirs: np.ndarray, latency: int, fs: float, gain: float = 0.05, xrun: bool = False):
         self.rirs, self.latency, self.fs = rirs, latency, fs
+        self.gain = gain  # the microphone preamps: the room's RIRs are far louder than full scale at unit gain
+        self.xrun = xrun
+
+    def get_status(self):
+        return self.xrun  # PortAudio's CallbackFlags are truthy when an xrun happened
 
     def playrec(self, out, samplerate, input_mapping, device, dtype, blocking):
         assert samplerate == self.fs and len(input_mapping) == 5 and blocking
@@ -144,8 +149,8 @@ class FakeDevice:
         rec[self.latency :, 0] = out[: n - self.latency, 1]  # the electrical loopback
         for m in range(4):
             y = np.convolve(x, self.rirs[m])[: n - self.latency]
-            rec[self.latency :, 1 + m] = y
-        return rec.astype(np.float32)
+            rec[self.latency :, 1 + m] = self.gain * y
+        return np.clip(rec, -1.0, 1.0).astype(np.float32)  # a converter cannot go past full scale
 
 
 def sounddevice_backend():

@@ -3,10 +3,19 @@
 Any python-can interface (socketcan, pcan, slcan, virtual, ...) by name. Every
 frame on the bus can be logged to a file python-can reads (``.log`` is candump's
 format, ``.asc`` Vector's).
+
+Safety lives partly on the controllers: ``arm`` sets each axis' firmware
+velocity and current limits (``Set_Limits``), and a feeder thread sends a
+frame to every axis each ``watchdog_feed_s`` so that an ODrive configured with
+``axis.config.enable_watchdog`` (any received frame feeds it) stops its axis
+by itself if this process dies or hangs mid-motion. ``halt`` (the emergency
+stop) sends ``Estop`` to every axis and makes a ``move_to`` in progress give up
+at once.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from dataclasses import dataclass, field
@@ -45,6 +54,7 @@ class ODriveBus:
         log_file: str | None = None,
         reply_timeout_s: float = 0.1,
         heartbeat_timeout_s: float = 0.5,
+        watchdog_feed_s: float | None = None,
     ) -> None:
         kw = {"bitrate": bitrate} if bitrate and interface != "virtual" else {}
         self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=bool(log_file), **kw)
@@ -58,6 +68,20 @@ class ODriveBus:
             listeners.append(self._logger)
         self.notifier = can.Notifier(self.bus, listeners)
         self.started = time.monotonic()
+        self.halted = threading.Event()
+        self._closing = threading.Event()
+        self._feeder: threading.Thread | None = None
+        if watchdog_feed_s:
+            self._feeder = threading.Thread(target=self._feed, args=(watchdog_feed_s,), name="odrive-feed", daemon=True)
+            self._feeder.start()
+
+    def _feed(self, period_s: float) -> None:
+        """Keep the controllers' watchdogs fed: a request nobody waits for (bus voltage) to every axis."""
+        while not self._closing.wait(period_s):
+            for n in self.status:
+                # a bus error shows up in the next command; the feeder must not die of it
+                with contextlib.suppress(AxisFault):
+                    self.send(n, cs.GET_VBUS_VOLTAGE, remote=True)
 
     def _on_message(self, msg: can.Message) -> None:
         if not msg.is_rx or msg.is_extended_id:
@@ -124,8 +148,9 @@ class ODriveBus:
                     raise AxisFault(n, f"no heartbeat within {timeout_s} s of start-up: is the axis powered?")
                 time.sleep(0.005)
 
-    def arm(self, node_id: int, vel: float, accel: float) -> None:
-        """Position control with trapezoidal trajectories, closed loop."""
+    def arm(self, node_id: int, vel: float, accel: float, current_limit_a: float = 10.0) -> None:
+        """Position control with trapezoidal trajectories, closed loop; the firmware's own limits set first."""
+        self.send(node_id, cs.SET_LIMITS, cs.set_limits(VEL_LIMIT_MARGIN * vel, current_limit_a))
         self.send(
             node_id, cs.SET_CONTROLLER_MODE, cs.set_controller_mode(cs.CONTROL_MODE_POSITION, cs.INPUT_MODE_TRAP_TRAJ)
         )
@@ -136,14 +161,18 @@ class ODriveBus:
     def clear_errors(self, node_id: int) -> None:
         self.send(node_id, cs.CLEAR_ERRORS)
 
-    def recover(self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0) -> None:
+    def recover(
+        self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0, current_limit_a: float = 10.0
+    ) -> None:
         """Clear errors and re-arm; wait for a heartbeat sent after that saying all is well."""
         self.clear_errors(node_id)
-        self.arm_and_wait(node_id, vel, accel, timeout_s)
+        self.arm_and_wait(node_id, vel, accel, timeout_s, current_limit_a)
 
-    def arm_and_wait(self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0) -> None:
+    def arm_and_wait(
+        self, node_id: int, vel: float, accel: float, timeout_s: float = 1.0, current_limit_a: float = 10.0
+    ) -> None:
         sent = time.monotonic()
-        self.arm(node_id, vel, accel)
+        self.arm(node_id, vel, accel, current_limit_a)
         st = self.status[node_id]
         while time.monotonic() - sent < timeout_s:
             with self._lock:
@@ -167,6 +196,25 @@ class ODriveBus:
     def estop(self, node_id: int) -> None:
         self.send(node_id, cs.ESTOP)
 
+    def halt(self) -> None:
+        """Emergency stop: every axis, now; a move in progress raises. Cleared by ``rearm``."""
+        self.halted.set()
+        errors = []
+        for n in self.status:
+            try:
+                self.estop(n)
+            except AxisFault as exc:
+                errors.append(str(exc))
+        if errors:
+            raise AxisFault(-1, "estop not sent to every axis: " + "; ".join(errors))
+
+    def rearm(self, vel: dict[int, float], accel: float, current_limit_a: float = 10.0) -> None:
+        """After an emergency stop or a fault: clear every axis' errors and arm it again."""
+        self.halted.clear()
+        for n in self.status:
+            self.clear_errors(n)
+            self.arm_and_wait(n, vel[n], accel, 2.0, current_limit_a)
+
     def move_to(self, targets: dict[int, float], timeout_s: float, tol_turns: float = 2e-4) -> dict[int, float]:
         """Send position setpoints and wait until every axis has stopped; returns where each stopped.
 
@@ -183,6 +231,9 @@ class ODriveBus:
         final: dict[int, float] = {}
         time.sleep(0.002)
         while pending:
+            if self.halted.is_set():
+                n = next(iter(pending))
+                raise AxisFault(n, "emergency stop", cs.AXIS_ERROR_ESTOP_REQUESTED)
             for n in list(pending):
                 hb = self.heartbeat(n)
                 if hb.axis_error:
@@ -203,10 +254,16 @@ class ODriveBus:
         return final
 
     def close(self) -> None:
+        self._closing.set()
+        if self._feeder is not None:
+            self._feeder.join(1.0)
         self.notifier.stop()
         if self._logger is not None:
             self._logger.stop()
         self.bus.shutdown()
+
+
+VEL_LIMIT_MARGIN = 1.25  # the firmware's velocity limit over the trajectory speed (it trips on overshoot)
 
 
 class CanBusOptions(BaseModel):
@@ -221,14 +278,24 @@ class CanBusOptions(BaseModel):
     move_timeout_s: float = Field(20.0, gt=0)
     reply_timeout_s: float = Field(0.1, gt=0)
     heartbeat_timeout_s: float = Field(0.5, gt=0)
+    current_limit_a: float = Field(10.0, gt=0, le=60, description="motor current limit set on every axis")
+    watchdog_feed_s: float | None = Field(
+        0.1, gt=0, le=1.0, description="feed the ODrives' watchdogs this often (None: no feeding)"
+    )
     can_log: str | None = Field(None, description="log every frame: .log (candump) or .asc (Vector)")
     simulate_axes: bool = Field(False, description="run simulated ODrive axes on the bus in this process")
     sim_time_scale: float = Field(1.0, gt=0)
     sim_heartbeat_period_s: float = Field(0.1, gt=0)
+    sim_watchdog_timeout_s: float | None = Field(
+        None, gt=0, description="simulated axes: the firmware watchdog (axis.config.watchdog_timeout)"
+    )
 
 
-def armed_bus(opts: CanBusOptions, node_ids: list[int]) -> ODriveBus:
-    """Open the bus the options describe, wait for every axis' heartbeat, arm them all."""
+def armed_bus(opts: CanBusOptions, node_ids: list[int], vel: dict[int, float] | None = None) -> ODriveBus:
+    """Open the bus the options describe, wait for every axis' heartbeat, arm them all.
+
+    ``vel``: trajectory speed per node where it differs from ``traj_vel_turns_s``.
+    """
     bus = ODriveBus(
         opts.interface,
         opts.channel,
@@ -237,11 +304,13 @@ def armed_bus(opts: CanBusOptions, node_ids: list[int]) -> ODriveBus:
         opts.can_log,
         opts.reply_timeout_s,
         opts.heartbeat_timeout_s,
+        opts.watchdog_feed_s,
     )
+    speeds = {n: (vel or {}).get(n, opts.traj_vel_turns_s) for n in node_ids}
     try:
         bus.wait_heartbeats(5.0)
         for n in node_ids:
-            bus.arm_and_wait(n, opts.traj_vel_turns_s, opts.traj_accel_turns_s2, 2.0)
+            bus.arm_and_wait(n, speeds[n], opts.traj_accel_turns_s2, 2.0, opts.current_limit_a)
     except Exception:
         bus.close()
         raise

@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with transport.session(transport.config("client", args.connect)) as s:
+    with transport.session(transport.config("client", args.connect, wait=True)) as s:
         svc = serve_world(s, args.robot, world)
         stop.wait()
         svc.close()

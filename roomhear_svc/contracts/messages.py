@@ -56,6 +56,23 @@ class BaseMove(Message):
         return self
 
 
+def remaining_move(start: Pose2D, cmd: BaseMove, now: Pose2D) -> BaseMove | None:
+    """What is left of ``cmd`` (given at ``start``) once the base stands at ``now``; None: nothing.
+
+    A relative move cut by a fault must not be sent again whole: its target is
+    fixed in the odometry frame, and only the rest of the way is driven.
+    """
+    c, s = math.cos(start.heading_rad), math.sin(start.heading_rad)
+    tx, ty = start.x_m + c * cmd.dx_m - s * cmd.dy_m, start.y_m + s * cmd.dx_m + c * cmd.dy_m
+    wx, wy = tx - now.x_m, ty - now.y_m
+    c, s = math.cos(now.heading_rad), math.sin(now.heading_rad)
+    dx, dy = c * wx + s * wy, -s * wx + c * wy
+    dth = math.remainder(start.heading_rad + cmd.dtheta_rad - now.heading_rad, 2 * math.pi)
+    if math.hypot(dx, dy) < 1e-6 and abs(dth) < 1e-9:
+        return None
+    return BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=dth)
+
+
 class BaseMoveResult(Message):
     odometry: Pose2D
     travelled_m: float

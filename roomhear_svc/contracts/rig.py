@@ -39,6 +39,7 @@ class DriverSection(BaseModel):
     model_config = ConfigDict(extra="allow")
     backend: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
     state_rate_hz: float = Field(10.0, gt=0, le=200)
+    max_attempts: int = Field(3, ge=1, le=10, description="audio: tries of a measurement whose recording is faulty")
 
     @property
     def options(self) -> dict[str, Any]:
@@ -49,6 +50,8 @@ class PlannerSection(BaseModel):
     model_config = ConfigDict(extra="forbid")
     db: str = "roomhear-map.sqlite"
     driver_timeout_s: float = Field(30.0, gt=0, le=3600)
+    pause_timeout_s: float = Field(600.0, gt=0, le=86400, description="how long a mission waits for a lost driver")
+    resume: bool = Field(True, description="resume an unfinished mission when the planner starts")
 
 
 class RigConfig(BaseModel):

@@ -15,7 +15,7 @@ import math
 import threading
 from typing import Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
 from drivers.can.odrive import AxisFault, CanBusOptions, armed_bus
@@ -29,9 +29,30 @@ class ArmsCanOptions(CanBusOptions):
     turret_gear_ratio: float = Field(20.0, gt=0, description="motor turns per turret turn")
     lead_m_per_turn: float = Field(0.004, gt=0, description="lead-screw travel per motor turn")
     extension_zero_m: float = Field(EXTENSION_MIN_M, ge=0, description="extension at encoder zero")
-    traj_vel_turns_s: float = Field(40.0, gt=0)
+    traj_vel_turns_s: float = Field(40.0, gt=0, description="extension axes' trajectory speed")
+    turret_traj_vel_turns_s: float = Field(8.0, gt=0, description="the turret axis' trajectory speed")
     traj_accel_turns_s2: float = Field(200.0, gt=0)
     move_timeout_s: float = Field(20.0, gt=0)
+    max_extension_speed_m_s: float = Field(0.2, gt=0, le=0.5, description="the arms' speed limit")
+    max_turret_speed_rad_s: float = Field(math.pi, gt=0, le=2 * math.pi, description="the turret's speed limit")
+
+    @model_validator(mode="after")
+    def _within_speed_limits(self) -> ArmsCanOptions:
+        ext = self.traj_vel_turns_s * self.lead_m_per_turn
+        if ext > self.max_extension_speed_m_s + 1e-12:
+            raise ValueError(
+                f"traj_vel_turns_s: {self.traj_vel_turns_s} turns/s x {self.lead_m_per_turn} m/turn = {ext:.3f} m/s "
+                f"exceeds max_extension_speed_m_s = {self.max_extension_speed_m_s} (allowed: <= "
+                f"{self.max_extension_speed_m_s / self.lead_m_per_turn:.1f} turns/s)"
+            )
+        rot = self.turret_traj_vel_turns_s / self.turret_gear_ratio * 2 * math.pi
+        if rot > self.max_turret_speed_rad_s + 1e-12:
+            raise ValueError(
+                f"turret_traj_vel_turns_s: {self.turret_traj_vel_turns_s} turns/s gives {rot:.2f} rad/s at the turret, "
+                f"over max_turret_speed_rad_s = {self.max_turret_speed_rad_s:.2f} (allowed: <= "
+                f"{self.max_turret_speed_rad_s / (2 * math.pi) * self.turret_gear_ratio:.1f} turns/s)"
+            )
+        return self
 
 
 class ArmsODrive:
@@ -47,7 +68,10 @@ class ArmsODrive:
             self._sim_lock = threading.Lock()
             hooks = {"on_setpoint": self._world_follows} if world is not None else {}
             self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
-        self.bus = armed_bus(opts, self.nodes)
+        self.vel = {n: opts.traj_vel_turns_s for n in opts.extension_nodes} | {
+            opts.turret_node: opts.turret_traj_vel_turns_s
+        }
+        self.bus = armed_bus(opts, self.nodes, self.vel)
 
     # --- unit conversion -------------------------------------------------------------
     def _turns(self, rotation_rad: float, extensions_m: list[float]) -> dict[int, float]:
@@ -74,7 +98,7 @@ class ArmsODrive:
                     hb.axis_error,
                 )
             if hb.axis_error or hb.axis_state != cs.AXIS_STATE_CLOSED_LOOP_CONTROL:
-                self.bus.recover(n, self.o.traj_vel_turns_s, self.o.traj_accel_turns_s2)
+                self.bus.recover(n, self.vel[n], self.o.traj_accel_turns_s2, current_limit_a=self.o.current_limit_a)
         try:
             self.bus.move_to(self._turns(cmd.rotation_rad, cmd.extensions_m), self.o.move_timeout_s)
         except AxisFault as exc:
@@ -94,6 +118,13 @@ class ArmsODrive:
         """Hold where the axes are now."""
         for n, p in self._read().items():
             self.bus.send(n, cs.SET_INPUT_POS, cs.set_input_pos(p))
+
+    def halt(self) -> None:
+        """Emergency stop (from any thread, even while ``set`` runs)."""
+        self.bus.halt()
+
+    def rearm(self) -> None:
+        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
 
     def close(self) -> None:
         self.bus.close()

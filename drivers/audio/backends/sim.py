@@ -6,6 +6,12 @@ deconvolves it exactly as a real recording is. ``fidelity = "rir"`` hands the
 rendered RIR plus noise straight on, for Monte-Carlo runs. SNR is the
 direct-path peak over the noise RMS *where the noise enters*: on the
 recording for ``sweep``, on the RIR for ``rir``.
+
+The simulated converter's full scale sits 6 dB above the loudest clean
+sample (a well-set input gain), so a clean recording never clips and the
+recording checks of ``drivers.audio.quality`` run on the same path as on a
+rig. ``faults`` corrupts chosen attempts on purpose (clipped, silent channel,
+xrun) to test that the driver notices them.
 """
 
 from __future__ import annotations
@@ -14,9 +20,10 @@ import time
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import signal
 
+from drivers.audio.quality import check_recording
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
 from sim.world import World, mic_offsets
@@ -30,6 +37,31 @@ class SimAudioOptions(BaseModel):
         None, ge=-120, le=0, description="loudspeaker nonlinearity k in dB: y = x + k (x^2/A + x^3/A^2); None: linear"
     )
     sweep: SweepConfig = SweepConfig()
+    faults: dict[int, Literal["clipped", "silent", "xrun"]] = Field(
+        {}, description="attempt number (1 = the first measure call) -> the fault its recording suffers"
+    )
+
+    @model_validator(mode="after")
+    def _faults_need_a_recording(self) -> SimAudioOptions:
+        if self.faults and self.fidelity != "sweep":
+            raise ValueError("faults: recording faults need fidelity = 'sweep' (a rir render has no recording)")
+        if any(k < 1 for k in self.faults):
+            raise ValueError("faults: attempt numbers start at 1")
+        return self
+
+
+def corrupt(rec: np.ndarray, full_scale: float, kind: str) -> tuple[np.ndarray, bool]:
+    """What each fault does to a recording (and whether the device would flag an xrun)."""
+    if kind == "clipped":  # the input gain 20 dB too high
+        return np.clip(rec * 10.0, -full_scale, full_scale), False
+    if kind == "silent":  # the third microphone unplugged: converter noise only
+        out = rec.copy()
+        out[2] = 1e-6 * full_scale * np.sin(np.arange(rec.shape[1]))
+        return out, False
+    out = rec.copy()  # xrun: a 1024-sample buffer lost half-way, flagged by the device
+    mid = rec.shape[1] // 2
+    out[:, mid : mid + 1024] = 0.0
+    return out, True
 
 
 class SimAudio:
@@ -38,6 +70,7 @@ class SimAudio:
         self.options = options
         self._sweeps: dict[SweepConfig, Sweep] = {}
         self.seq = 0
+        self.attempts = 0
 
     def _sweep(self, cfg: SweepConfig) -> Sweep:
         if cfg not in self._sweeps:
@@ -52,6 +85,8 @@ class SimAudio:
         if cfg.fs_hz != fs:
             raise ValueError(f"sweep.fs_hz: the simulated device runs at {fs} Hz, got {cfg.fs_hz}")
         n = int(round(req.rir_length_s * fs))
+        self.attempts += 1
+        fault = opts.faults.get(self.attempts)
         got = w.render_measurement(req.rir_length_s)
         rirs, peak = got.rirs, got.direct_peak
         noise = np.random.default_rng(np.random.SeedSequence(got.noise_key))
@@ -68,6 +103,11 @@ class SimAudio:
             if opts.snr_db is not None:
                 sigma = cfg.amplitude * peak / 10 ** (opts.snr_db / 20)
                 rec = rec + noise.standard_normal(rec.shape) * sigma[:, None]
+            full_scale = 2.0 * float(np.max(np.abs(rec)))
+            xrun = False
+            if fault is not None:
+                rec, xrun = corrupt(rec, full_scale, fault)
+            check_recording(rec, full_scale, xrun)
             rirs = deconvolve(rec, sweep, n)
         self.seq += 1
         return Measurement(

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from drivers.audio.quality import check_recording
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.estimation.toa import refine
 from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
@@ -64,6 +65,9 @@ class SoundDeviceAudio:
             out, samplerate=fs, input_mapping=[c + 1 for c in inputs], device=o.device, dtype="float32", blocking=True
         )
         rec = np.asarray(rec, dtype=float).T  # channels x samples
+        # PortAudio's flags of the last blocking call: input overflow / output underflow.
+        status = self.sd.get_status() if hasattr(self.sd, "get_status") else None
+        check_recording(rec, 1.0, xrun=bool(status))  # float32 samples: full scale is 1.0
         loop = deconvolve(rec[:1], sweep, int(o.max_latency_s * fs))[0]
         k = int(np.argmax(loop))
         lat, _ = refine(loop, np.array([k]))

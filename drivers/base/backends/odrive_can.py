@@ -12,12 +12,13 @@ retargeted to what it allows.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 from typing import Any
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
 from drivers.can.odrive import CanBusOptions, armed_bus
@@ -32,9 +33,21 @@ class BaseCanOptions(CanBusOptions):
     track_m: float = Field(0.3, gt=0, description="distance between the wheels")
     wheel_gear_ratio: float = Field(1.0, gt=0, description="motor turns per wheel turn")
     left_sign: float = Field(-1.0, description="+1 or -1: mirrored motors on a differential base")
-    traj_vel_turns_s: float = Field(4.0, gt=0)
+    traj_vel_turns_s: float = Field(1.5, gt=0)
     traj_accel_turns_s2: float = Field(8.0, gt=0)
     move_timeout_s: float = Field(60.0, gt=0)
+    max_speed_m_s: float = Field(0.5, gt=0, le=1.0, description="the base's speed limit at the wheels")
+
+    @model_validator(mode="after")
+    def _within_speed_limit(self) -> BaseCanOptions:
+        speed = self.traj_vel_turns_s / self.wheel_gear_ratio * 2 * math.pi * self.wheel_radius_m
+        if speed > self.max_speed_m_s + 1e-12:
+            allowed = self.max_speed_m_s * self.wheel_gear_ratio / (2 * math.pi * self.wheel_radius_m)
+            raise ValueError(
+                f"traj_vel_turns_s: {self.traj_vel_turns_s} turns/s drives the wheels at {speed:.2f} m/s, over "
+                f"max_speed_m_s = {self.max_speed_m_s} (allowed: <= {allowed:.2f} turns/s)"
+            )
+        return self
 
 
 class BaseODrive:
@@ -70,7 +83,10 @@ class BaseODrive:
         try:
             self.bus.move_to(targets, self.o.move_timeout_s)
         except Exception:
-            self.stop()
+            with contextlib.suppress(Exception):  # keep the odometry of the part that was driven
+                self.stop()
+                l1, r1 = self._wheels()
+                self._integrate(l1 - l0, r1 - r0)
             raise
         l1, r1 = self._wheels()
         return l1 - l0, r1 - r0
@@ -102,6 +118,15 @@ class BaseODrive:
         """Hold where the wheels are now."""
         for n in self.nodes:
             self.bus.send(n, cs.SET_INPUT_POS, cs.set_input_pos(self.bus.estimates(n)[0]))
+
+    def halt(self) -> None:
+        """Emergency stop (from any thread, even while ``move`` runs)."""
+        self.bus.halt()
+
+    def rearm(self) -> None:
+        self.bus.rearm(
+            dict.fromkeys(self.nodes, self.o.traj_vel_turns_s), self.o.traj_accel_turns_s2, self.o.current_limit_a
+        )
 
     def close(self) -> None:
         self.bus.close()

@@ -1,0 +1,121 @@
+"""Mutual TLS and access control (deploy/zenoh/router-tls-acl.json5), run as shipped.
+
+Certificates come from deploy/zenoh/make-certs.sh; the router and the clients
+load the deploy files with only their paths and port rewritten. What the ACL
+promises is checked from each side: the planner commands the drivers, nobody
+else does (an operator, another driver); anyone authenticated reads the map,
+watches states and sends an emergency stop; a client without a certificate
+from this CA gets no session at all.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from roomhear_svc import transport
+from tests.services import ROOT, free_port
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates")
+
+
+def certs(where: Path) -> Path:
+    subprocess.run(["sh", str(ROOT / "deploy/zenoh/make-certs.sh"), str(where)], check=True, capture_output=True)
+    return where
+
+
+def deployed(src: str, tls: Path, role: str, port: int, out: Path) -> str:
+    """A deploy config with the certificate directory, the role's certificate and the port replaced."""
+    txt = (ROOT / "deploy/zenoh" / src).read_text().replace("/etc/roomhear/tls", str(tls))
+    txt = txt.replace("planner-key.pem", f"{role}-key.pem").replace("planner.pem", f"{role}.pem")
+    txt = re.sub(r"tls/[0-9.]+:7447", f"tls/127.0.0.1:{port}", txt)
+    path = out / f"{role}-{src}"
+    path.write_text(txt)
+    return str(path)
+
+
+def answered(s, key_expr: str) -> bytes | None:
+    try:
+        return transport.call(s, key_expr, b"", 1.5)
+    except transport.NoReply:
+        return None
+
+
+def test_only_the_planner_commands_drivers_and_anyone_authenticated_reads(tmp_path):
+    tls = certs(tmp_path / "tls")
+    port = free_port()
+
+    def client(role: str):
+        return transport.session(
+            transport.config("client", extra=deployed("client-tls.json5", tls, role, port, tmp_path))
+        )
+
+    router_cfg = transport.config("router", extra=deployed("router-tls-acl.json5", tls, "router", port, tmp_path))
+    with (
+        transport.session(router_cfg),
+        client("driver") as arms,
+        client("driver") as base,
+        client("planner") as planner,
+        client("operator") as operator,
+    ):
+        moved: list[str] = []
+        stops: list[str] = []
+        states: list[bytes] = []
+        seen_alive: list[str] = []
+        drivers = []
+        for s, name in ((arms, "arms"), (base, "base")):
+            svc = transport.Service(s, "rh1", name)
+            svc.serve("set" if name == "arms" else "move", lambda p, n=name: moved.append(n) or b"{}")
+            svc.alive()
+            drivers.append(svc)
+            s.declare_subscriber("roomhear/rh1/estop", lambda smp, n=name: stops.append(n))
+        mapsvc = transport.Service(planner, "rh1", "planner")
+        mapsvc.serve("map", lambda p: b'{"walls": []}', key_expr="roomhear/rh1/map")
+        operator.declare_subscriber("roomhear/rh1/arms/state", lambda smp: states.append(smp.payload.to_bytes()))
+        planner.liveliness().declare_subscriber(
+            "roomhear/rh1/alive/*", lambda smp: seen_alive.append(str(smp.key_expr)), history=True
+        )
+        time.sleep(1.0)
+
+        assert answered(planner, "roomhear/rh1/arms/set") == b"{}"
+        assert answered(planner, "roomhear/rh1/base/move") == b"{}"
+        assert moved == ["arms", "base"]
+        assert answered(operator, "roomhear/rh1/arms/set") is None  # denied: nothing moves
+        assert answered(arms, "roomhear/rh1/base/move") is None  # a driver cannot command another
+        assert moved == ["arms", "base"]
+
+        assert answered(operator, "roomhear/rh1/map") == b'{"walls": []}'
+        assert answered(base, "roomhear/rh1/map") == b'{"walls": []}'
+        arms.put("roomhear/rh1/arms/state", b'{"rotation_rad": 0}')
+        operator.put("roomhear/rh1/estop", b"")
+        deadline = time.monotonic() + 3.0
+        while (len(stops) < 2 or not states) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sorted(stops) == ["arms", "base"]  # an operator's emergency stop reaches every driver
+        assert states == [b'{"rotation_rad": 0}']
+        assert {"roomhear/rh1/alive/arms", "roomhear/rh1/alive/base"} <= set(seen_alive)
+        for svc in (*drivers, mapsvc):
+            svc.close()
+
+
+def test_a_client_without_a_certificate_of_the_ca_gets_no_session(tmp_path):
+    tls = certs(tmp_path / "tls")
+    rogue = certs(tmp_path / "rogue")  # a CA of its own: same role names, not trusted
+    port = free_port()
+    router_cfg = transport.config("router", extra=deployed("router-tls-acl.json5", tls, "router", port, tmp_path))
+    with transport.session(router_cfg):
+        bare = transport.config("client", [f"tls/127.0.0.1:{port}"])
+        bare.insert_json5("transport/link/tls/root_ca_certificate", f'"{tls / "ca.pem"}"')
+        with pytest.raises(Exception, match="[Uu]nable to connect"):
+            zenoh.open(bare)
+        forged = deployed("client-tls.json5", rogue, "planner", port, tmp_path / "rogue")
+        cfg = transport.config("client", extra=forged)
+        cfg.insert_json5("transport/link/tls/root_ca_certificate", f'"{tls / "ca.pem"}"')
+        with pytest.raises(Exception, match="[Uu]nable to connect"):
+            zenoh.open(cfg)
