@@ -163,11 +163,15 @@ def _summary(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+PLANNER_GONE_S = 120.0
+
+
 def _remote_mission(endpoint: str, robot: str, cfg: Any) -> dict[str, Any]:
     """Run a mission through the planner service at ``endpoint``; print its progress."""
     import time
 
     from roomhear_svc import transport
+    from roomhear_svc.mapstore import RESUMABLE
     from roomhear_svc.mission import add_truth
 
     with transport.session(transport.config("client", [endpoint])) as s:
@@ -179,12 +183,22 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any) -> dict[str, Any]:
             "mission_id"
         ]
         print(f"mission {mid} started", flush=True)
+        quiet_since: float | None = None
         while True:
             time.sleep(0.2)
-            st = json.loads(
-                transport.call(s, transport.key(robot, "planner", "result"), json.dumps({"mission_id": mid}).encode())
-            )
-            if st["status"] != "running":
+            try:
+                st = json.loads(
+                    transport.call(
+                        s, transport.key(robot, "planner", "result"), json.dumps({"mission_id": mid}).encode()
+                    )
+                )
+            except transport.NoReply:  # the planner restarting: it resumes the mission from its database
+                quiet_since = quiet_since or time.monotonic()
+                if time.monotonic() - quiet_since > PLANNER_GONE_S:
+                    raise CliError(f"the planner has not answered for {PLANNER_GONE_S:.0f} s") from None
+                continue
+            quiet_since = None
+            if st["status"] not in RESUMABLE:
                 break
         sub.undeclare()
         res = st["result"]

@@ -17,6 +17,8 @@ import pickle
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -55,9 +57,20 @@ class MapStore:
         if "state" not in cols:  # a database from before resumable missions
             self._db.execute("ALTER TABLE missions ADD COLUMN state TEXT")
 
+    @contextmanager
+    def _transaction(self) -> Iterator[None]:
+        """One all-or-nothing write (the connection autocommits otherwise: every statement alone)."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        self._db.execute("COMMIT")
+
     def begin(self, mission_id: str, config: dict[str, Any], snapshot: dict[str, Any]) -> None:
         now = time.time()
-        with self._lock, self._db:
+        with self._lock, self._transaction():
             self._db.execute(
                 "INSERT INTO missions (id, started, updated, status, config, map) VALUES (?, ?, ?, ?, ?, ?)",
                 (mission_id, now, now, snapshot["status"], json.dumps(config), json.dumps(snapshot)),
@@ -72,7 +85,7 @@ class MapStore:
         observation: tuple[int, Any] | None = None,
     ) -> None:
         """Map, result, state and a new ``(seq, observation)`` in one transaction (None: unchanged)."""
-        with self._lock, self._db:
+        with self._lock, self._transaction():
             self._db.execute(
                 "UPDATE missions SET updated = ?, status = COALESCE(?, status), map = COALESCE(?, map), "
                 "result = COALESCE(?, result), state = COALESCE(?, state) WHERE id = ?",

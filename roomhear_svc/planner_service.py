@@ -28,12 +28,24 @@ from typing import Any
 
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.contracts.messages import Ack, Empty
+from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest
 from roomhear_svc.mapstore import MapStore
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner, make_planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
 from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
+
+IDLE_MAP: dict[str, Any] = {
+    "schema": "roomhear.map/1",
+    "mission_id": None,
+    "status": "idle",
+    "walls": [],
+    "corners": [],
+    "dimensions": [],
+    "trajectory": [],
+    "stops": 0,
+    "measurements": 0,
+}
 
 
 class PlannerService:
@@ -55,6 +67,7 @@ class PlannerService:
         self._mission_id: str | None = None
         self._paused: str | None = None
         self._snapshot: dict[str, Any] | None = self.store.latest()  # survives a restart
+        self._map_json = json.dumps(self._snapshot or IDLE_MAP).encode()
         self.watch = DriverWatch(session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s)
         self.svc = transport.Service(session, robot, "planner")
         self.svc.serve("start", self._start)
@@ -80,34 +93,22 @@ class PlannerService:
         return json.dumps({"mission_id": mid}).encode()
 
     def _result(self, payload: bytes) -> bytes:
-        req = json.loads(payload) if payload else {}
-        mid = req.get("mission_id") or self._mission_id
+        req = ResultRequest.model_validate_json(payload) if payload else ResultRequest()
+        mid = req.mission_id or self._mission_id
         if not mid:
             raise transport.RemoteError("not_found", "no mission has run here", "mission_id")
         got = self.store.get(mid)
         if got is None:
             raise transport.RemoteError("not_found", f"no mission {mid!r}", "mission_id")
         snap, result = got
-        return json.dumps({"mission_id": mid, "status": snap["status"], "result": result}).encode()
+        with self._lock:
+            live = self._snapshot if self._snapshot and self._snapshot.get("mission_id") == mid else snap
+        return json.dumps({"mission_id": mid, "status": live["status"], "result": result}).encode()
 
     def _map(self, _: bytes) -> bytes:
+        """Any payload: reading moves nothing. The JSON is made once per map change, not per query."""
         with self._lock:
-            snap = self._snapshot
-        if snap is None:
-            return json.dumps(
-                {
-                    "schema": "roomhear.map/1",
-                    "mission_id": None,
-                    "status": "idle",
-                    "walls": [],
-                    "corners": [],
-                    "dimensions": [],
-                    "trajectory": [],
-                    "stops": 0,
-                    "measurements": 0,
-                }
-            ).encode()
-        return json.dumps(snap).encode()
+            return self._map_json
 
     def _rearm(self, payload: bytes) -> bytes:
         """Re-arm every driver after an emergency stop, then let a paused mission go on."""
@@ -242,6 +243,7 @@ class PlannerService:
                     {"status": "running"} if snap.get("status") == "paused" else {}
                 )
             self._snapshot = snap
+            self._map_json = json.dumps(snap).encode()
         self.progress.put(
             json.dumps(
                 {k: snap[k] for k in ("mission_id", "status", "stops", "measurements")}

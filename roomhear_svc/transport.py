@@ -104,7 +104,8 @@ def validation_error(exc: ValidationError) -> bytes:
     """
     first = exc.errors()[0]
     msg = first.get("msg", str(exc))
-    field = ".".join(str(p) for p in first.get("loc", ())) or None
+    loc = first.get("loc", ())
+    field = (".".join(str(p) for p in loc) or '""') if loc else None  # '""': a key that is the empty string
     if field is None and (m := _LEADING_FIELD.match(msg)):
         field = m.group(1)
     return error_payload("invalid_request", msg, field)

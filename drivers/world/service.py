@@ -12,10 +12,36 @@ import threading
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from roomhear_svc.contracts.messages import NDArray, raw
 from roomhear_svc.transport import Answer, Service
 from sim.world import World
+
+
+SIM_MAX_MOVE_M = 10.0
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class SimMove(_Strict):
+    """The world is physics, not a driver: the step limit is the drivers' to enforce (a CAN wheel
+    segment arrives here through float32 setpoints, a hair over it), the world only refuses nonsense."""
+
+    dx_m: float = Field(ge=-SIM_MAX_MOVE_M, le=SIM_MAX_MOVE_M)
+    dy_m: float = Field(ge=-SIM_MAX_MOVE_M, le=SIM_MAX_MOVE_M)
+    dtheta_rad: float = Field(ge=-7.0, le=7.0)
+
+
+class SimArms(_Strict):
+    rotation_rad: float = Field(ge=-7.0, le=7.0)
+    extensions_m: list[float] = Field(min_length=4, max_length=4)
+
+
+class SimRender(_Strict):
+    duration_s: float = Field(gt=0, le=2.0)
 
 
 def serve_world(session: Any, robot: str, world: World) -> Service:
@@ -23,17 +49,17 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
     lock = threading.Lock()  # one truth: the world's verbs run one at a time
 
     def move(p: bytes) -> bytes:
-        d = json.loads(p)
+        d = SimMove.model_validate_json(p)
         with lock:
-            out = world.move(float(d["dx_m"]), float(d["dy_m"]), float(d["dtheta_rad"]))
+            out = world.move(d.dx_m, d.dy_m, d.dtheta_rad)
         return json.dumps(
             {"travelled_m": out.travelled_m, "contact": out.contact, "odometry": out.odometry.tolist()}
         ).encode()
 
     def set_arms(p: bytes) -> bytes:
-        d = json.loads(p)
+        d = SimArms.model_validate_json(p)
         with lock:
-            ok = world.set_arms(float(d["rotation_rad"]), np.asarray(d["extensions_m"], dtype=float))
+            ok = world.set_arms(d.rotation_rad, np.asarray(d.extensions_m, dtype=float))
             rot, ext = world.arms_state()
         return json.dumps({"ok": ok, "rotation_rad": rot, "extensions_m": ext.tolist()}).encode()
 
@@ -50,9 +76,9 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
             ).encode()
 
     def render(p: bytes) -> Answer:
-        d = json.loads(p)
+        d = SimRender.model_validate_json(p)
         with lock:
-            r = world.render_measurement(float(d["duration_s"]))
+            r = world.render_measurement(d.duration_s)
         head = json.dumps(
             {
                 "rirs": NDArray.of(r.rirs, inline=False).model_dump(),

@@ -209,6 +209,12 @@ class Empty(Message):
     """A request or reply that carries nothing but the schema version."""
 
 
+class ResultRequest(Message):
+    """``planner/result``: one mission's status and result (default: the latest)."""
+
+    mission_id: str | None = Field(None, pattern=r"^[A-Za-z0-9_-]{1,64}$")
+
+
 class Ack(Message):
     ok: bool = True
     detail: str = ""

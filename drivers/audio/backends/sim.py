@@ -118,6 +118,9 @@ class SimAudio:
             seq=self.seq,
         )
 
+    def halt(self) -> None:
+        """A simulated sweep takes no time: nothing is playing to silence."""
+
 
 def create(options: dict[str, Any], world: World) -> SimAudio:
     return SimAudio(world, SimAudioOptions(**options))

@@ -83,6 +83,10 @@ class SoundDeviceAudio:
             seq=self.seq,
         )
 
+    def halt(self) -> None:
+        """Emergency stop: silence the loudspeaker now (the blocking playrec returns, and is refused)."""
+        self.sd.stop()
+
 
 def create(options: dict[str, Any], _world: Any = None) -> SoundDeviceAudio:
     return SoundDeviceAudio(SoundDeviceOptions(**options))

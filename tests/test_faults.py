@@ -1,0 +1,179 @@
+"""Faults on real processes: a driver SIGKILLed, the planner SIGKILLed, an emergency stop, mid-mission.
+
+The room has no noise (``snr_db`` None), so every measurement is a pure
+function of the robot's geometry: a mission that pauses, repeats the cut
+command and resumes must end with exactly the result of an undisturbed run
+in one process. That is how these tests show that a cut measurement is
+repeated, not half-used or skipped, and that a resumed planner is the planner
+it was.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from roomhear_svc import transport
+from roomhear_svc.cli import _remote_mission
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.inprocess import sim_rig
+from roomhear_svc.mission import run_mission
+from tests.services import services
+
+ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
+WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "engine": "fast"}
+AUDIO = {"fidelity": "rir", "snr_db": None}
+CFG = MissionConfig(seed=5, planner="fast")
+PAPER = MissionConfig(seed=5, planner="paper")  # confirms walls one by one: something to lose
+
+
+def in_process(cfg: MissionConfig) -> dict:
+    rig = sim_rig(WORLD, AUDIO)
+    return run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+
+
+@pytest.fixture(scope="module")
+def undisturbed() -> dict:
+    return in_process(CFG)
+
+
+def child_pid(endpoint: str, *words: str) -> int:
+    """The pid of the `roomhear up` child whose command line holds the endpoint and all ``words``."""
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            argv = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        if endpoint in argv and all(w in argv for w in words):
+            return int(d.name)
+    raise LookupError(f"no process with {endpoint} {words}")
+
+
+class Progress:
+    """The planner's progress publications, timestamped on arrival."""
+
+    def __init__(self, s) -> None:
+        self.events: list[tuple[float, dict]] = []
+        self._sub = s.declare_subscriber(
+            "roomhear/rh1/planner/progress",
+            lambda smp: self.events.append((time.monotonic(), json.loads(smp.payload.to_bytes()))),
+        )
+
+    def wait(self, pred, timeout_s: float, after: float = 0.0) -> tuple[float, dict]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for t, e in list(self.events):
+                if t > after and pred(e):
+                    return t, e
+            time.sleep(0.01)
+        raise AssertionError(f"no such progress within {timeout_s} s; last: {self.events[-3:]}")
+
+
+@contextmanager
+def running_with_client(tmp_path: Path) -> Iterator[tuple[str, Any]]:
+    """`roomhear up` on the sim rig, and a client session on it."""
+    with (
+        services(WORLD, AUDIO, db=str(tmp_path / "map.sqlite")) as ep,
+        transport.session(transport.config("client", [ep])) as s,
+    ):
+        yield ep, s
+
+
+def mission_in_thread(ep: str, cfg: MissionConfig = CFG) -> tuple[threading.Thread, list[dict]]:
+    out: list[dict] = []
+    t = threading.Thread(target=lambda: out.append(_remote_mission(ep, "rh1", cfg)), daemon=True)
+    t.start()
+    return t, out
+
+
+def same_result(got: dict, want: dict, tol: float = 1e-9) -> None:
+    assert got["success"], got["reason"]
+    assert got["stops"] == want["stops"] and got["measurements"] == want["measurements"]
+    assert np.max(np.abs(np.array(got["corners"]) - np.array(want["corners"]))) < tol
+
+
+def test_a_driver_killed_mid_mission_pauses_it_within_2s_and_it_ends_as_if_nothing_happened(tmp_path, undisturbed):
+    with running_with_client(tmp_path) as (ep, s):
+        prog = Progress(s)
+        t, out = mission_in_thread(ep)
+        prog.wait(lambda e: e["measurements"] >= 3, 60)
+        old = child_pid(ep, "driver", "audio")
+        killed = time.monotonic()
+        os.kill(old, signal.SIGKILL)
+        paused_at, paused = prog.wait(lambda e: e["status"] == "paused", 10)
+        assert paused_at - killed < 2.0, f"noticed after {paused_at - killed:.2f} s"
+        assert "audio" in paused["paused_reason"]
+        prog.wait(lambda e: e["status"] == "running", 30, after=paused_at)  # resumed once the driver is back
+        t.join(180)
+        assert child_pid(ep, "driver", "audio") != old  # `up` started it again
+    same_result(out[0], undisturbed)
+
+
+def test_the_planner_killed_mid_mission_resumes_from_its_database_and_loses_nothing(tmp_path):
+    undisturbed = in_process(PAPER)
+    with running_with_client(tmp_path) as (ep, s):
+        prog = Progress(s)
+        t, out = mission_in_thread(ep, PAPER)
+        prog.wait(lambda e: e["walls"] >= 1, 120)
+        before = json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))
+        os.kill(child_pid(ep, "planner"), signal.SIGKILL)
+        t.join(240)
+        after = json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))
+    res = out[0]
+    same_result(res, undisturbed, tol=1e-6)
+    assert res["mission_id"] == before["mission_id"] == after["mission_id"]
+    assert before["status"] == "running" and 1 <= len(before["walls"]) < 4
+    final = [(w["normal"], w["offset_m"]) for w in after["walls"]]
+    for w in before["walls"]:  # every wall confirmed before the kill is in the final map, unchanged
+        assert (w["normal"], w["offset_m"]) in final
+
+
+def test_an_emergency_stop_halts_every_driver_pauses_the_mission_until_rearmed(tmp_path, undisturbed):
+    with running_with_client(tmp_path) as (ep, s):
+        prog = Progress(s)
+        safety: dict[str, dict] = {}
+        subs = [
+            s.declare_subscriber(
+                f"roomhear/rh1/{d}/safety",
+                lambda smp, d=d: safety.__setitem__(d, json.loads(smp.payload.to_bytes())),
+            )
+            for d in ("base", "arms", "audio")
+        ]
+        t, out = mission_in_thread(ep)
+        prog.wait(lambda e: e["measurements"] >= 3, 60)
+        s.put("roomhear/rh1/estop", b"whatever the payload")
+        _, paused = prog.wait(lambda e: e["status"] == "paused", 10)
+        assert "emergency stop" in paused["paused_reason"]
+        deadline = time.monotonic() + 5
+        while len(safety) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert all(safety[d]["estopped"] for d in ("base", "arms", "audio"))
+        assert all(safety[d]["halt_s"] < 0.1 for d in ("base", "arms", "audio"))
+        arms = json.loads(transport.call(s, "roomhear/rh1/arms/get", b"", 5.0))
+        with pytest.raises(transport.RemoteError) as refused:
+            transport.call(s, "roomhear/rh1/arms/set", b'{"rotation_rad": 1.0, "extensions_m": [0.2, 0.2, 0.2, 0.2]}')
+        assert refused.value.code == "estopped"
+        with pytest.raises(transport.RemoteError, match="estopped"):
+            transport.call(s, "roomhear/rh1/base/move", b'{"dx_m": 0.1, "dy_m": 0.0}')
+        n = json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))["measurements"]
+        time.sleep(1.0)  # the robot stays stopped: no motion, no sweep
+        assert json.loads(transport.call(s, "roomhear/rh1/arms/get", b"", 5.0)) == arms
+        assert json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))["measurements"] == n
+        transport.call(s, "roomhear/rh1/rearm", b"", 30.0)
+        t.join(180)
+        assert not any(v["estopped"] for v in safety.values())
+        for sub in subs:
+            sub.undeclare()
+    same_result(out[0], undisturbed)

@@ -1,0 +1,95 @@
+"""The map database under SIGKILL, and services that outlive their router."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from roomhear_svc import transport
+from roomhear_svc.contracts.rig import parse_rig
+from roomhear_svc.mapstore import MapStore
+from tests.services import ROOT, free_port
+
+WRITER = """
+import sys
+from roomhear_svc.mapstore import MapStore
+store = MapStore(sys.argv[1])
+store.begin("m1", {}, {"status": "running", "n": 0})
+n = 0
+while True:
+    n += 1
+    store.save("m1", {"status": "running", "n": n, "walls": list(range(n % 50))},
+               state={"observations": n}, observation=(n - 1, {"obs": n, "pad": "x" * 20000}))
+    print(n, flush=True)
+"""
+
+
+def test_a_kill_during_a_write_leaves_the_previous_state_readable(tmp_path):
+    """Map, state and observation go in one transaction: after any kill they agree with each other."""
+    db = tmp_path / "map.sqlite"
+    for round_ in range(3):
+        if db.exists():
+            for f in tmp_path.glob("map.sqlite*"):
+                f.unlink()
+        p = subprocess.Popen([sys.executable, "-c", WRITER, str(db)], stdout=subprocess.PIPE, cwd=ROOT)
+        assert p.stdout is not None
+        for _ in range(20 + 37 * round_):  # kill it somewhere in its stream of writes
+            p.stdout.readline()
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        store = MapStore(db)
+        snap = store.latest()
+        mid, _, state, obs = store.unfinished()
+        assert mid == "m1" and snap["n"] >= 20 + 37 * round_
+        assert state["observations"] == snap["n"] == len(obs)
+        assert [o["obs"] for o in obs] == list(range(1, snap["n"] + 1))
+        store.close()
+
+
+def test_a_driver_service_outlives_a_restart_of_its_router(tmp_path):
+    """Its session reconnects by itself; queries in the gap time out instead of hanging."""
+    from drivers.service import run
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    rig = parse_rig(
+        {"robot": "rc", "base": {"backend": "sim"}, "arms": {"backend": "sim"}, "audio": {"backend": "sim"}}
+    )
+    world_opts = json.dumps({"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}, "start": [2, 2], "seed": 1})
+    stop = threading.Event()
+    world = subprocess.Popen(
+        [sys.executable, "-m", "roomhear_svc.cli", "world", "--robot", "rc", "--connect", ep, "--world", world_opts],
+        cwd=ROOT,
+    )
+    driver = threading.Thread(target=run, args=("arms", rig, [ep], stop, {}), daemon=True)
+    try:
+        with transport.session(transport.config("router", listen=[ep])) as r:
+            driver.start()
+            deadline = time.monotonic() + 30
+            while True:
+                try:
+                    first = json.loads(transport.call(r, "roomhear/rc/arms/get", b"", 1.0))
+                    break
+                except (transport.NoReply, transport.RemoteError):
+                    assert time.monotonic() < deadline
+        # the router is gone: a client of the new one meets nobody at first, then the driver again
+        time.sleep(1.0)
+        with transport.session(transport.config("router", listen=[ep])) as r:
+            t0 = time.monotonic()
+            while True:
+                try:
+                    again = json.loads(transport.call(r, "roomhear/rc/arms/get", b"", 1.0))
+                    break
+                except (transport.NoReply, transport.RemoteError):
+                    assert time.monotonic() - t0 < 20, "the driver did not come back"
+            assert again == first
+    finally:
+        stop.set()
+        driver.join(10)
+        world.send_signal(signal.SIGTERM)
+        world.wait(10)
+    assert not driver.is_alive()  # and it still stops cleanly when told to

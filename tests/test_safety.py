@@ -1,0 +1,183 @@
+"""Safety in the drivers themselves: emergency stop on moving CAN axes, the axis watchdog, speed limits,
+bus errors, faulty recordings, and the restart policy of `roomhear up`."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from drivers.arms.backends.odrive_can import ArmsCanOptions, ArmsODrive
+from drivers.audio.backends.sim import SimAudio, SimAudioOptions
+from drivers.audio.quality import RecordingFault, check_recording
+from drivers.base.backends.odrive_can import BaseCanOptions
+from drivers.can import cansimple as cs
+from drivers.can.odrive import AxisFault, ODriveBus
+from drivers.service import Safety, handlers
+from roomhear_svc import transport
+from roomhear_svc.contracts.messages import ArmsSet, MeasureRequest
+from roomhear_svc.up import BACKOFF_S, MAX_RESTARTS, Supervisor
+from sim.odrive import SimulatedODrives
+from sim.world import create as create_world
+from tests.test_contracts import FakeDevice, sounddevice_backend
+
+ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
+
+
+def test_an_emergency_stop_halts_moving_can_axes_within_100ms_and_latches_until_rearmed():
+    """Real time (time scale 1): the extensions take 2.5 s for 0.4 m; the stop comes 0.4 s in."""
+    opts = ArmsCanOptions(channel=f"estop-{time.monotonic_ns()}", simulate_axes=True, sim_time_scale=1.0)
+    arms = ArmsODrive(opts)
+    lock = threading.Lock()
+    safety = Safety("arms", "t", arms)
+    verbs = handlers("arms", arms, lock, safety)
+    try:
+        out: list[tuple[bool, object]] = []
+        cmd = ArmsSet(rotation_rad=0.0, extensions_m=[0.5] * 4).model_dump_json().encode()
+        mover = threading.Thread(target=lambda: out.append(transport.handle(verbs["set"], cmd)))
+        mover.start()
+        time.sleep(0.4)
+        assert any(abs(arms.sim.axes[n].sample(arms.sim.now())[1]) > 1.0 for n in opts.extension_nodes)
+        t0 = time.monotonic()
+        safety.on_estop()
+        while any(abs(ax.sample(arms.sim.now())[1]) > 0 for ax in arms.sim.axes.values()):
+            assert time.monotonic() - t0 < 1.0
+            time.sleep(0.001)
+        halted_in = time.monotonic() - t0
+        mover.join(5)
+        assert halted_in < 0.1, f"axes still moving {halted_in * 1000:.0f} ms after the stop"
+        ok, err = out[0]
+        assert not ok and b'"estopped"' in err  # the cut command says so
+        short = [arms.sim.position(n) * opts.lead_m_per_turn + 0.1 for n in opts.extension_nodes]
+        assert all(0.1 < e < 0.45 for e in short)
+        again = ArmsSet(rotation_rad=0.0, extensions_m=[0.2] * 4).model_dump_json().encode()
+        ok, err = transport.handle(verbs["set"], again)
+        assert not ok and b'"estopped"' in err
+        assert [arms.sim.position(n) * opts.lead_m_per_turn + 0.1 for n in opts.extension_nodes] == short
+        assert transport.handle(safety.rearm(lock), b"")[0]
+        ok, st = transport.handle(verbs["set"], again)
+        assert ok and json.loads(st)["extensions_m"] == pytest.approx([0.2] * 4, abs=1e-4)
+    finally:
+        safety.close()
+        arms.close()
+
+
+def test_the_axis_watchdog_stops_a_move_when_its_host_falls_silent():
+    channel = f"wd-{time.monotonic_ns()}"
+    sim = SimulatedODrives([7], channel, watchdog_timeout_s=0.3)
+    bus = ODriveBus("virtual", channel, [7], watchdog_feed_s=0.05)
+    try:
+        bus.wait_heartbeats(2.0)
+        bus.arm_and_wait(7, 2.0, 4.0)
+        bus.send(7, cs.SET_INPUT_POS, cs.set_input_pos(10.0))  # 5 s of motion; nobody polls it
+        time.sleep(0.8)
+        assert sim.axes[7].state == 8 and sim.axes[7].error == 0  # fed: still armed and moving
+        bus._closing.set()  # the host hangs: no more frames
+        bus._feeder.join(1.0)
+        time.sleep(0.5)
+        ax = sim.axes[7]
+        assert ax.error & cs.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED and ax.state == cs.AXIS_STATE_IDLE
+        p, v, _ = ax.sample(sim.now())
+        assert v == 0.0 and 0.5 < p < 5.0
+    finally:
+        bus.close()
+        sim.close()
+
+
+def test_a_bus_error_is_an_axis_fault():
+    channel = f"buserr-{time.monotonic_ns()}"
+    sim = SimulatedODrives([4], channel)
+    bus = ODriveBus("virtual", channel, [4])
+    try:
+        bus.wait_heartbeats(2.0)
+        bus.bus.shutdown()
+        with pytest.raises(AxisFault, match="CAN bus error"):
+            bus.move_to({4: 1.0}, 1.0)
+    finally:
+        bus.notifier.stop()
+        sim.close()
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        (ArmsCanOptions, {"traj_vel_turns_s": 100.0}),
+        (ArmsCanOptions, {"turret_traj_vel_turns_s": 40.0}),
+        (ArmsCanOptions, {"max_extension_speed_m_s": 2.0}),
+        (BaseCanOptions, {"traj_vel_turns_s": 4.0}),
+        (BaseCanOptions, {"max_speed_m_s": 3.0}),
+    ],
+)
+def test_speed_limits_are_enforced_by_the_driver_options(options, field):
+    name = next(iter(field))
+    with pytest.raises(ValidationError, match=name):
+        options(**field)
+
+
+# --- recordings ---------------------------------------------------------------------------
+def sim_audio(faults: dict[int, str]) -> tuple[SimAudio, object]:
+    world = create_world({"room": ROOM, "start": [2.0, 2.0], "seed": 1, "engine": "fast"})
+    world.set_arms(0.0, np.full(4, 0.3))
+    return SimAudio(world, SimAudioOptions(fidelity="sweep", faults=faults)), world
+
+
+@pytest.mark.parametrize("kind", ["clipped", "silent", "xrun"])
+def test_a_faulty_recording_is_detected_and_measured_again(kind):
+    audio, _ = sim_audio({1: kind})
+    verbs = handlers("audio", audio, threading.Lock(), max_attempts=3)
+    ok, ans = transport.handle(verbs["measure"], MeasureRequest(rir_length_s=0.03).model_dump_json().encode())
+    assert ok and audio.attempts == 2  # the faulty one, then a good one
+    with pytest.raises(RecordingFault, match=kind):  # and the fault is real: the check finds it alone
+        sim_audio({1: kind})[0].measure(MeasureRequest(rir_length_s=0.03))
+
+
+def test_a_recording_that_stays_faulty_is_reported_after_the_bounded_attempts():
+    audio, _ = sim_audio({1: "clipped", 2: "xrun", 3: "silent"})
+    verbs = handlers("audio", audio, threading.Lock(), max_attempts=3)
+    ok, err = transport.handle(verbs["measure"], b"{}")
+    assert not ok and b'"recording_fault"' in err and b"silent" in err and audio.attempts == 3
+
+
+def test_the_sounddevice_backend_checks_its_recordings():
+    audio, _, mics = sounddevice_backend()
+    req = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())
+    dev: FakeDevice = audio.sd
+    dev.gain = 1.0  # the preamps turned up: the room is far louder than full scale
+    with pytest.raises(RecordingFault, match="clipped"):
+        audio.measure(req)
+    dev.gain, dev.xrun = 0.05, True
+    with pytest.raises(RecordingFault, match="xrun"):
+        audio.measure(req)
+    dev.xrun = False
+    assert audio.measure(req).rirs.shape == (4, 2400)
+
+
+def test_the_recording_checks_on_plain_signals():
+    rng = np.random.default_rng(0)
+    good = 0.1 * rng.standard_normal((4, 1000))
+    check_recording(good, 1.0)
+    with pytest.raises(RecordingFault, match="channel 2"):
+        bad = good.copy()
+        bad[2, :10] = 1.0
+        check_recording(bad, 1.0)
+    with pytest.raises(RecordingFault, match="silent"):
+        quiet = good.copy()
+        quiet[1] *= 1e-5
+        check_recording(quiet, 1.0)
+
+
+# --- supervision --------------------------------------------------------------------------
+def test_the_restart_policy_backs_off_resets_when_healthy_and_gives_up():
+    sup = Supervisor()
+    t = sup.started
+    delays = [sup.died(t + i) for i in range(1, 7)]
+    assert delays == [*BACKOFF_S, BACKOFF_S[-1]]
+    sup.started = t + 10
+    assert sup.died(t + 10 + 61) == BACKOFF_S[0]  # a minute of health resets the back-off
+    sup = Supervisor()
+    got = [sup.died(sup.started + i * 0.1) for i in range(MAX_RESTARTS + 1)]
+    assert None not in got[:MAX_RESTARTS] and got[MAX_RESTARTS] is None
