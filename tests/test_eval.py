@@ -22,16 +22,16 @@ def strip(summary: dict) -> dict:
 
 
 @pytest.mark.parametrize(
-    ("scenario", "trials", "max_err_cm"),
-    [("fixed", 4, 0.1), ("random", 4, 0.1), ("polygon", 3, 0.5)],
+    ("scenario", "trials", "max_err_cm", "max_stops"),
+    [("fixed", 4, 0.1, 8), ("random", 4, 0.1, 8), ("polygon", 3, 0.5, 120)],
 )
-def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm):
+def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm, max_stops):
     s = evaluate(scenario, trials, ["fast"], 3, tmp_path, jobs=1)
     st = s["planners"]["fast"]
     assert st["success_rate"] == 1.0
     key = "corner_error_cm" if scenario == "polygon" else "dimension_error_cm"
     assert st[key]["max"] <= max_err_cm
-    assert st["stops"]["max"] <= 8
+    assert st["stops"]["max"] <= max_stops  # polygons: every obtuse corner is visited (planning.corners)
     assert (tmp_path / "errors.png").stat().st_size > 5000 and (tmp_path / "steps.png").stat().st_size > 5000
 
 

@@ -113,6 +113,7 @@ def test_a_driver_killed_mid_mission_pauses_it_within_2s_and_it_ends_as_if_nothi
         killed = time.monotonic()
         os.kill(old, signal.SIGKILL)
         paused_at, paused = prog.wait(lambda e: e["status"] == "paused", 10)
+        print(f"driver killed: the mission paused {paused_at - killed:.3f} s later")  # docs/reliability.md
         assert paused_at - killed < 2.0, f"noticed after {paused_at - killed:.2f} s"
         assert "audio" in paused["paused_reason"]
         prog.wait(lambda e: e["status"] == "running", 30, after=paused_at)  # resumed once the driver is back
@@ -160,6 +161,7 @@ def test_an_emergency_stop_halts_every_driver_pauses_the_mission_until_rearmed(t
         while len(safety) < 3 and time.monotonic() < deadline:
             time.sleep(0.02)
         assert all(safety[d]["estopped"] for d in ("base", "arms", "audio"))
+        print("estop: halted in", {d: f"{safety[d]['halt_s'] * 1000:.2f} ms" for d in safety})
         assert all(safety[d]["halt_s"] < 0.1 for d in ("base", "arms", "audio"))
         arms = json.loads(transport.call(s, "roomhear/rh1/arms/get", b"", 5.0))
         with pytest.raises(transport.RemoteError) as refused:

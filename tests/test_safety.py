@@ -48,6 +48,7 @@ def test_an_emergency_stop_halts_moving_can_axes_within_100ms_and_latches_until_
             assert time.monotonic() - t0 < 1.0
             time.sleep(0.001)
         halted_in = time.monotonic() - t0
+        print(f"CAN axes at rest {halted_in * 1000:.1f} ms after the estop")  # docs/reliability.md
         mover.join(5)
         assert halted_in < 0.1, f"axes still moving {halted_in * 1000:.0f} ms after the stop"
         ok, err = out[0]

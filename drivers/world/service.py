@@ -18,7 +18,6 @@ from roomhear_svc.contracts.messages import NDArray, raw
 from roomhear_svc.transport import Answer, Service
 from sim.world import World
 
-
 SIM_MAX_MOVE_M = 10.0
 
 

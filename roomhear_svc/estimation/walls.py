@@ -142,7 +142,9 @@ def room_polygon(walls: list[Wall], box_m: float = 1e3, drop_redundant: bool = F
 
     ``drop_redundant``: a line that bounds nothing (it lies outside the others'
     polygon) cannot be a wall of a convex room; it is the bisector of a
-    higher-order image, and is left out instead of keeping the room open.
+    higher-order image, and is left out instead of keeping the room open. So is
+    a line that bounds less than ``MIN_EDGE_M``: it runs through a corner of
+    the others (the bisector of that corner's image), it is no wall.
     """
     if len(walls) < 3:
         return None
@@ -165,7 +167,14 @@ def room_polygon(walls: list[Wall], box_m: float = 1e3, drop_redundant: bool = F
         return None
     ordered = [walls[i] for i in edge_wall]
     sides = np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1)
+    if drop_redundant:
+        short = [w for w, side in zip(ordered, sides, strict=True) if side < MIN_EDGE_M]
+        if short and len(walls) - len(short) >= 3:
+            return room_polygon([w for w in walls if not any(w is x for x in short)], box_m, drop_redundant=True)
     return Polygon(poly, ordered, sides)
+
+
+MIN_EDGE_M = 0.05
 
 
 def _clip(poly: np.ndarray, w: Wall) -> np.ndarray:

@@ -12,7 +12,12 @@
 - Where two candidate walls meet near the robot (first- and second-order
   echoes crowd), the next scan uses a shorter extension.
 - The next stop is chosen for what it will confirm: a full step towards the
-  middle of the walls heard so far (away from corners), kept clear of them.
+  middle of the walls heard so far (away from corners), kept clear of them;
+  a candidate heard once is followed along its own strip (a short wall is
+  heard only from in front of it).
+- A closed polygon is not yet the room: every corner must be shown not to hide
+  a short wall (``planning.corners``), by a stop in front of it or by its
+  corner image; the robot goes to listen where that is not yet shown.
 """
 
 from __future__ import annotations
@@ -35,11 +40,15 @@ from roomhear_svc.planning.base import (
     Observation,
     Scan,
     ScanResult,
+    clearance,
     hear,
     reach,
 )
+from roomhear_svc.planning.corners import listening_point, possible_chamfers
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
+MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
+CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 
 
 @dataclass
@@ -81,6 +90,13 @@ class FastPlanner:
         self.tracks: list[Track] = []
         self.extension = max(cfg.extensions_m)
         self.since_progress = 0
+        self.places: list[np.ndarray] = []  # where each stop listened (start frame)
+        self.images: list[np.ndarray] = []  # every cluster each stop heard (start frame)
+        self.visited: list[np.ndarray] = [np.zeros(2)]
+        self.goal: np.ndarray | None = None
+        self.corner_tries: dict[tuple[int, int], int] = {}
+        self.corner_goal: tuple[tuple[int, int], np.ndarray, float] | None = None
+        self.unchecked: list[tuple[int, int]] = []
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -95,6 +111,7 @@ class FastPlanner:
     def observe(self, obs: Observation) -> Action:
         if isinstance(obs, MoveResult):
             self.pose = obs.pose
+            self.visited.append(obs.pose[:2].copy())
             self.new_stop = True
             return self._scan()
         assert isinstance(obs, ScanResult)
@@ -122,6 +139,11 @@ class FastPlanner:
 
     def _after_stop(self, obs: ScanResult, stop: object, fo: list) -> Action:
         heard = hear(self.stop_no, obs.pose, stop, fo)  # type: ignore[arg-type]
+        c, s = math.cos(obs.pose[2]), math.sin(obs.pose[2])
+        rot = np.array([[c, -s], [s, c]])
+        clusters = [cl.position for cl in stop.clusters]  # type: ignore[attr-defined]
+        self.places.append(obs.pose[:2].copy())
+        self.images.append(obs.pose[:2] + np.asarray(clusters).reshape(-1, 2) @ rot.T)
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.map.examined += heard
         walls = [h.wall for h in heard]
@@ -131,9 +153,18 @@ class FastPlanner:
         self._confirm()
         if len(self.map.confirmed) > before:
             self.since_progress = 0
+        self.goal = None
         if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
-            self.map.status = "success"
-            return Finish(True, "room closed: every wall meets two others (Theorem 1), nothing heard inside it")
+            corner = self._corner_to_check()
+            if corner is None:
+                self.map.status = "success"
+                note = f"; corners not shown free of a short wall: {self.unchecked}" if self.unchecked else ""
+                return Finish(
+                    True, "room closed: every wall meets two others (Theorem 1), nothing heard inside it" + note
+                )
+            self.goal = corner
+        elif self.map.polygon is not None:
+            self.goal = self._follow_candidate()
         if self.stop_no >= self.cfg.max_stops:
             self.map.status = "failed"
             return Finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
@@ -162,6 +193,64 @@ class FastPlanner:
         self.map.confirmed = [ConfirmedWall(w, list(t.views)) for t, w in confirmed]
         self.map.polygon = poly
 
+    def _corner_to_check(self) -> np.ndarray | None:
+        """Where to listen next for a short wall at a corner; None when every corner is shown real.
+
+        The robot keeps going to a corner's listening point until it gets there (or stops
+        getting closer); each arrival is one try, and a corner gets ``CORNER_TRIES``.
+        """
+        poly = self.map.polygon
+        assert poly is not None
+        left = possible_chamfers(
+            poly.corners, self.places, self.images, np.asarray(self.visited), MIN_WALL_M, self.cfg.robot_radius_m
+        )
+        here = self.pose[:2]
+        todo = {}
+        for ch in left:
+            key = (round(float(ch.apex[0]) * 20), round(float(ch.apex[1]) * 20))  # the corner, to 5 cm
+            if self.corner_tries.get(key, 0) >= CORNER_TRIES:
+                if key not in self.unchecked:
+                    self.unchecked.append(key)
+                continue
+            todo[key] = ch
+        if not todo:
+            self.corner_goal = None
+            return None
+        if self.corner_goal is not None:
+            key, point, dist_before = self.corner_goal
+            dist = float(np.linalg.norm(point - here))
+            if key in todo and dist > 0.25 and dist < dist_before - 0.05:
+                self.corner_goal = (key, point, dist)
+                return point
+            self.corner_tries[key] = self.corner_tries.get(key, 0) + 1  # arrived, or no nearer: a try
+            if key in todo and self.corner_tries[key] >= CORNER_TRIES:
+                del todo[key]
+                self.unchecked.append(key)
+            if not todo:
+                self.corner_goal = None
+                return None
+        inside = poly.corners.mean(axis=0)
+        key, ch = min(todo.items(), key=lambda kc: float(np.linalg.norm(kc[1].apex - here)))
+        point = listening_point(ch, inside, clearance(self.cfg))
+        self.corner_goal = (key, point, float(np.linalg.norm(point - here)))
+        return point
+
+    def _follow_candidate(self) -> np.ndarray | None:
+        """A candidate that cuts the room, heard from too few places: step along its strip to hear it again."""
+        poly = self.map.polygon
+        assert poly is not None
+        confirmed = self.map.walls()
+        for t in self.tracks:
+            w = t.wall
+            if t.independent() >= 3 or any(approx_equal(w, c, *self._tols()) for c in confirmed):
+                continue
+            if np.all(w.signed_distance(poly.corners) <= 1e-3):
+                continue  # it cuts nothing off the room
+            tangent = np.array([-w.normal[1], w.normal[0]])
+            sign = 1.0 if len(t.places) % 2 else -1.0
+            return t.places[-1] + sign * 0.3 * len(t.places) * tangent
+        return None
+
     def _next_extension(self, walls: list[Wall]) -> float:
         """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
         near = [w for w in walls if abs(float(w.signed_distance(self.pose[:2])[0])) < 1.0]
@@ -176,7 +265,9 @@ class FastPlanner:
         obstacles = self.map.walls() + walls
         poly = room_polygon(heard) if len(heard) >= 3 else None
         here = self.pose[:2]
-        if poly is not None:
+        if self.goal is not None:
+            goal = self.goal
+        elif poly is not None:
             goal = poly.corners.mean(axis=0)
         elif heard:  # pushed away from the walls heard, nearest hardest: along a corridor, out of a corner
             push = -sum(w.normal / max(abs(float(w.signed_distance(here)[0])), 0.1) ** 2 for w in heard)

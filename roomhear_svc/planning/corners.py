@@ -1,0 +1,169 @@
+"""Is a corner of the closed polygon real, or could a short wall cut it unheard?
+
+Theorem 1 closes a convex room as soon as its walls' lines meet two by two,
+but a short wall across a corner (a chamfer) is heard as a first-order echo
+only from the strip in front of it: stops that never stood there leave the
+polygon closed with a corner that is not in the room. So before a mission
+ends, every corner is checked against the family of chamfers it could hide:
+a wall from a point ``a`` metres along one side to ``b`` metres along the
+other, at least ``min_wall_m`` long, that cuts off no place the robot has been.
+A chamfer is ruled out when
+
+- some stop stood in its strip (its foot on the chamfer lies within it, with a
+  margin for the microphones' reflection points): that stop would have heard
+  it, and a heard candidate keeps the room open; or
+- some stop heard the corner's second-order image (the double reflection
+  across both sides) whose path touches the sides beyond the chamfer: a
+  chamfer there would have blocked it. From inside a right-angled corner the
+  double reflection runs through the corner itself, so one heard corner image
+  proves it; obtuse corners have none from the middle of the room, and need
+  a stop in front of them.
+
+What is left is the set of chamfers still possible; the planner goes to where
+it would hear them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GRID = 24  # chamfer end points per side
+STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of the stop's foot
+IMAGE_TOL_M = 0.03  # a heard cluster this close to a predicted corner image is that image
+
+
+@dataclass
+class Chamfers:
+    """The chamfers still possible at one corner: end points on side A (``p1``) and side B (``p2``)."""
+
+    corner: int
+    p1: np.ndarray  # (N, 2)
+    p2: np.ndarray
+    apex: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.p1)
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _reflect(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``p`` mirrored across the line through ``a`` and ``b``."""
+    d = (b - a) / np.linalg.norm(b - a)
+    v = p - a
+    return a + 2 * (v @ d) * d - v
+
+
+def _meet(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Where segment p-q crosses the line a-b (None if it does not)."""
+    r, s = q - p, b - a
+    den = float(_cross(r, s))
+    if abs(den) < 1e-12:
+        return None
+    t = float(_cross(a - p, s)) / den
+    return p + t * r if -1e-3 <= t <= 1.0 + 1e-3 else None  # a bounce in the corner itself: on both lines, nearly
+
+
+def corner_image_reach(
+    corners: np.ndarray, k: int, stop: np.ndarray, images: np.ndarray
+) -> tuple[float, float] | None:
+    """If ``images`` (heard from ``stop``) hold corner k's second-order image: how far from the corner
+    its path touches side A and side B (the chamfers it rules out start beyond those)."""
+    c = corners[k]
+    pa, pb = corners[k - 1], corners[(k + 1) % len(corners)]
+    if len(images) == 0:
+        return None
+    best: tuple[float, float] | None = None
+    for first, second in (((c, pa), (c, pb)), ((c, pb), (c, pa))):
+        img1 = _reflect(stop, *first)
+        img2 = _reflect(img1, *second)
+        if float(np.min(np.linalg.norm(images - img2, axis=1))) > IMAGE_TOL_M:
+            continue
+        r2 = _meet(img2, stop, *second)  # last bounce
+        if r2 is None:
+            continue
+        r1 = _meet(img1, r2, *first)
+        if r1 is None:
+            continue
+        ra, rb = (np.linalg.norm(r1 - c), np.linalg.norm(r2 - c))
+        if first[1] is pb:
+            ra, rb = rb, ra
+        reach = (float(ra), float(rb))
+        best = reach if best is None else (min(best[0], reach[0]), min(best[1], reach[1]))
+    return best
+
+
+def possible_chamfers(
+    corners: np.ndarray,
+    stops: list[np.ndarray],
+    images: list[np.ndarray],
+    visited: np.ndarray,
+    min_wall_m: float,
+    robot_radius_m: float,
+) -> list[Chamfers]:
+    """For every corner of the (counter-clockwise) polygon, the chamfers nothing has ruled out yet.
+
+    ``stops``: where each stop listened; ``images``: every cluster it heard (start frame);
+    ``visited``: every place the robot has been (a chamfer cannot cut them off).
+    """
+    out = []
+    n = len(corners)
+    for k in range(n):
+        c, pa, pb = corners[k], corners[k - 1], corners[(k + 1) % n]
+        la, lb = float(np.linalg.norm(pa - c)), float(np.linalg.norm(pb - c))
+        ua, ub = (pa - c) / la, (pb - c) / lb
+        a, b = np.meshgrid(np.linspace(0.05, la - 0.05, GRID), np.linspace(0.05, lb - 0.05, GRID), indexing="ij")
+        a, b = a.ravel(), b.ravel()
+        p1, p2 = c + a[:, None] * ua, c + b[:, None] * ub
+        seg = p2 - p1
+        length = np.linalg.norm(seg, axis=1)
+        keep = length >= min_wall_m
+        inward = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / length[:, None]
+        inward *= np.sign(np.sum((corners.mean(axis=0) - p1) * inward, axis=1))[:, None]  # towards the room
+        for x in visited:  # the robot stood there: the room reaches at least its footprint beyond
+            keep &= np.sum((x - p1) * inward, axis=1) >= robot_radius_m
+        for s in stops:
+            d = np.sum((s - p1) * inward, axis=1)
+            t = np.sum((s - p1) * seg, axis=1) / length**2
+            m = STRIP_MARGIN_M / length
+            keep &= ~((d > 0) & (t >= m) & (t <= 1 - m))  # it stood in the strip: it would have heard it
+        for s, imgs in zip(stops, images, strict=True):
+            reach = corner_image_reach(corners, k, s, imgs)
+            if reach is not None:  # the double reflection touched both sides beyond these
+                keep &= (a <= reach[0] + STRIP_MARGIN_M) & (b <= reach[1] + STRIP_MARGIN_M)
+        if keep.any():
+            out.append(Chamfers(k, p1[keep], p2[keep], c.copy()))
+    return out
+
+
+def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float) -> np.ndarray:
+    """Where to stand to hear most of the chamfers still possible at a corner.
+
+    Candidates lie on the corner's bisector and beside it (``inside`` is a point well inside
+    the room). A candidate counts the chamfers whose strip it stands in, at least
+    ``clearance_m`` in front of them; a chamfer that would cut it off is one the robot hears
+    (or bumps) on its way there.
+    """
+    seg = ch.p2 - ch.p1
+    length = np.linalg.norm(seg, axis=1)
+    inward = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / length[:, None]
+    inward *= np.sign(np.sum((inside - ch.p1) * inward, axis=1))[:, None]
+    axis = inside - ch.apex
+    dist = float(np.linalg.norm(axis))
+    axis /= dist
+    side = np.array([-axis[1], axis[0]])
+    best, best_n = inside, -1
+    for r in np.linspace(0.2, 0.9, 8) * dist:
+        for off in (-0.6, -0.3, 0.0, 0.3, 0.6):
+            p = ch.apex + r * axis + off * side
+            d = np.sum((p - ch.p1) * inward, axis=1)
+            t = np.sum((p - ch.p1) * seg, axis=1) / length**2
+            m = STRIP_MARGIN_M / length
+            heard = int(np.sum((d >= clearance_m) & (t >= m) & (t <= 1 - m)))
+            if heard > best_n:
+                best, best_n = p, heard
+    return best

@@ -1,0 +1,65 @@
+"""A closed polygon's corners checked for a short wall that no stop could have heard (planning.corners)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from roomhear_svc.planning.corners import listening_point, possible_chamfers
+
+RECT = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 5.0], [0.0, 5.0]])
+MIDDLE = [np.array([3.0, 2.5]), np.array([3.4, 2.3]), np.array([2.7, 2.8])]
+
+
+def corner_images(stop: np.ndarray) -> np.ndarray:
+    """A right-angled room's corner images from ``stop`` (the point mirrored through each corner)."""
+    return np.array([2 * c - stop for c in RECT])
+
+
+def test_from_the_middle_without_corner_images_every_corner_may_hide_a_short_wall():
+    left = possible_chamfers(RECT, MIDDLE, [np.zeros((0, 2))] * 3, np.array(MIDDLE), 1.0, 0.2)
+    assert sorted(c.corner for c in left) == [0, 1, 2, 3]
+
+
+def test_heard_corner_images_prove_right_angled_corners():
+    images = [corner_images(s) for s in MIDDLE]
+    assert possible_chamfers(RECT, MIDDLE, images, np.array(MIDDLE), 1.0, 0.2) == []
+    images[0] = images[0][[0, 1, 3]]  # corner 2's image heard by nobody
+    images[1] = images[1][[0, 1, 3]]
+    images[2] = images[2][[0, 1, 3]]
+    left = possible_chamfers(RECT, MIDDLE, images, np.array(MIDDLE), 1.0, 0.2)
+    assert [c.corner for c in left] == [2]
+
+
+def test_the_true_chamfer_stays_possible_until_a_stop_stands_in_front_of_it():
+    """The room really has a wall from (6, 3.9) to (5.4, 5) (1.25 m) that none of these stops faced."""
+    p1, p2 = np.array([6.0, 3.9]), np.array([5.4, 5.0])
+    stops = [np.array([3.0, 2.5]), np.array([3.4, 2.3]), np.array([3.2, 2.0])]
+    none = [np.zeros((0, 2))] * 3
+
+    def corner2(stops_, images_):
+        return next(
+            (c for c in possible_chamfers(RECT, stops_, images_, np.array(stops_), 1.0, 0.2) if c.corner == 2), None
+        )
+
+    def covers(c) -> bool:
+        near = (np.linalg.norm(c.p1 - p1, axis=1) < 0.15) & (np.linalg.norm(c.p2 - p2, axis=1) < 0.15)
+        return c is not None and bool(np.any(near))
+
+    before = corner2(stops, none)
+    assert covers(before)
+    goal = listening_point(before, RECT.mean(axis=0), 0.57)
+    assert np.all(goal > 0.57) and np.all(goal < RECT[2] - 0.57)  # inside, clear of the walls known
+    after = corner2([*stops, goal], [*none, np.zeros((0, 2))])
+    assert after is None or len(after) <= len(before) / 2  # one stop there rules most of them out
+    seg = p2 - p1
+    front = (p1 + p2) / 2 + 1.0 * np.array([-seg[1], seg[0]]) / np.linalg.norm(seg)  # 1 m in front of it
+    assert (front - p1) @ np.array([-1.0, -0.55]) > 0  # (on the room's side)
+    assert not covers(corner2([*stops, front], [*none, np.zeros((0, 2))]))
+
+
+def test_a_chamfer_cannot_cut_off_a_place_the_robot_has_been():
+    visited = np.array([*MIDDLE, [5.6, 4.6]])  # the robot drove deep into corner 2
+    left = possible_chamfers(RECT, MIDDLE, [np.zeros((0, 2))] * 3, visited, 1.0, 0.2)
+    c2 = next(c for c in left if c.corner == 2)
+    inward = np.array([-1.0, -1.0])
+    assert np.all(np.minimum((np.array([5.6, 4.6]) - c2.p1) @ inward, (np.array([5.6, 4.6]) - c2.p2) @ inward) <= 0.2)
