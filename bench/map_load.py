@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.demo_world import demo_audio, demo_world  # noqa: E402
 from roomhear_svc import transport  # noqa: E402
 from roomhear_svc.cli import _remote_mission  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
@@ -52,14 +53,7 @@ def main() -> None:
     ap.add_argument("--planner", default="paper")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    world = {
-        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]},
-        "start": [2.0, 1.5],
-        "heading_deg": 20.0,
-        "seed": args.seed,
-        "engine": "fast",
-    }
-    audio = {"fidelity": args.fidelity, "snr_db": 40.0}
+    world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed, planner=args.planner)
     with running(default_rig(), world, audio, ":memory:") as ep:
         t = time.perf_counter()

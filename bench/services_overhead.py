@@ -16,6 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.demo_world import demo_audio, demo_world  # noqa: E402
 from roomhear_svc.cli import _remote_mission  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
 from roomhear_svc.inprocess import sim_rig  # noqa: E402
@@ -29,14 +30,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rig", default=None, help="rig file (default deploy/rigs/sim.toml)")
     args = ap.parse_args()
-    world = {
-        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]},
-        "start": [2.0, 1.5],
-        "heading_deg": 20.0,
-        "seed": args.seed,
-        "engine": "fast",
-    }
-    audio = {"fidelity": args.fidelity, "snr_db": 40.0}
+    world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed)
 
     t = time.perf_counter()

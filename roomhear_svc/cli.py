@@ -434,21 +434,17 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--config", help="a zenoh JSON5 config (TLS, access control), e.g. deploy/zenoh/router.json5")
     ro.set_defaults(func=cmd_router)
 
-    mp = sub.add_parser("map", help="print the current map (roomhear.map/1 JSON) from a running planner")
-    mp.add_argument("--connect", required=True)
-    mp.add_argument("--robot", default="rh1")
-    mp.add_argument("--timeout", type=float, default=5.0)
-    mp.set_defaults(func=cmd_map)
-
-    es = sub.add_parser("estop", help="emergency stop: halt every axis until re-armed")
-    es.add_argument("--connect", required=True)
-    es.add_argument("--robot", default="rh1")
-    es.set_defaults(func=cmd_estop)
-    ra = sub.add_parser("rearm", help="re-arm after an emergency stop; a paused mission resumes")
-    ra.add_argument("--connect", required=True)
-    ra.add_argument("--robot", default="rh1")
-    ra.add_argument("--timeout", type=float, default=30.0)
-    ra.set_defaults(func=cmd_rearm)
+    for name, what, func, timeout in (
+        ("map", "print the current map (roomhear.map/1 JSON) from a running planner", cmd_map, 5.0),
+        ("estop", "emergency stop: halt every axis until re-armed", cmd_estop, None),
+        ("rearm", "re-arm after an emergency stop; a paused mission resumes", cmd_rearm, 30.0),
+    ):
+        c = sub.add_parser(name, help=what)  # one-shot clients of running services
+        c.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's router")
+        c.add_argument("--robot", default="rh1")
+        if timeout is not None:
+            c.add_argument("--timeout", type=float, default=timeout)
+        c.set_defaults(func=func)
 
     for name, what in (("driver", "run one driver service (base, arms or audio)"), ("world", "run the sim world")):
         sp = sub.add_parser(name, help=what, add_help=False)

@@ -179,3 +179,24 @@ def test_an_emergency_stop_halts_every_driver_pauses_the_mission_until_rearmed(t
         for sub in subs:
             sub.undeclare()
     same_result(out[0], undisturbed)
+
+
+def test_roomhear_estop_and_rearm_from_the_command_line(tmp_path, capsys):
+    from roomhear_svc.cli import main
+
+    cmd = b'{"rotation_rad": 0.3, "extensions_m": [0.2, 0.2, 0.2, 0.2]}'
+    with running_with_client(tmp_path) as (ep, s):
+        assert main(["estop", "--connect", ep]) == 0
+        deadline = time.monotonic() + 5
+        while True:  # the sample is on its way; the latch follows within milliseconds
+            try:
+                transport.call(s, "roomhear/rh1/arms/set", cmd)
+            except transport.RemoteError as exc:
+                assert exc.code == "estopped"
+                break
+            assert time.monotonic() < deadline, "the arms never latched the estop"
+            time.sleep(0.05)
+        assert main(["rearm", "--connect", ep]) == 0
+        assert json.loads(transport.call(s, "roomhear/rh1/arms/set", cmd))["rotation_rad"] == 0.3
+    out = capsys.readouterr().out
+    assert "emergency stop sent to rh1" in out and "rh1 re-armed" in out

@@ -68,9 +68,7 @@ def _meet(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
     return p + t * r if -1e-3 <= t <= 1.0 + 1e-3 else None  # a bounce in the corner itself: on both lines, nearly
 
 
-def corner_image_reach(
-    corners: np.ndarray, k: int, stop: np.ndarray, images: np.ndarray
-) -> tuple[float, float] | None:
+def corner_image_reach(corners: np.ndarray, k: int, stop: np.ndarray, images: np.ndarray) -> tuple[float, float] | None:
     """If ``images`` (heard from ``stop``) hold corner k's second-order image: how far from the corner
     its path touches side A and side B (the chamfers it rules out start beyond those)."""
     c = corners[k]
