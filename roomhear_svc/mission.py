@@ -58,7 +58,7 @@ def run_mission(
     truth: Any = None,
     progress: Callable[[str], None] | None = None,
     planner: Planner | None = None,
-    observer: Callable[[Planner, list[list[float]], Counters], None] | None = None,
+    observer: Callable[[Planner, MissionLog], None] | None = None,
     log: MissionLog | None = None,
     journal: Callable[[MissionLog], None] | None = None,
 ) -> dict[str, Any]:
@@ -66,9 +66,10 @@ def run_mission(
 
     ``truth``: the simulator's ``truth()`` dict (``corners_start_frame``, ``start_pose``), only
     used to report errors; the planner never sees it. ``observer`` is called after every
-    observation (the planner service persists and publishes the map there). ``log``: a
-    mission to resume (replayed into a fresh planner); ``journal`` is called with the log
-    after every observation and before every move, for persisting it.
+    observation, with the log that now ends with it (the planner service persists and
+    publishes the map there). ``log``: a mission to resume (replayed into a fresh
+    planner); ``journal`` is called with the log before every move (the move's origin is
+    in it), for persisting it.
     """
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
@@ -139,10 +140,8 @@ def run_mission(
             log.move_from = None
         action = planner.observe(obs)
         log.observations.append(obs)
-        if journal:
-            journal(log)
         if observer:
-            observer(planner, trajectory, k)
+            observer(planner, log)
     out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
     out["c_m_s"] = prm.c_m_s
     return out

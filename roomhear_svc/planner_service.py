@@ -175,7 +175,6 @@ class PlannerService:
             first = map_snapshot(planner, [], Counters(), mid)
             self.store.begin(mid, cfg.model_dump(mode="json"), first)
             self._publish(first)
-        saved = len(log.observations) if log is not None else 0
 
         def state_of(lg: MissionLog) -> dict[str, Any]:
             return {
@@ -186,25 +185,16 @@ class PlannerService:
                 "move_from": lg.move_from,
             }
 
-        def journal(lg: MissionLog) -> None:
-            nonlocal saved
-            if len(lg.observations) > saved:  # saved with its map, by observe() just after
-                return
-            self.store.save(mid, None, state=state_of(lg))  # a move about to start
+        def journal(lg: MissionLog) -> None:  # a move about to start: where from
+            self.store.save(mid, None, state=state_of(lg))
 
-        current: list[MissionLog] = []
-
-        def observe(p: Planner, trajectory: list[list[float]], k: Counters) -> None:
-            nonlocal saved
-            snap = map_snapshot(p, trajectory, k, mid)
-            lg = current[0]
+        def observe(p: Planner, lg: MissionLog) -> None:  # the map, its state and what made it, at once
+            snap = map_snapshot(p, lg.trajectory, lg.counters, mid)
             new = (len(lg.observations) - 1, lg.observations[-1])
             self.store.save(mid, snap, state=state_of(lg), observation=new)
-            saved = len(lg.observations)
             self._publish(snap)
 
         log = log or MissionLog()
-        current.append(log)
         try:
             result = run_mission(base, arms, audio, cfg, planner=planner, observer=observe, log=log, journal=journal)
             result["mission_id"] = mid
