@@ -3,9 +3,11 @@
 A Zenoh router session in this process listens on the endpoint; every child
 connects to it as a client. Ctrl-C or SIGTERM stops them all.
 
-A child that dies is started again, as systemd's ``Restart=on-failure`` would:
-after 0.5 s, then 1, 2, 4, 8 s for each further death in a row (the back-off
-resets after a minute of health); more than ``MAX_RESTARTS`` deaths within
+A child that exits is started again (only ``up`` may stop its children, so any
+exit, even a clean one after a stray SIGTERM, is a fault; the systemd units use
+``Restart=on-failure``, which leaves a clean exit alone): after 0.5 s, then
+1, 2, 4, 8 s for each further death in a row (the back-off resets after a
+minute of health); more than ``MAX_RESTARTS`` deaths within
 ``RESTART_WINDOW_S`` and ``up`` gives up, stops the rest and exits 1. The
 simulated world is the exception: it *is* the room and the robot's place in
 it, so a world that dies cannot come back as the same world, and ``up`` stops.

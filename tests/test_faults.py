@@ -200,3 +200,14 @@ def test_roomhear_estop_and_rearm_from_the_command_line(tmp_path, capsys):
         assert json.loads(transport.call(s, "roomhear/rh1/arms/set", cmd))["rotation_rad"] == 0.3
     out = capsys.readouterr().out
     assert "emergency stop sent to rh1" in out and "rh1 re-armed" in out
+
+
+def test_a_planner_stopped_cleanly_mid_mission_marks_it_interrupted_and_resumes_it(tmp_path, undisturbed):
+    with running_with_client(tmp_path) as (ep, s):
+        prog = Progress(s)
+        t, out = mission_in_thread(ep)
+        prog.wait(lambda e: e["measurements"] >= 3, 60)
+        os.kill(child_pid(ep, "planner"), signal.SIGTERM)
+        prog.wait(lambda e: e["status"] == "interrupted", 20)  # said so before it went
+        t.join(180)
+    same_result(out[0], undisturbed)
