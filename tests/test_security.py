@@ -3,7 +3,8 @@
 Certificates come from deploy/zenoh/make-certs.sh; the router and the clients
 load the deploy files with only their paths and port rewritten. What the ACL
 promises is checked from each side: the planner commands the drivers, nobody
-else does (an operator, another driver); anyone authenticated reads the map,
+else does (an operator, another driver); a driver answers only its own keys;
+anyone authenticated reads the map,
 watches states and sends an emergency stop; a client without a certificate
 from this CA gets no session at all.
 """
@@ -59,8 +60,8 @@ def test_only_the_planner_commands_drivers_and_anyone_authenticated_reads(tmp_pa
     router_cfg = transport.config("router", extra=deployed("router-tls-acl.json5", tls, "router", port, tmp_path))
     with (
         transport.session(router_cfg),
-        client("driver") as arms,
-        client("driver") as base,
+        client("arms") as arms,
+        client("base") as base,
         client("planner") as planner,
         client("operator") as operator,
     ):
@@ -75,6 +76,9 @@ def test_only_the_planner_commands_drivers_and_anyone_authenticated_reads(tmp_pa
             svc.alive()
             drivers.append(svc)
             s.declare_subscriber("roomhear/rh1/estop", lambda smp, n=name: stops.append(n))
+        impostor = transport.Service(arms, "rh1", "audio")  # the arms' certificate posing as the audio driver
+        impostor.serve("measure", lambda p: moved.append("impostor") or b"{}")
+        drivers.append(impostor)
         mapsvc = transport.Service(planner, "rh1", "planner")
         mapsvc.serve("map", lambda p: b'{"walls": []}', key_expr="roomhear/rh1/map")
         operator.declare_subscriber("roomhear/rh1/arms/state", lambda smp: states.append(smp.payload.to_bytes()))
@@ -88,6 +92,7 @@ def test_only_the_planner_commands_drivers_and_anyone_authenticated_reads(tmp_pa
         assert moved == ["arms", "base"]
         assert answered(operator, "roomhear/rh1/arms/set") is None  # denied: nothing moves
         assert answered(arms, "roomhear/rh1/base/move") is None  # a driver cannot command another
+        assert answered(planner, "roomhear/rh1/audio/measure") is None  # nor answer another's keys
         assert moved == ["arms", "base"]
 
         assert answered(operator, "roomhear/rh1/map") == b'{"walls": []}'
