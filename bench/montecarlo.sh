@@ -10,9 +10,10 @@ time $RH eval --scenario random --trials 1000 --jobs 2 --seed 1 --planner fast -
 $RH eval --scenario polygon --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/polygon-fast"
 # noisy missions do not close yet (no coherent detection): each runs to its no-progress limit, so few trials
 $RH eval --scenario noisy --trials "${NOISY_TRIALS:-20}" --jobs 2 --seed 1 --planner fast --out "$OUT/noisy-fast"
-# the paper's planner takes ~20x longer per trial: PAPER_TRIALS (default 100) for the rectangles
-P=${PAPER_TRIALS:-100}
+# the paper's planner takes ~15x longer per trial (about 30 min for each 1000 here), and ~10x more again
+# on polygons and noisy rooms: those two get PAPER_POLYGON_TRIALS / PAPER_NOISY_TRIALS (20 / 10 by default)
+P=${PAPER_TRIALS:-1000}
 $RH eval --scenario fixed --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/fixed-paper"
 $RH eval --scenario random --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/random-paper"
-$RH eval --scenario polygon --trials "$((P / 5))" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
-$RH eval --scenario noisy --trials "$((P / 10))" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"
+$RH eval --scenario polygon --trials "${PAPER_POLYGON_TRIALS:-20}" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
+$RH eval --scenario noisy --trials "${PAPER_NOISY_TRIALS:-10}" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"
