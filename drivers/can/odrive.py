@@ -266,6 +266,16 @@ class ODriveBus:
 VEL_LIMIT_MARGIN = 1.25  # the firmware's velocity limit over the trajectory speed (it trips on overshoot)
 
 
+def check_speed(field: str, turns_s: float, per_turn: float, limit_name: str, limit: float, unit: str) -> None:
+    """Refuse a trajectory speed (motor turns/s) whose motion (``per_turn`` of it each turn) exceeds a limit."""
+    speed = turns_s * per_turn
+    if speed > limit + 1e-12:
+        raise ValueError(
+            f"{field}: {turns_s} turns/s moves it at {speed:.3f} {unit}, over {limit_name} = {limit:.3f} "
+            f"(allowed: <= {limit / per_turn:.2f} turns/s)"
+        )
+
+
 class CanBusOptions(BaseModel):
     """What every ODrive CAN backend's rig section holds besides its geometry."""
 

@@ -18,7 +18,7 @@ from typing import Any
 from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import AxisFault, CanBusOptions, armed_bus
+from drivers.can.odrive import AxisFault, CanBusOptions, armed_bus, check_speed
 from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, ArmsSet, ArmsState
 
 
@@ -38,20 +38,14 @@ class ArmsCanOptions(CanBusOptions):
 
     @model_validator(mode="after")
     def _within_speed_limits(self) -> ArmsCanOptions:
-        ext = self.traj_vel_turns_s * self.lead_m_per_turn
-        if ext > self.max_extension_speed_m_s + 1e-12:
-            raise ValueError(
-                f"traj_vel_turns_s: {self.traj_vel_turns_s} turns/s x {self.lead_m_per_turn} m/turn = {ext:.3f} m/s "
-                f"exceeds max_extension_speed_m_s = {self.max_extension_speed_m_s} (allowed: <= "
-                f"{self.max_extension_speed_m_s / self.lead_m_per_turn:.1f} turns/s)"
-            )
-        rot = self.turret_traj_vel_turns_s / self.turret_gear_ratio * 2 * math.pi
-        if rot > self.max_turret_speed_rad_s + 1e-12:
-            raise ValueError(
-                f"turret_traj_vel_turns_s: {self.turret_traj_vel_turns_s} turns/s gives {rot:.2f} rad/s at the turret, "
-                f"over max_turret_speed_rad_s = {self.max_turret_speed_rad_s:.2f} (allowed: <= "
-                f"{self.max_turret_speed_rad_s / (2 * math.pi) * self.turret_gear_ratio:.1f} turns/s)"
-            )
+        check_speed(
+            "traj_vel_turns_s", self.traj_vel_turns_s, self.lead_m_per_turn,
+            "max_extension_speed_m_s", self.max_extension_speed_m_s, "m/s",
+        )  # fmt: skip
+        check_speed(
+            "turret_traj_vel_turns_s", self.turret_traj_vel_turns_s, 2 * math.pi / self.turret_gear_ratio,
+            "max_turret_speed_rad_s", self.max_turret_speed_rad_s, "rad/s",
+        )  # fmt: skip
         return self
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import CanBusOptions, armed_bus
+from drivers.can.odrive import CanBusOptions, armed_bus, check_speed
 from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
 
 
@@ -40,13 +40,10 @@ class BaseCanOptions(CanBusOptions):
 
     @model_validator(mode="after")
     def _within_speed_limit(self) -> BaseCanOptions:
-        speed = self.traj_vel_turns_s / self.wheel_gear_ratio * 2 * math.pi * self.wheel_radius_m
-        if speed > self.max_speed_m_s + 1e-12:
-            allowed = self.max_speed_m_s * self.wheel_gear_ratio / (2 * math.pi * self.wheel_radius_m)
-            raise ValueError(
-                f"traj_vel_turns_s: {self.traj_vel_turns_s} turns/s drives the wheels at {speed:.2f} m/s, over "
-                f"max_speed_m_s = {self.max_speed_m_s} (allowed: <= {allowed:.2f} turns/s)"
-            )
+        metres_per_turn = 2 * math.pi * self.wheel_radius_m / self.wheel_gear_ratio
+        check_speed(
+            "traj_vel_turns_s", self.traj_vel_turns_s, metres_per_turn, "max_speed_m_s", self.max_speed_m_s, "m/s"
+        )
         return self
 
 
