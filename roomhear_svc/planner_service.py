@@ -29,7 +29,7 @@ from typing import Any
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest
-from roomhear_svc.mapstore import MapStore
+from roomhear_svc.mapstore import RESUMABLE, MapStore
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner, make_planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
@@ -101,9 +101,15 @@ class PlannerService:
         if got is None:
             raise transport.RemoteError("not_found", f"no mission {mid!r}", "mission_id")
         snap, result = got
+        status = snap["status"]
         with self._lock:
-            live = self._snapshot if self._snapshot and self._snapshot.get("mission_id") == mid else snap
-        return json.dumps({"mission_id": mid, "status": live["status"], "result": result}).encode()
+            live = self._snapshot
+            ending = self._mission_id == mid and self._thread is not None and self._thread.is_alive()
+        if ending and status not in RESUMABLE:
+            status = "running"  # the last map is stored, the result is being: not over until both are
+        if status == "running" and live and live.get("mission_id") == mid and live.get("status") == "paused":
+            status = "paused"  # a pause is not stored: it ends when the fault does
+        return json.dumps({"mission_id": mid, "status": status, "result": result}).encode()
 
     def _map(self, _: bytes) -> bytes:
         """Any payload: reading moves nothing. The JSON is made once per map change, not per query."""
