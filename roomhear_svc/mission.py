@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest, Pose2D, remaining_move
+from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest, Pose2D, finish_move
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
 from roomhear_svc.estimation.toa import direct_index, pick
@@ -129,7 +129,7 @@ def run_mission(
             log.move_from = pose.tolist()
             if journal:
                 journal(log)
-            res = base.move(cmd) if not resumed else finish_move(base, Pose2D.of(pose), cmd, now)
+            res = base.move(cmd) if not resumed else finish_move(base.move, Pose2D.of(pose), cmd, now)
             k.path_length_m += res.travelled_m
             k.contacts += int(res.contact)
             turn = abs(math.atan2(dy, dx)) if res.travelled_m > 0 else 0.0
@@ -145,16 +145,6 @@ def run_mission(
     out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
     out["c_m_s"] = prm.c_m_s
     return out
-
-
-def finish_move(base: Base, start: Pose2D, cmd: BaseMove, now: Pose2D) -> Any:
-    """The rest of a move that a planner restart cut short (it may have ended already)."""
-    from roomhear_svc.contracts.messages import BaseMoveResult
-
-    rest = remaining_move(start, cmd, now)
-    out = base.move(rest) if rest is not None else BaseMoveResult(odometry=now, travelled_m=0.0, contact=False)
-    travelled = math.hypot(out.odometry.x_m - start.x_m, out.odometry.y_m - start.y_m)
-    return out.model_copy(update={"travelled_m": travelled})
 
 
 def direct_path_speeds(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_nominal: float) -> list[float]:

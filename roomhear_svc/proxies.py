@@ -6,7 +6,6 @@ and repeat the command that was cut (see ``roomhear_svc.watch``).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import zenoh
@@ -22,7 +21,7 @@ from roomhear_svc.contracts.messages import (
     MeasurementWire,
     MeasureRequest,
     Pose2D,
-    remaining_move,
+    finish_move,
 )
 from roomhear_svc.transport import call_full, call_model, key
 from roomhear_svc.watch import DriverWatch
@@ -62,11 +61,7 @@ class BaseProxy(_Proxy):
             if attempts == 1:
                 return self._model("move", cmd, BaseMoveResult, tok)
             now = self._model("pose", Empty(), Pose2D, tok)  # a cut move: drive what is left of it
-            rest = remaining_move(start, cmd, now)
-            if rest is None:
-                return BaseMoveResult(odometry=now, travelled_m=distance(start, now), contact=False)
-            out = self._model("move", rest, BaseMoveResult, tok)
-            return out.model_copy(update={"travelled_m": distance(start, out.odometry)})
+            return finish_move(lambda rest: self._model("move", rest, BaseMoveResult, tok), start, cmd, now)
 
         out = self.watch.call(self.service, go)
         self._last = out.odometry
@@ -78,10 +73,6 @@ class BaseProxy(_Proxy):
 
     def stop(self) -> None:
         self._call("stop", Empty(), Ack)
-
-
-def distance(a: Pose2D, b: Pose2D) -> float:
-    return math.hypot(b.x_m - a.x_m, b.y_m - a.y_m)
 
 
 class ArmsProxy(_Proxy):

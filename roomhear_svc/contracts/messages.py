@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -77,6 +78,19 @@ class BaseMoveResult(Message):
     odometry: Pose2D
     travelled_m: float
     contact: bool = Field(description="the base stopped early because it touched a wall")
+
+
+def finish_move(
+    move: Callable[[BaseMove], BaseMoveResult], start: Pose2D, cmd: BaseMove, now: Pose2D
+) -> BaseMoveResult:
+    """Drive what is left of a cut move (``move`` drives one command); it may have ended already.
+
+    ``travelled_m`` is counted from ``start``, the pose the whole move was given at.
+    """
+    rest = remaining_move(start, cmd, now)
+    out = move(rest) if rest is not None else BaseMoveResult(odometry=now, travelled_m=0.0, contact=False)
+    travelled = math.hypot(out.odometry.x_m - start.x_m, out.odometry.y_m - start.y_m)
+    return out.model_copy(update={"travelled_m": travelled})
 
 
 class ArmsSet(Message):
