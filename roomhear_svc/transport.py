@@ -203,7 +203,15 @@ def call_full(
 ) -> Answer:
     """As ``call``, keeping the reply's attachment. ``cancel`` abandons the wait (a driver seen to die)."""
     kw = {"cancellation_token": cancel} if cancel is not None else {}
-    for reply in s.get(key_expr, payload=payload, timeout=timeout_s, **kw):
+    try:
+        replies = s.get(key_expr, payload=payload, timeout=timeout_s, **kw)
+    except zenoh.ZError:
+        # A token cancelled before the query went out makes ``get`` raise instead of
+        # returning an empty stream: the same case as a driver that died mid-answer.
+        if cancel is not None and cancel.is_cancelled:
+            raise NoReply(f"{key_expr}: cancelled (its service was lost)") from None
+        raise
+    for reply in replies:
         if reply.ok is not None:
             att = reply.ok.attachment
             return Answer(reply.ok.payload.to_bytes(), att.to_bytes() if att is not None else None)

@@ -10,6 +10,7 @@ it was.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -22,13 +23,15 @@ from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
 from roomhear_svc import transport
 from roomhear_svc.cli import _remote_mission
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
-from tests.services import services
+from roomhear_svc.watch import DriverWatch
+from tests.services import free_port, services
 
 ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "engine": "fast"}
@@ -211,3 +214,42 @@ def test_a_planner_stopped_cleanly_mid_mission_marks_it_interrupted_and_resumes_
         prog.wait(lambda e: e["status"] == "interrupted", 20)  # said so before it went
         t.join(180)
     same_result(out[0], undisturbed)
+
+
+def test_a_driver_lost_just_before_its_query_goes_out_pauses_the_call_and_repeats_it():
+    """The race CI caught: the token cancelled before ``get`` made zenoh raise, and the mission failed."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        transport.session(transport.config("router", listen=[ep])) as drv,
+        transport.session(transport.config("client", [ep])) as s,
+    ):
+        q = drv.declare_queryable("roomhear/rc/audio/measure", lambda query: query.reply(query.key_expr, b"ok"))
+        tokens = {d: drv.liveliness().declare_token(f"roomhear/rc/alive/{d}") for d in ("audio",)}
+        paused: list[str] = []
+        watch = DriverWatch(s, "rc", drivers=("audio",), on_pause=paused.append, pause_timeout_s=10.0)
+        try:
+            deadline = time.monotonic() + 5
+            while "audio" not in watch.alive() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            attempts: list[bool] = []
+
+            def measure(tok):
+                if not attempts:  # the driver dies between registering the token and sending the query
+                    tokens["audio"].undeclare()
+                    end = time.monotonic() + 5
+                    while not tok.is_cancelled and time.monotonic() < end:
+                        time.sleep(0.005)
+                    threading.Timer(
+                        0.3, lambda: tokens.update(audio=drv.liveliness().declare_token("roomhear/rc/alive/audio"))
+                    ).start()
+                attempts.append(tok.is_cancelled)
+                return transport.call_full(s, "roomhear/rc/audio/measure", b"", 2.0, tok).payload
+
+            assert watch.call("audio", measure) == b"ok"
+            assert attempts == [True, False]  # the cut query was sent cancelled, then repeated whole
+            assert paused == ["driver audio lost"]
+        finally:
+            watch.close()
+            q.undeclare()
+            with contextlib.suppress(zenoh.ZError):  # already undeclared if the test failed early
+                tokens["audio"].undeclare()
