@@ -11,6 +11,7 @@ from roomhear_svc.estimation.stop import StopParams, analyse, configuration, fir
 from roomhear_svc.estimation.walls import (
     Wall,
     approx_equal,
+    canonical,
     reflective_point_ok,
     room_polygon,
     to_local,
@@ -92,6 +93,22 @@ def test_theorem_1_on_a_rectangle():
     assert poly is not None
     assert sorted(np.round(poly.sides, 9)) == [5.0, 5.0, 6.0, 6.0]
     assert poly.area == pytest.approx(30.0)
+
+
+def test_a_line_beyond_a_wall_keeps_theorem_1_open_unless_redundant_lines_are_dropped():
+    """A higher-order image's bisector parallel to a true wall and beyond it owns no edge.
+
+    Theorem 1 as written then never closes (the paper planner's "no progress" failures);
+    with ``drop_redundant`` the line is left out and the true rectangle comes back.
+    """
+    corners = np.array([[-2.0, -1.0], [4.0, -1.0], [4.0, 4.0], [-2.0, 4.0]])
+    walls = true_walls(corners)
+    beyond = canonical(walls[1].normal, walls[1].offset_m + 1.3)
+    assert room_polygon([*walls, beyond]) is None
+    poly = room_polygon([*walls, beyond], drop_redundant=True)
+    assert poly is not None
+    assert not any(w is beyond for w in poly.walls)
+    assert np.max(np.min(np.linalg.norm(poly.corners[:, None] - corners[None], axis=2), axis=1)) < 1e-9
 
 
 @settings(max_examples=80, deadline=None)

@@ -12,7 +12,10 @@
   search. The room is complete when the confirmed walls close a polygon in
   which every wall meets two others (Theorem 1) and no wall heard so far cuts
   that polygon (the paper only met rectangles, where Theorem 1 suffices; in a
-  pentagon three alternate walls already close a triangle).
+  pentagon three alternate walls already close a triangle). A confirmed line
+  that bounds nothing is left out of that polygon (``drop_redundant``): in a
+  convex room it can only be a higher-order image's bisector, and kept it
+  would hold the room open for ever.
 """
 
 from __future__ import annotations
@@ -138,7 +141,7 @@ class PaperPlanner:
     def _confirm(self) -> None:
         views = [w for _, w in self.chain]
         self.map.confirmed.append(ConfirmedWall(mean_wall(views), list(self.chain)))
-        self.map.polygon = room_polygon(self.map.walls())
+        self.map.polygon = room_polygon(self.map.walls(), drop_redundant=True)
         self.chain = []
         self.since_progress = 0
 
