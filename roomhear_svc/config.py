@@ -59,6 +59,13 @@ class MissionConfig(BaseModel):
         None, description="estimate the speed of sound from the direct paths (default: only for planner fast)"
     )
 
+    min_level_db: float = Field(
+        36.0,
+        ge=0,
+        le=200,
+        description="source level at 1 m over the noise RMS that one RIR must reach; below it sweeps are averaged",
+    )
+    max_repeats: int = Field(16, ge=1, le=256, description="sweeps averaged at most per arm configuration")
     max_peaks: int | None = Field(
         None, ge=4, le=200, description="echo peaks picked per RIR (default: 20 for paper as in the paper, 40 for fast)"
     )

@@ -17,12 +17,15 @@ import numpy as np
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest, Pose2D, finish_move
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
+from roomhear_svc.estimation import noise
+from roomhear_svc.estimation.images import TrilaterationParams
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
 from roomhear_svc.estimation.toa import direct_index, pick
 from roomhear_svc.evaluation import errors
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult, make_planner
 
 SCHEMA = "roomhear.mission/1"
+NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging (see TrilaterationParams)
 
 
 @dataclass
@@ -46,7 +49,7 @@ class MissionLog:
     observations: list[Any] = field(default_factory=list)
     trajectory: list[list[float]] = field(default_factory=list)
     counters: Counters = field(default_factory=Counters)
-    c_seen: list[float] = field(default_factory=list)
+    c_seen: list[list[float]] = field(default_factory=list)  # direct paths: see ``direct_paths``
     move_from: list[float] | None = None
 
 
@@ -77,7 +80,9 @@ def run_mission(
     rig = cfg.rig_time
     k = log.counters
     c_seen = log.c_seen
-    prm = StopParams(c_m_s=float(np.median(c_seen)) if c_seen else cfg.c_m_s, max_peaks=cfg.peaks)
+    trilat = TrilaterationParams()
+    prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks, trilateration=trilat)
+    level: float | None = None  # the noise level last measured (dB re the source at 1 m)
     st = arms.state()
     rot, ext = st.rotation_rad, max(st.extensions_m)
     if not log.trajectory:
@@ -99,14 +104,28 @@ def run_mission(
                     continue
                 k.rig_time_s += rig.arms(state.rotation_rad - rot, max(state.extensions_m) - ext)
                 rot, ext = state.rotation_rad, max(state.extensions_m)
-                meas = audio.measure(MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions()))
+                req = MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions())
+                meas = audio.measure(req)
                 k.measurements += 1
                 k.rig_time_s += rig.measurement()
+                rirs = meas.rirs
+                heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, prm.c_m_s)
+                level = heard if heard is not None else level
+                want = noise.repeats(level, cfg.min_level_db, cfg.max_repeats)
+                noisy = TrilaterationParams(prefilter_tol_m=NOISY_PREFILTER_M) if want > 1 else TrilaterationParams()
+                if noisy != prm.trilateration:
+                    trilat = noisy
+                    prm = StopParams(c_m_s=prm.c_m_s, max_peaks=cfg.peaks, trilateration=trilat)
+                for n in range(2, want + 1):
+                    rirs = rirs + (audio.measure(req).rirs - rirs) / n  # running mean: the noise falls as 1/sqrt(n)
+                    k.measurements += 1
+                    k.rig_time_s += rig.measurement()
                 if cfg.measures_c:
-                    c_seen.extend(direct_path_speeds(meas.rirs, meas.mics_m, meas.fs_hz, meas.t0_s, cfg.c_m_s))
+                    c_seen.extend(direct_paths(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, cfg.c_m_s))
                     if c_seen:
-                        prm = StopParams(c_m_s=float(np.median(c_seen)), max_peaks=cfg.peaks)
-                configs.append(configuration(meas.rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
+                        c = speed_of_sound(c_seen) or cfg.c_m_s
+                        prm = StopParams(c_m_s=c, max_peaks=cfg.peaks, trilateration=trilat)
+                configs.append(configuration(rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
             pose = base.pose().as_array()
             obs = ScanResult(pose, used, analyse(configs, prm))
             if progress:
@@ -147,11 +166,12 @@ def run_mission(
     return out
 
 
-def direct_path_speeds(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_nominal: float) -> list[float]:
-    """Speed of sound from each microphone's direct path: known distance over measured time.
+def direct_paths(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_nominal: float) -> list[list[float]]:
+    """``[distance, ux, uy, microphone, toa]`` of each microphone's direct path.
 
-    The arms' extensions are known to the encoder, so the direct path times the
-    air's real speed of sound; a 1 % error of c would scale the whole map by 1 %.
+    The arms' encoders give each microphone's distance and direction from the
+    loudspeaker, so its direct path times the air's real speed of sound (a 1 % error
+    of c would scale the whole map by 1 %).
     """
     out = []
     for m in range(rirs.shape[0]):
@@ -160,8 +180,42 @@ def direct_path_speeds(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: floa
         arr = pick(rirs[m], fs, max_peaks=3, t_min_s=max(guess * 0.9 - t0_s, 0.0), t_max_s=guess * 1.1 - t0_s)
         i = direct_index(arr, guess - t0_s, 0.05 * guess)
         if i is not None:
-            out.append(d / (arr.toa_s[i] + t0_s))
+            u = np.asarray(mics[m], dtype=float) / d
+            out.append([d, float(u[0]), float(u[1]), float(m), float(arr.toa_s[i] + t0_s)])
     return out
+
+
+MOUNT_PRIOR_M = 0.002  # how far a microphone may sit from where the arm's geometry puts it (1-sigma)
+TOA_SIGMA_S = 2e-7  # a direct path's TOA at any usable SNR (0.02 sample at 96 kHz)
+
+
+def speed_of_sound(rows: list[list[float]]) -> float | None:
+    """c from the direct paths, with each microphone's mounting offset fitted beside it.
+
+    A microphone mounted 1 mm off its nominal place is 1 mm nearer or farther: at
+    0.5 m that is 0.2 % of c, and the median over four microphones keeps a bias of
+    that order (1 cm over a 9 m wall). Its TOA is ``(d + u . e_m) / c``: as the arms
+    turn, ``u`` sweeps a sector and the offset ``e_m`` separates from ``1 / c``
+    (linear least squares in ``1/c`` and ``e_m / c``, the offsets held near zero by
+    their prior). Without enough turn it falls back to the median of ``d / toa``.
+    """
+    if not rows:
+        return None
+    r = np.asarray(rows, dtype=float)
+    med = float(np.median(r[:, 0] / r[:, 4]))
+    mics = sorted({int(m) for m in r[:, 3]})
+    if r.shape[0] < 4 * len(mics) + 4:
+        return med
+    col = {m: 1 + 2 * k for k, m in enumerate(mics)}
+    a = np.zeros((r.shape[0] + 2 * len(mics), 1 + 2 * len(mics)))
+    b = np.zeros(a.shape[0])
+    for k, (d, ux, uy, m, toa) in enumerate(r):
+        a[k, 0], a[k, col[int(m)]], a[k, col[int(m)] + 1], b[k] = d, ux, uy, toa
+    lam = TOA_SIGMA_S / (MOUNT_PRIOR_M / med)  # prior rows: e_m / c ~ 0 within MOUNT_PRIOR_M
+    for j in range(2 * len(mics)):
+        a[r.shape[0] + j, 1 + j] = lam
+    x = np.linalg.lstsq(a, b, rcond=None)[0]
+    return float(1.0 / x[0]) if x[0] > 0 else med
 
 
 def build_result(

@@ -81,6 +81,7 @@ class World:
     extensions_m: np.ndarray = field(init=False)
     start_pose: np.ndarray = field(init=False)
     renders: int = field(init=False, default=0)
+    _tail: tuple[tuple[float, ...], int] | None = field(init=False, default=None)  # (configuration, tail counter)
     moves: int = field(init=False, default=0)
     mic_error: np.ndarray = field(init=False)
 
@@ -197,10 +198,18 @@ class World:
             self.config.fs_hz,
             duration_s,
             self.config.engine,
-            rng=self.stream("tail", self.renders),
+            rng=self.stream("tail", self._tail_counter()),
         )
         self.renders += 1
         return rirs, direct_peak(self.room, src, mics)
+
+    def _tail_counter(self) -> int:
+        """The statistical tail is part of the room: a sweep repeated without moving hears the same
+        one (only its noise is new), so averaging repeats cannot average the tail away."""
+        here = (*self.pose.tolist(), self.rotation_rad, *self.extensions_m.tolist())
+        if self._tail is None or self._tail[0] != here:
+            self._tail = (here, self.renders)
+        return self._tail[1]
 
     def render_measurement(self, duration_s: float) -> Rendered:
         """Everything a simulated audio device needs for one measurement, in one call (one round trip)."""

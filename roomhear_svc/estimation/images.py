@@ -22,6 +22,10 @@ class TrilaterationParams:
     """Tolerances in metres of path length."""
 
     range_tol_m: float = 0.003  # a range must agree with the candidate to this
+    # The checks before the least-squares fit, when TOAs or microphone positions scatter: the
+    # linear triple solution's error grows with the range (it squares the ranges), so a true image
+    # 10 m away can miss range_tol by centimetres before the fit brings it back. None: range_tol_m.
+    prefilter_tol_m: float | None = None
     triple_tol_m: float = 0.05  # triple solutions of one 4-tuple must agree to this (plus 1 % of range)
     min_wall_margin_m: float = 0.02  # a wall must lie beyond the microphones by this
 
@@ -91,7 +95,8 @@ def common_images(ranges: list[np.ndarray], mics: np.ndarray, params: Trilaterat
     tri = np.stack([r[0][i0[p]], r[1][i1[p]], r[2][i2]], axis=1)
     pts = solve_triple(mics[:3], tri)
     # the linear system only uses range differences: the absolute range must hold too
-    ok = np.abs(np.linalg.norm(pts - mics[0], axis=1) - tri[:, 0]) <= prm.range_tol_m
+    pre = prm.range_tol_m if prm.prefilter_tol_m is None else prm.prefilter_tol_m
+    ok = np.abs(np.linalg.norm(pts - mics[0], axis=1) - tri[:, 0]) <= pre
     pts, tri = pts[ok], tri[ok]
     if pts.shape[0] == 0:
         return Candidates.empty()
@@ -100,7 +105,7 @@ def common_images(ranges: list[np.ndarray], mics: np.ndarray, params: Trilaterat
     j = np.clip(np.searchsorted(r[3], pred), 1, r[3].size - 1) if r[3].size > 1 else np.zeros(pred.size, int)
     near = np.where(np.abs(r[3][j] - pred) < np.abs(r[3][np.maximum(j - 1, 0)] - pred), j, np.maximum(j - 1, 0))
     r4 = r[3][near]
-    ok = np.abs(r4 - pred) <= prm.range_tol_m
+    ok = np.abs(r4 - pred) <= pre
     pts, quad = pts[ok], np.column_stack([tri[ok], r4[ok]])
     if pts.shape[0] == 0:
         return Candidates.empty()

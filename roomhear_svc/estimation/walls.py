@@ -76,11 +76,19 @@ def to_local(wall: Wall, pose: np.ndarray) -> Wall:
     return canonical(np.array([[c, s], [-s, c]]) @ n, wall.offset_m - float(n @ pose[:2]), wall.spread_m, wall.support)
 
 
-def mean_wall(walls: list[Wall]) -> Wall:
-    """Average of matched estimates: circular mean of the angles, mean offset, spread = offset std."""
-    ang = math.atan2(sum(math.sin(w.angle_rad) for w in walls), sum(math.cos(w.angle_rad) for w in walls))
-    off = [w.offset_m for w in walls]
-    return Wall(ang, float(np.mean(off)), float(np.std(off)), sum(w.support for w in walls))
+def mean_wall(walls: list[Wall], by_support: bool = False) -> Wall:
+    """Average of matched estimates: circular mean of the angles, mean offset, spread = offset std.
+
+    ``by_support``: each estimate weighs as many configurations as found its image (its
+    variance falls as one over that), so a far, faint view does not pull as much as a near one.
+    """
+    wt = np.array([max(w.support, 1) if by_support else 1 for w in walls], dtype=float)
+    ang = math.atan2(
+        float(np.dot(wt, [math.sin(w.angle_rad) for w in walls])),
+        float(np.dot(wt, [math.cos(w.angle_rad) for w in walls])),
+    )
+    off = np.array([w.offset_m for w in walls])
+    return Wall(ang, float(np.average(off, weights=wt)), float(np.std(off)), sum(w.support for w in walls))
 
 
 def angle_diff(a: float, b: float) -> float:

@@ -29,7 +29,7 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
-from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local
+from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local, transform
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
@@ -49,6 +49,11 @@ from roomhear_svc.planning.corners import listening_point, possible_chamfers
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
+# a far wall's image is found by fewer orientations than a near one's, the more so in noise: a
+# quarter of the best cluster's support still takes three configurations (StopParams.min_support)
+SUPPORT_FRAC = 0.25
+MATCH_ANGLE_DEG, MATCH_OFFSET_M = 5.0, 0.1  # a view close enough to a tracked wall to localise on it
+MAX_DRIFT_DEG, MAX_DRIFT_M = 3.0, 0.1  # a larger correction at one stop is a wrong match, not drift
 
 
 @dataclass
@@ -58,7 +63,7 @@ class Track:
 
     @property
     def wall(self) -> Wall:
-        return mean_wall([w for _, w in self.views])
+        return mean_wall([w for _, w in self.views], by_support=True)
 
     @property
     def stops(self) -> set[int]:
@@ -80,8 +85,9 @@ class FastPlanner:
         self.cfg = cfg
         self.map = MapState()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed & 0xFFFFFFFF, 0x6661]))
-        self.prm = StopParams(c_m_s=cfg.c_m_s)
-        self.pose = np.zeros(3)
+        self.prm = StopParams(c_m_s=cfg.c_m_s, support_frac=SUPPORT_FRAC)
+        self.pose = np.zeros(3)  # in the map frame: the odometry corrected by ``fix``
+        self.fix = np.zeros(3)  # rigid map-from-odometry transform (dx, dy, dtheta): the drift the walls showed
         self.stop_no = 0
         self.new_stop = True
         self.batches = 0
@@ -110,27 +116,31 @@ class FastPlanner:
 
     def observe(self, obs: Observation) -> Action:
         if isinstance(obs, MoveResult):
-            self.pose = obs.pose
-            self.visited.append(obs.pose[:2].copy())
+            self.pose = self._corrected(obs.pose)
+            self.visited.append(self.pose[:2].copy())
             self.new_stop = True
             return self._scan()
         assert isinstance(obs, ScanResult)
-        self.pose = obs.pose
+        self.pose = self._corrected(obs.pose)
         if self.new_stop:
             self.stop_no += 1
             self.since_progress += 1
-            self.map.stops.append(obs.pose.copy())
+            self.map.stops.append(self.pose.copy())
             self.new_stop, self.batches, self.configs, self.last = False, 0, [], []
         self.batches += 1
         self.configs.extend(obs.analysis.configs)
         stop = analyse(self.configs, self.prm)
-        known = [to_local(w, obs.pose) for w in self.map.walls()]
+        known = [to_local(w, self.pose) for w in self.map.walls()]
         fo = first_order_candidates(stop, self.prm, known)
         positions = [cl.position for cl, _ in fo]
+        # settled: no candidate moved by more than 2 mm, or than its own scatter where noise makes it wider
         stable = (
             self.batches >= 2
             and len(positions) == len(self.last)
-            and all(min((np.linalg.norm(p - q) for q in self.last), default=np.inf) < 2e-3 for p in positions)
+            and all(
+                min((np.linalg.norm(cl.position - q) for q in self.last), default=np.inf) < max(2e-3, cl.spread_m)
+                for cl, _ in fo
+            )
         )
         self.last = positions
         if not stable and self.batches * len(BATCH_DEG) < self.cfg.rotations:
@@ -138,12 +148,13 @@ class FastPlanner:
         return self._after_stop(obs, stop, fo)
 
     def _after_stop(self, obs: ScanResult, stop: object, fo: list) -> Action:
-        heard = hear(self.stop_no, obs.pose, stop, fo)  # type: ignore[arg-type]
-        c, s = math.cos(obs.pose[2]), math.sin(obs.pose[2])
+        self._relocalise(obs.pose, fo)
+        heard = hear(self.stop_no, self.pose, stop, fo)  # type: ignore[arg-type]
+        c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
         rot = np.array([[c, -s], [s, c]])
         clusters = [cl.position for cl in stop.clusters]  # type: ignore[attr-defined]
-        self.places.append(obs.pose[:2].copy())
-        self.images.append(obs.pose[:2] + np.asarray(clusters).reshape(-1, 2) @ rot.T)
+        self.places.append(self.pose[:2].copy())
+        self.images.append(self.pose[:2] + np.asarray(clusters).reshape(-1, 2) @ rot.T)
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.map.examined += heard
         walls = [h.wall for h in heard]
@@ -173,6 +184,52 @@ class FastPlanner:
             return Finish(False, f"no progress: no new wall in {self.since_progress} stops")
         self.extension = self._next_extension(walls)
         return self._next_move(walls)
+
+    def _corrected(self, odometry: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.fix[2]), math.sin(self.fix[2])
+        xy = self.fix[:2] + np.array([[c, -s], [s, c]]) @ odometry[:2]
+        return np.array([xy[0], xy[1], odometry[2] + self.fix[2]])
+
+    def _relocalise(self, odometry: np.ndarray, fo: list) -> None:
+        """Correct the odometry's drift on the walls already tracked (from earlier stops).
+
+        Wheels slip and headings drift (~0.5 degree per metre): views of one wall from
+        stops a few metres apart would disagree by more than the confirmation tolerance,
+        and walls from different stops would not meet where the room's corners are. A
+        wall seen again fixes the heading (its normal) and the position along its normal
+        (its offset); two non-parallel ones fix the whole pose.
+        """
+        pairs = []
+        for _, local in fo:
+            w = transform(local, self.pose)
+            for t in self.tracks:
+                if self.stop_no not in t.stops and approx_equal(
+                    t.wall, w, math.radians(MATCH_ANGLE_DEG), MATCH_OFFSET_M
+                ):
+                    pairs.append((local, t.wall, len(t.views)))
+                    break
+        if not pairs:
+            return
+        weights = np.array([n for _, _, n in pairs], dtype=float)
+        dth = [math.remainder(t.angle_rad - transform(lw, self.pose).angle_rad, 2 * math.pi) for lw, t, _ in pairs]
+        turn = float(np.average(dth, weights=weights))
+        if abs(turn) > math.radians(MAX_DRIFT_DEG):
+            return
+        pose = self.pose + np.array([0.0, 0.0, turn])
+        a = np.array([t.normal for _, t, _ in pairs])
+        b = np.array([t.offset_m - transform(lw, pose).offset_m for lw, t, _ in pairs])
+        shift = np.linalg.lstsq(a * weights[:, None], b * weights, rcond=None)[0]  # along the normals seen only
+        if float(np.linalg.norm(shift)) > MAX_DRIFT_M:
+            return
+        self.pose = pose + np.array([shift[0], shift[1], 0.0])
+        c, s = math.cos(self.pose[2] - odometry[2]), math.sin(self.pose[2] - odometry[2])
+        self.fix = np.array([*(self.pose[:2] - np.array([[c, -s], [s, c]]) @ odometry[:2]), self.pose[2] - odometry[2]])
+        self.map.stops[-1] = self.pose.copy()
+
+    def _move(self, dx: float, dy: float) -> Move:
+        """A displacement in the map frame, as the odometry (which the base follows) sees it."""
+        c, s = math.cos(-self.fix[2]), math.sin(-self.fix[2])
+        return Move(c * dx - s * dy, s * dx + c * dy)
 
     def _add_view(self, w: Wall) -> None:
         here = self.pose[:2].copy()
@@ -289,6 +346,6 @@ class FastPlanner:
         for u in candidates:
             s = reach(self.pose, u, obstacles, self.cfg)
             if s >= 0.2:
-                return Move(float(u[0] * s), float(u[1] * s))
+                return self._move(float(u[0] * s), float(u[1] * s))
         a = self.rng.uniform(0, 2 * math.pi)
-        return Move(0.1 * math.cos(a), 0.1 * math.sin(a))
+        return self._move(0.1 * math.cos(a), 0.1 * math.sin(a))

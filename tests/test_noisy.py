@@ -1,0 +1,100 @@
+"""Noise and drift: the noise floor read off a RIR, sweeps averaged, odometry corrected on walls."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from roomhear_svc.config import MissionConfig
+from roomhear_svc.contracts.messages import MeasureRequest
+from roomhear_svc.estimation import noise
+from roomhear_svc.inprocess import sim_rig
+from roomhear_svc.mission import run_mission, speed_of_sound
+
+RECT = {"corners": [[0, 0], [8, 0], [8, 6], [0, 6]]}
+
+
+def level(rig) -> float | None:
+    m = rig.audio.measure(MeasureRequest(rir_length_s=0.1))
+    return noise.level_db(m.rirs, m.mics_m, m.fs_hz, m.t0_s, 343.0)
+
+
+def rig_at(ext: float, snr_db: float | None, **world: object):
+    rig = sim_rig({"room": RECT, "seed": 3, "engine": "fast", **world}, {"fidelity": "rir", "snr_db": snr_db})
+    rig.world.set_arms(0.2, np.full(4, ext))
+    return rig
+
+
+@pytest.mark.parametrize("snr_db", [20.0, 30.0, 45.0])
+def test_the_noise_level_is_read_before_the_direct_path(snr_db):
+    """The sim adds noise at ``snr_db`` below each direct peak: 1 m reference = snr + 20 log10(0.5) at 0.5 m."""
+    rig = rig_at(0.5, snr_db)
+    got = [level(rig) for _ in range(8)]
+    assert np.median(got) == pytest.approx(snr_db + 20 * math.log10(0.5), abs=1.0)
+
+
+def test_a_clean_rir_needs_no_repeat_and_a_short_arm_gives_no_window():
+    clean = rig_at(0.5, None)
+    assert noise.repeats(level(clean), 36.0, 16) == 1
+    short = rig_at(0.1, 30.0)
+    assert level(short) is None
+    assert noise.repeats(None, 36.0, 16) == 1
+    assert noise.repeats(24.0, 36.0, 16) == 16 and noise.repeats(33.0, 36.0, 16) == 2
+
+
+def test_a_sweep_repeated_in_place_hears_the_same_room_and_only_new_noise():
+    rig = rig_at(0.5, None)
+    a, b = rig.world.render(0.1)[0], rig.world.render(0.1)[0]
+    assert np.array_equal(a, b)  # the statistical tail belongs to the room, not to the sweep
+    rig.world.set_arms(0.4, np.full(4, 0.5))
+    assert not np.array_equal(a, rig.world.render(0.1)[0])
+
+
+def test_noisy_scans_average_sweeps_and_clean_ones_do_not():
+    """One batch of three orientations: 3 sweeps in a clean room; at 30 dB (24 dB re 1 m, 12 dB short of
+    the 36 dB wanted) about 16 each, the noise estimate being good to ~1 dB."""
+    cfg = MissionConfig(seed=3, planner="fast", max_stops=1, rotations=3)
+    clean, noisy = rig_at(0.5, None), rig_at(0.5, 30.0)
+    assert run_mission(clean.base, clean.arms, clean.audio, cfg)["measurements"] == 3
+    assert 3 * 12 <= run_mission(noisy.base, noisy.arms, noisy.audio, cfg)["measurements"] <= 3 * 16
+
+
+@pytest.mark.parametrize("seed", [0, 1, 4])
+def test_fast_corrects_odometry_drift_on_the_walls_it_hears_again(seed):
+    """2 % of distance and 2 degrees per metre: uncorrected, these seeds never close (views of a wall
+    from three stops disagree by more than the confirmation tolerance); corrected, the map is exact."""
+    world = {
+        "room": RECT,
+        "seed": seed,
+        "engine": "fast",
+        "odometry_error_frac": 0.02,
+        "odometry_heading_error_rad_per_m": math.radians(2.0),
+    }
+    rig = sim_rig(world, {"fidelity": "rir", "snr_db": None})
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=seed, planner="fast"), truth=rig.world.truth())
+    assert res["success"], res["reason"]
+    assert res["errors"]["shape_correct"]
+    assert max(res["errors"]["side_error_m"]) < 1e-3
+    odo = np.array(res["trajectory"][-1])
+    assert abs(odo[2]) > math.radians(0.5)  # the odometry did drift: the correction was needed
+
+
+def test_the_speed_of_sound_is_fitted_beside_each_microphones_mounting_offset():
+    """Microphones 1 mm off their nominal places: the median of d / toa keeps a bias of ~0.1 %;
+    the fit over the arms' turn recovers c to a few parts in 1e5 (0.3 mm over a 9 m wall)."""
+    rng = np.random.default_rng(7)
+    c_true, ext = 345.1, 0.5
+    offsets = rng.uniform(-1e-3, 1e-3, size=(4, 2))
+    rows = []
+    for rot in np.radians(np.arange(0, 90, 7.5)):
+        for m in range(4):
+            u = np.array([math.cos(rot + m * math.pi / 2), math.sin(rot + m * math.pi / 2)])
+            toa = np.linalg.norm(ext * u + offsets[m]) / c_true + rng.normal(0, 2e-8)
+            rows.append([ext, *u, m, toa])
+    median = float(np.median([r[0] / r[4] for r in rows]))
+    fitted = speed_of_sound(rows)
+    assert abs(fitted / c_true - 1) < 3e-5 < abs(median / c_true - 1)
+    assert speed_of_sound(rows[:8]) == pytest.approx(float(np.median([r[0] / r[4] for r in rows[:8]])))
+    assert speed_of_sound([]) is None
