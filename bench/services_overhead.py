@@ -4,12 +4,17 @@ The same room, start and seed both ways (6 x 5 m, planner paper); the services
 run as `roomhear up` starts them (world, three drivers, planner, each its own
 process, on loopback); start-up is not counted. Run:
 
-    python bench/services_overhead.py [--fidelity sweep|rir]
+    python bench/services_overhead.py [--fidelity sweep|rir] [--repeat N]
+
+``--repeat N`` alternates the two N times and reports each pair's ratio and their
+median: on a shared virtual machine the same CPU-bound work varies by tens of
+per cent from minute to minute, so one pair alone says little.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -29,27 +34,33 @@ def main() -> None:
     ap.add_argument("--fidelity", choices=["sweep", "rir"], default="sweep")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rig", default=None, help="rig file (default deploy/rigs/sim.toml)")
+    ap.add_argument("--repeat", type=int, default=1, help="alternate the two runs this many times")
     args = ap.parse_args()
     world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed)
-
-    t = time.perf_counter()
-    rig = sim_rig(world, audio)
-    local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
-    t_local = time.perf_counter() - t
-
-    with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
+    ratios = []
+    for k in range(args.repeat):
         t = time.perf_counter()
-        remote = _remote_mission(endpoint, "rh1", cfg)
-        t_remote = time.perf_counter() - t
-    same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
-    print(
-        f"mission: 6 x 5 m, planner paper, fidelity {args.fidelity}, {local['stops']} stops, "
-        f"{local['measurements']} sweeps; identical results: {same}"
-    )
-    print(f"  in one process:      {t_local:7.1f} s")
-    print(f"  through the services:{t_remote:7.1f} s")
-    print(f"  ratio: {t_remote / t_local:.2f}   (target <= 1.2)")
+        rig = sim_rig(world, audio)
+        local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+        t_local = time.perf_counter() - t
+
+        with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
+            t = time.perf_counter()
+            remote = _remote_mission(endpoint, "rh1", cfg)
+            t_remote = time.perf_counter() - t
+        same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
+        if k == 0:
+            print(
+                f"mission: 6 x 5 m, planner paper, fidelity {args.fidelity}, {local['stops']} stops, "
+                f"{local['measurements']} sweeps"
+            )
+        ratios.append(t_remote / t_local)
+        print(
+            f"  run {k + 1}: in one process {t_local:6.1f} s, through the services {t_remote:6.1f} s, "
+            f"ratio {ratios[-1]:.2f}; identical results: {same}"
+        )
+    print(f"  ratio: {statistics.median(ratios):.2f} (median of {len(ratios)}; target <= 1.2)")
 
 
 if __name__ == "__main__":

@@ -98,3 +98,27 @@ def test_the_speed_of_sound_is_fitted_beside_each_microphones_mounting_offset():
     assert abs(fitted / c_true - 1) < 3e-5 < abs(median / c_true - 1)
     assert speed_of_sound(rows[:8]) == pytest.approx(float(np.median([r[0] / r[4] for r in rows[:8]])))
     assert speed_of_sound([]) is None
+
+
+def test_a_noisy_room_is_mapped_through_noise_drift_offsets_and_a_wrong_speed_of_sound():
+    """The noisy scenario's errors in the 6 x 5 m room, seeds 0-4 (the rates over 200 random rooms
+    are the README's benchmark): every mission closes with the true shape, every side within 2 cm
+    (drift along a wall no stop could re-measure stays in its offset), most far better."""
+    sides = []
+    for seed in range(5):
+        world = {
+            "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]},
+            "seed": seed,
+            "engine": "fast",
+            "odometry_error_frac": 0.01,
+            "odometry_heading_error_rad_per_m": math.radians(0.5),
+            "mic_position_error_m": 0.001,
+            "c_true_m_s": 343.0 * 1.008,
+        }
+        rig = sim_rig(world, {"fidelity": "rir", "snr_db": 30.0})
+        cfg = MissionConfig(seed=seed, planner="fast")
+        res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+        assert res["success"] and res["errors"]["shape_correct"], (seed, res["reason"])
+        assert res["c_m_s"] == pytest.approx(343.0 * 1.008, rel=3e-4)
+        sides += res["errors"]["side_error_m"]
+    assert max(sides) < 0.02 and float(np.median(sides)) < 0.005
