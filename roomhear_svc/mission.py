@@ -94,6 +94,7 @@ def run_mission(
     while not isinstance(action, Finish):
         if isinstance(action, Scan):
             configs: list[ConfigCandidates] = []
+            averaged = False
             used = action.extension_m
             for r in action.rotations_rad:
                 state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
@@ -112,6 +113,7 @@ def run_mission(
                 heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, prm.c_m_s)
                 level = heard if heard is not None else level
                 want = noise.repeats(level, cfg.min_level_db, cfg.max_repeats)
+                averaged = averaged or want > 1
                 noisy = TrilaterationParams(prefilter_tol_m=NOISY_PREFILTER_M) if want > 1 else TrilaterationParams()
                 if noisy != prm.trilateration:
                     trilat = noisy
@@ -127,7 +129,7 @@ def run_mission(
                         prm = StopParams(c_m_s=c, max_peaks=cfg.peaks, trilateration=trilat)
                 configs.append(configuration(rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
             pose = base.pose().as_array()
-            obs = ScanResult(pose, used, analyse(configs, prm))
+            obs = ScanResult(pose, used, analyse(configs, prm), averaged)
             if progress:
                 m = planner.map
                 progress(

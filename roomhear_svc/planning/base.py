@@ -48,6 +48,7 @@ class ScanResult:
     pose: np.ndarray  # odometry (x, y, heading) in the start frame
     extension_m: float
     analysis: StopAnalysis
+    averaged: bool = False  # some configuration needed its sweeps averaged: the stop was noisy
 
 
 @dataclass(frozen=True)

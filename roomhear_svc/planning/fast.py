@@ -49,9 +49,10 @@ from roomhear_svc.planning.corners import listening_point, possible_chamfers
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
-# a far wall's image is found by fewer orientations than a near one's, the more so in noise: a
-# quarter of the best cluster's support still takes three configurations (StopParams.min_support)
-SUPPORT_FRAC = 0.25
+# in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
+# counts from a quarter of the best one's support (still three configurations, StopParams.min_support);
+# in clean rooms half, the engine's default (a quarter cost polygon rooms: 7 of 200 made no progress)
+NOISY_SUPPORT_FRAC = 0.25
 MATCH_ANGLE_DEG, MATCH_OFFSET_M = 5.0, 0.1  # a view close enough to a tracked wall to localise on it
 MAX_DRIFT_DEG, MAX_DRIFT_M = 3.0, 0.1  # a larger correction at one stop is a wrong match, not drift
 
@@ -85,7 +86,8 @@ class FastPlanner:
         self.cfg = cfg
         self.map = MapState()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed & 0xFFFFFFFF, 0x6661]))
-        self.prm = StopParams(c_m_s=cfg.c_m_s, support_frac=SUPPORT_FRAC)
+        self.prm = StopParams(c_m_s=cfg.c_m_s)
+        self.noisy_prm = StopParams(c_m_s=cfg.c_m_s, support_frac=NOISY_SUPPORT_FRAC)
         self.pose = np.zeros(3)  # in the map frame: the odometry corrected by ``fix``
         self.fix = np.zeros(3)  # rigid map-from-odometry transform (dx, dy, dtheta): the drift the walls showed
         self.stop_no = 0
@@ -129,9 +131,10 @@ class FastPlanner:
             self.new_stop, self.batches, self.configs, self.last = False, 0, [], []
         self.batches += 1
         self.configs.extend(obs.analysis.configs)
-        stop = analyse(self.configs, self.prm)
+        prm = self.noisy_prm if obs.averaged else self.prm
+        stop = analyse(self.configs, prm)
         known = [to_local(w, self.pose) for w in self.map.walls()]
-        fo = first_order_candidates(stop, self.prm, known)
+        fo = first_order_candidates(stop, prm, known)
         positions = [cl.position for cl, _ in fo]
         # settled: no candidate moved by more than 2 mm, or than its own scatter where noise makes it wider
         stable = (
