@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -80,8 +80,7 @@ def run_mission(
     rig = cfg.rig_time
     k = log.counters
     c_seen = log.c_seen
-    trilat = TrilaterationParams()
-    prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks, trilateration=trilat)
+    prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks)
     level: float | None = None  # the noise level last measured (dB re the source at 1 m)
     st = arms.state()
     rot, ext = st.rotation_rad, max(st.extensions_m)
@@ -114,10 +113,8 @@ def run_mission(
                 level = heard if heard is not None else level
                 want = noise.repeats(level, cfg.min_level_db, cfg.max_repeats)
                 averaged = averaged or want > 1
-                noisy = TrilaterationParams(prefilter_tol_m=NOISY_PREFILTER_M) if want > 1 else TrilaterationParams()
-                if noisy != prm.trilateration:
-                    trilat = noisy
-                    prm = StopParams(c_m_s=prm.c_m_s, max_peaks=cfg.peaks, trilateration=trilat)
+                pre = NOISY_PREFILTER_M if want > 1 else None
+                prm = replace(prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
                 for n in range(2, want + 1):
                     rirs = rirs + (audio.measure(req).rirs - rirs) / n  # running mean: the noise falls as 1/sqrt(n)
                     k.measurements += 1
@@ -125,8 +122,7 @@ def run_mission(
                 if cfg.measures_c:
                     c_seen.extend(direct_paths(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, cfg.c_m_s))
                     if c_seen:
-                        c = speed_of_sound(c_seen) or cfg.c_m_s
-                        prm = StopParams(c_m_s=c, max_peaks=cfg.peaks, trilateration=trilat)
+                        prm = replace(prm, c_m_s=speed_of_sound(c_seen) or cfg.c_m_s)
                 configs.append(configuration(rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
             pose = base.pose().as_array()
             obs = ScanResult(pose, used, analyse(configs, prm), averaged)
