@@ -62,10 +62,15 @@ def wall_from_image(image: np.ndarray, source: np.ndarray, spread: float = 0.0, 
     return canonical(n, float(n @ (image + source) / 2), spread, support)
 
 
+def rotation(angle_rad: float) -> np.ndarray:
+    """The 2-D rotation by ``angle_rad``: a robot-frame vector into the frame the robot's heading is in."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
+
+
 def transform(wall: Wall, pose: np.ndarray) -> Wall:
     """A wall seen from a robot at ``pose`` (x, y, heading in the target frame) into the target frame."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    n = np.array([[c, -s], [s, c]]) @ wall.normal
+    n = rotation(pose[2]) @ wall.normal
     return canonical(n, wall.offset_m + float(n @ pose[:2]), wall.spread_m, wall.support)
 
 

@@ -6,7 +6,6 @@ a displacement in that frame; the mission turns it into a base command.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -15,7 +14,7 @@ import numpy as np
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.clusters import Cluster
 from roomhear_svc.estimation.stop import StopAnalysis
-from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok, transform
+from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok, rotation, transform
 
 
 @dataclass(frozen=True)
@@ -125,8 +124,7 @@ class Planner(Protocol):
 
 def hear(stop_no: int, pose: np.ndarray, analysis: StopAnalysis, fo: list[tuple[Cluster, Wall]]) -> list[Heard]:
     """A stop's first-order candidates (robot frame) carried into the start frame by the stop's pose."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    rot = np.array([[c, -s], [s, c]])
+    rot = rotation(pose[2])
     return [
         Heard(
             stop_no,

@@ -29,7 +29,7 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
-from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local, transform
+from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, rotation, to_local, transform
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
@@ -153,8 +153,7 @@ class FastPlanner:
     def _after_stop(self, obs: ScanResult, stop: object, fo: list) -> Action:
         self._relocalise(obs.pose, fo)
         heard = hear(self.stop_no, self.pose, stop, fo)  # type: ignore[arg-type]
-        c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
-        rot = np.array([[c, -s], [s, c]])
+        rot = rotation(self.pose[2])
         clusters = [cl.position for cl in stop.clusters]  # type: ignore[attr-defined]
         self.places.append(self.pose[:2].copy())
         self.images.append(self.pose[:2] + np.asarray(clusters).reshape(-1, 2) @ rot.T)
@@ -189,8 +188,7 @@ class FastPlanner:
         return self._next_move(walls)
 
     def _corrected(self, odometry: np.ndarray) -> np.ndarray:
-        c, s = math.cos(self.fix[2]), math.sin(self.fix[2])
-        xy = self.fix[:2] + np.array([[c, -s], [s, c]]) @ odometry[:2]
+        xy = self.fix[:2] + rotation(self.fix[2]) @ odometry[:2]
         return np.array([xy[0], xy[1], odometry[2] + self.fix[2]])
 
     def _relocalise(self, odometry: np.ndarray, fo: list) -> None:
@@ -225,8 +223,8 @@ class FastPlanner:
         if float(np.linalg.norm(shift)) > MAX_DRIFT_M:
             return
         self.pose = pose + np.array([shift[0], shift[1], 0.0])
-        c, s = math.cos(self.pose[2] - odometry[2]), math.sin(self.pose[2] - odometry[2])
-        self.fix = np.array([*(self.pose[:2] - np.array([[c, -s], [s, c]]) @ odometry[:2]), self.pose[2] - odometry[2]])
+        turned = self.pose[2] - odometry[2]
+        self.fix = np.array([*(self.pose[:2] - rotation(turned) @ odometry[:2]), turned])
         self.map.stops[-1] = self.pose.copy()
 
     def _move(self, dx: float, dy: float) -> Move:
