@@ -4,7 +4,7 @@ from pydantic import ValidationError
 from scipy import signal
 
 from roomhear_svc.estimation.toa import direct_index, pick
-from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
+from roomhear_svc.measurement.sweep import Sweep, SweepConfig, convolve, deconvolve
 from sim.acoustics import direct_peak, render_rirs
 from tests.helpers import random_layout
 
@@ -86,3 +86,28 @@ def test_too_short_a_recording_is_refused():
     sweep = Sweep(SweepConfig(duration_s=0.2))
     with pytest.raises(ValueError, match="^recording:"):
         deconvolve(np.zeros((4, 100)), sweep, 1000)
+
+
+@pytest.mark.parametrize("latency", [0, 37])
+@pytest.mark.parametrize("tail", [0, 50_000])
+def test_the_short_circular_deconvolution_equals_the_full_linear_one(latency, tail):
+    """Every kept lag equals the full linear convolution's (no lag wraps), whatever the latency and tail."""
+    sweep = Sweep()
+    rng = np.random.default_rng(3)
+    h = rng.standard_normal((2, 3000)) * np.exp(-np.arange(3000) / 500)
+    rec = signal.oaconvolve(h, sweep.signal[None, :], axes=1)
+    rec = np.concatenate([np.zeros((2, latency)), rec, 1e-3 * rng.standard_normal((2, tail))], axis=1)
+    lag0 = sweep.inverse.shape[0] - 1 + latency
+    full = signal.oaconvolve(rec, sweep.inverse[None, :], axes=1)[:, lag0 : lag0 + 3000]
+    got = deconvolve(rec, sweep, 3000, latency_samples=latency)
+    assert got.shape == full.shape
+    assert np.max(np.abs(got - full)) < 1e-12 * np.max(np.abs(full))
+
+
+def test_convolve_with_the_sweeps_kept_spectrum_equals_direct_convolution():
+    sweep = Sweep()
+    h = np.random.default_rng(4).standard_normal((3, 2000))
+    want = signal.oaconvolve(h, sweep.signal[None, :], axes=1)
+    for got in (convolve(h, sweep.signal, sweep), convolve(h, sweep.signal)):
+        assert got.shape == want.shape
+        assert np.max(np.abs(got - want)) < 1e-12 * np.max(np.abs(want))

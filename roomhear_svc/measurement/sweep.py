@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from scipy import signal
+from scipy.fft import irfft, next_fast_len, rfft
 
 
 class SweepConfig(BaseModel):
@@ -54,6 +54,7 @@ class Sweep:
 
     def __init__(self, config: SweepConfig | None = None) -> None:
         self.config = config or SweepConfig()
+        self._spectra: dict[tuple[str, int], np.ndarray] = {}
 
     @cached_property
     def signal(self) -> np.ndarray:
@@ -91,6 +92,13 @@ class Sweep:
         band = (f > 2 * cfg.f_start_hz) & (f < cfg.stop_hz / 2)
         return inv / float(np.median(g[band]))
 
+    def spectrum(self, which: str, size: int) -> np.ndarray:
+        """rfft of ``signal`` or ``inverse`` at ``size`` points, computed once per size."""
+        key = (which, size)
+        if key not in self._spectra:
+            self._spectra[key] = rfft(getattr(self, which), size)
+        return self._spectra[key]
+
     @property
     def noise_gain(self) -> float:
         """RMS gain from white noise in a recording to noise in the deconvolved RIR."""
@@ -119,14 +127,36 @@ def deconvolve(recording: np.ndarray, sweep: Sweep, rir_samples: int, latency_sa
     ``latency_samples``: playback-to-capture delay of the device (measured on a
     loopback channel); it is removed so that sample 0 is the acoustic emission.
     Only lags >= 0 are kept, which drops the harmonic-distortion responses.
+
+    Only ``rir_samples`` lags of the full convolution are wanted, so it is done as
+    one circular convolution just long enough that none of them wraps (about
+    half the full length, and the inverse filter's spectrum is kept per length):
+    a third of the work of the whole linear convolution.
     """
     rec = np.atleast_2d(np.asarray(recording, dtype=float))
     inv = sweep.inverse
     lag0 = inv.shape[0] - 1 + int(latency_samples)
     need = lag0 + rir_samples
-    if rec.shape[1] + inv.shape[0] - 1 < need:
+    full = rec.shape[1] + inv.shape[0] - 1
+    if full < need:
         raise ValueError(
             f"recording: {rec.shape[1]} samples is too short; the sweep, the latency and "
             f"{rir_samples} RIR samples need {need - inv.shape[0] + 1}"
         )
-    return signal.oaconvolve(rec, inv[None, :], mode="full", axes=1)[:, lag0:need]
+    # Lag k of a circular convolution of length L is y[k] + y[k - L] + y[k + L]; for
+    # lag0 <= k < need both aliases vanish when L >= need and L >= full - lag0.
+    size = next_fast_len(max(need, full - lag0, rec.shape[1], inv.shape[0]), real=True)
+    spec = rfft(rec, size, axis=1) * sweep.spectrum("inverse", size)
+    return irfft(spec, size, axis=1)[:, lag0:need]
+
+
+def convolve(rirs: np.ndarray, x: np.ndarray, sweep: Sweep | None = None) -> np.ndarray:
+    """Rows of ``rirs`` each convolved with ``x`` (full length), by one FFT of a fast length.
+
+    ``sweep``: ``x`` is that sweep's ``signal``, whose spectrum the sweep keeps per length.
+    """
+    h = np.atleast_2d(np.asarray(rirs, dtype=float))
+    n = h.shape[1] + x.shape[0] - 1
+    size = next_fast_len(n, real=True)
+    xs = rfft(x, size) if sweep is None else sweep.spectrum("signal", size)
+    return irfft(rfft(h, size, axis=1) * xs, size, axis=1)[:, :n]

@@ -21,11 +21,10 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from scipy import signal
 
 from drivers.audio.quality import check_recording
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
-from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
+from roomhear_svc.measurement.sweep import Sweep, SweepConfig, convolve, deconvolve
 from sim.world import World, mic_offsets
 
 
@@ -99,7 +98,7 @@ class SimAudio:
             if opts.distortion_db is not None:
                 k, a = 10 ** (opts.distortion_db / 20), cfg.amplitude
                 x = x + k * (x**2 / a + x**3 / a**2)
-            rec = signal.oaconvolve(rirs, x[None, :], axes=1)
+            rec = convolve(rirs, x, sweep if opts.distortion_db is None else None)
             if opts.snr_db is not None:
                 sigma = cfg.amplitude * peak / 10 ** (opts.snr_db / 20)
                 rec = rec + noise.standard_normal(rec.shape) * sigma[:, None]
