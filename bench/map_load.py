@@ -25,6 +25,7 @@ from bench.demo_world import demo_audio, demo_world  # noqa: E402
 from roomhear_svc import transport  # noqa: E402
 from roomhear_svc.cli import _remote_mission  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
+from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
 
 
@@ -46,6 +47,7 @@ def reader(endpoint: str, rate_hz: float, stop: threading.Event, lat: list[float
 
 
 def main() -> None:
+    keep_freed_buffers()  # as every roomhear process does, so both sides run alike
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clients", type=int, default=4)
     ap.add_argument("--rate", type=float, default=1000.0, help="queries per second, all clients together")

@@ -26,10 +26,12 @@ from roomhear_svc.cli import _remote_mission  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
 from roomhear_svc.inprocess import sim_rig  # noqa: E402
 from roomhear_svc.mission import run_mission  # noqa: E402
+from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
 
 
 def main() -> None:
+    keep_freed_buffers()  # as every roomhear process does, so both sides run alike
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fidelity", choices=["sweep", "rir"], default="sweep")
     ap.add_argument("--seed", type=int, default=1)

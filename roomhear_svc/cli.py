@@ -460,6 +460,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from roomhear_svc.runtime import keep_freed_buffers
+
+    keep_freed_buffers()
     parser = build_parser()
     args, rest = parser.parse_known_args(argv)
     if getattr(args, "service", False):
