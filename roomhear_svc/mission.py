@@ -9,13 +9,22 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.contracts.messages import MAX_STEP_M, ArmsSet, BaseMove, MeasureRequest, Pose2D, finish_move
+from roomhear_svc.contracts.messages import (
+    MAX_STEP_M,
+    ArmsSet,
+    BaseMove,
+    Measurement,
+    MeasureRequest,
+    Pose2D,
+    finish_move,
+)
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation import noise
 from roomhear_svc.estimation.images import TrilaterationParams
@@ -34,6 +43,15 @@ class Counters:
     path_length_m: float = 0.0
     rig_time_s: float = 0.0
     contacts: int = 0
+
+
+@dataclass(frozen=True)
+class Acquired:
+    """One arm setting's RIRs (averaged over ``want`` sweeps) and its first measurement's metadata."""
+
+    rirs: np.ndarray
+    first: Measurement
+    want: int
 
 
 @dataclass
@@ -95,13 +113,16 @@ def run_mission(
             configs: list[ConfigCandidates] = []
             averaged = False
             used = action.extension_m
-            for r in action.rotations_rad:
+
+            def acquire(r: float, c_m_s: float) -> Acquired | None:
+                """Set the arms, measure, and average while the noise asks for it (rig time counted)."""
+                nonlocal used, rot, ext, level
                 state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
                 while not state.ok and used > 0.1 + 1e-9:  # too close to a wall for this extension
                     used = max(0.1, round(used - 0.1, 3))
                     state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
                 if not state.ok:
-                    continue
+                    return None
                 k.rig_time_s += rig.arms(state.rotation_rad - rot, max(state.extensions_m) - ext)
                 rot, ext = state.rotation_rad, max(state.extensions_m)
                 req = MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions())
@@ -109,21 +130,39 @@ def run_mission(
                 k.measurements += 1
                 k.rig_time_s += rig.measurement()
                 rirs = meas.rirs
-                heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, prm.c_m_s)
+                heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, c_m_s)
                 level = heard if heard is not None else level
                 want = noise.repeats(level, cfg.min_level_db, cfg.max_repeats)
-                averaged = averaged or want > 1
-                pre = NOISY_PREFILTER_M if want > 1 else None
-                prm = replace(prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
                 for n in range(2, want + 1):
                     rirs = rirs + (audio.measure(req).rirs - rirs) / n  # running mean: the noise falls as 1/sqrt(n)
                     k.measurements += 1
                     k.rig_time_s += rig.measurement()
-                if cfg.measures_c:
-                    c_seen.extend(direct_paths(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, cfg.c_m_s))
-                    if c_seen:
-                        prm = replace(prm, c_m_s=speed_of_sound(c_seen) or cfg.c_m_s)
-                configs.append(configuration(rirs, meas.mics_m, meas.fs_hz, prm, meas.t0_s))
+                return Acquired(rirs, meas, want)
+
+            # The next arm setting is acquired while this one's echoes are analysed: on a rig
+            # the arms turn and the sweep plays meanwhile, over services the audio driver
+            # computes in its own process. It starts after the direct paths have updated
+            # c, so every step sees what the one-at-a-time order would have shown it.
+            with ThreadPoolExecutor(1, thread_name_prefix="acquire") as pool:
+                todo = list(action.rotations_rad)
+                pending = pool.submit(acquire, todo[0], prm.c_m_s) if todo else None
+                for i in range(len(todo)):
+                    assert pending is not None
+                    got = pending.result()
+                    pending = None
+                    if got is not None:
+                        averaged = averaged or got.want > 1
+                        pre = NOISY_PREFILTER_M if got.want > 1 else None
+                        prm = replace(prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
+                        m0 = got.first
+                        if cfg.measures_c:
+                            c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
+                            if c_seen:
+                                prm = replace(prm, c_m_s=speed_of_sound(c_seen) or cfg.c_m_s)
+                    if i + 1 < len(todo):
+                        pending = pool.submit(acquire, todo[i + 1], prm.c_m_s)
+                    if got is not None:
+                        configs.append(configuration(got.rirs, m0.mics_m, m0.fs_hz, prm, m0.t0_s))
             pose = base.pose().as_array()
             obs = ScanResult(pose, used, analyse(configs, prm), averaged)
             if progress:
