@@ -59,7 +59,7 @@ def main() -> None:
     cfg = MissionConfig(seed=args.seed, planner=args.planner)
     with running(default_rig(), world, audio, ":memory:") as ep:
         t = time.perf_counter()
-        alone = _remote_mission(ep, "rh1", cfg)
+        alone = _remote_mission(ep, "rh1", cfg, echo=False)
         t_alone = time.perf_counter() - t
     with running(default_rig(), world, audio, ":memory:") as ep:
         stop = threading.Event()
@@ -73,7 +73,7 @@ def main() -> None:
             th.start()
         time.sleep(1.0)  # the readers at their pace before the mission starts
         t = time.perf_counter()
-        loaded = _remote_mission(ep, "rh1", cfg)
+        loaded = _remote_mission(ep, "rh1", cfg, echo=False)
         t_loaded = time.perf_counter() - t
         stop.set()
         for th in threads:

@@ -49,7 +49,7 @@ def main() -> None:
 
         with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
             t = time.perf_counter()
-            remote = _remote_mission(endpoint, "rh1", cfg)
+            remote = _remote_mission(endpoint, "rh1", cfg, echo=False)
             t_remote = time.perf_counter() - t
         same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
         if k == 0:

@@ -166,8 +166,8 @@ def _summary(res: dict[str, Any]) -> str:
 PLANNER_GONE_S = 120.0
 
 
-def _remote_mission(endpoint: str, robot: str, cfg: Any) -> dict[str, Any]:
-    """Run a mission through the planner service at ``endpoint``; print its progress."""
+def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> dict[str, Any]:
+    """Run a mission through the planner service at ``endpoint``; print its progress (``echo``)."""
     import time
 
     from roomhear_svc import transport
@@ -175,14 +175,19 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any) -> dict[str, Any]:
     from roomhear_svc.mission import add_truth
 
     with transport.session(transport.config("client", [endpoint])) as s:
-        sub = s.declare_subscriber(
-            transport.key(robot, "planner", "progress"),
-            lambda smp: print("progress: " + smp.payload.to_bytes().decode(), flush=True),
+        sub = (
+            s.declare_subscriber(
+                transport.key(robot, "planner", "progress"),
+                lambda smp: print("progress: " + smp.payload.to_bytes().decode(), flush=True),
+            )
+            if echo
+            else None
         )
         mid = json.loads(transport.call(s, transport.key(robot, "planner", "start"), cfg.model_dump_json().encode()))[
             "mission_id"
         ]
-        print(f"mission {mid} started", flush=True)
+        if echo:
+            print(f"mission {mid} started", flush=True)
         quiet_since: float | None = None
         while True:
             time.sleep(0.2)
@@ -200,7 +205,8 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any) -> dict[str, Any]:
             quiet_since = None
             if st["status"] not in RESUMABLE:
                 break
-        sub.undeclare()
+        if sub is not None:
+            sub.undeclare()
         res = st["result"]
         if res is None:
             raise CliError(f"mission {mid} ended without a result (status {st['status']}); see the planner's log")
