@@ -149,7 +149,6 @@ def run_mission(
                 for i in range(len(todo)):
                     assert pending is not None
                     got = pending.result()
-                    pending = None
                     if got is not None:
                         averaged = averaged or got.want > 1
                         pre = NOISY_PREFILTER_M if got.want > 1 else None
@@ -159,8 +158,7 @@ def run_mission(
                             c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
                             if c_seen:
                                 prm = replace(prm, c_m_s=speed_of_sound(c_seen) or cfg.c_m_s)
-                    if i + 1 < len(todo):
-                        pending = pool.submit(acquire, todo[i + 1], prm.c_m_s)
+                    pending = pool.submit(acquire, todo[i + 1], prm.c_m_s) if i + 1 < len(todo) else None
                     if got is not None:
                         configs.append(configuration(got.rirs, m0.mics_m, m0.fs_hz, prm, m0.t0_s))
             pose = base.pose().as_array()

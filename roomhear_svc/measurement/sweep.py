@@ -131,7 +131,7 @@ def deconvolve(recording: np.ndarray, sweep: Sweep, rir_samples: int, latency_sa
     Only ``rir_samples`` lags of the full convolution are wanted, so it is done as
     one circular convolution just long enough that none of them wraps (about
     half the full length, and the inverse filter's spectrum is kept per length):
-    a third of the work of the whole linear convolution.
+    a quarter of the time of the whole linear convolution.
     """
     rec = np.atleast_2d(np.asarray(recording, dtype=float))
     inv = sweep.inverse
