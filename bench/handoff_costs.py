@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 from roomhear_svc import transport  # noqa: E402
 from roomhear_svc.measurement.sweep import Sweep, convolve  # noqa: E402
 from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
+from roomhear_svc.up import wait_alive  # noqa: E402
 
 RIR_BYTES = 4 * 9600 * 8
 
@@ -81,16 +82,11 @@ def round_trips(n: int = 200) -> None:
         server = subprocess.Popen([sys.executable, __file__, "--serve", endpoint])
         try:
             with transport.session(transport.config("client", [endpoint])) as s:
+                if wait_alive(s, "bench", ["echo"], 30.0):
+                    raise RuntimeError("the echo service did not start")
                 for verb in ("small", "big"):
                     k = f"roomhear/bench/echo/{verb}"
-                    deadline = time.monotonic() + 30
-                    while True:
-                        try:
-                            transport.call_full(s, k, timeout_s=1.0)
-                            break
-                        except transport.NoReply:
-                            if time.monotonic() > deadline:
-                                raise
+                    transport.call_full(s, k)  # warm the route
                     wall, _ = _cpu_ms(lambda k=k: transport.call_full(s, k), n)
                     size = "2 bytes" if verb == "small" else f"{RIR_BYTES // 1000} kB"
                     print(f"  query through the router, reply of {size:>8}: {wall:5.2f} ms a round trip ({n} calls)")
