@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,6 +59,15 @@ MAX_DRIFT_DEG, MAX_DRIFT_M = 3.0, 0.1  # a larger correction at one stop is a wr
 MIN_DRIFT_DEG, MIN_DRIFT_M = 0.03, 0.002  # a smaller one is the views' own scatter, not drift
 AGREE_DEG, AGREE_M = 0.2, 0.005  # walls that localise the robot together must agree on it this well
 TRUSTED_VIEWS = 3  # a wall heard from this many places may localise the robot alone
+
+
+class Match(NamedTuple):
+    """A wall of this stop (robot frame) matched to a tracked wall: what relocalisation aligns on."""
+
+    local: Wall
+    track: Wall
+    views: int  # the track's views: its weight
+    places: int  # the distinct places it was heard from
 
 
 @dataclass
@@ -202,9 +212,10 @@ class FastPlanner:
         and walls from different stops would not meet where the room's corners are. A
         wall seen again fixes the heading (its normal) and the position along its normal
         (its offset); two non-parallel ones fix the whole pose. A correction needs two
-        walls that agree on it (a single match may be a stray image: in clean polygon
-        rooms such matches moved whole maps by centimetres), and one within the views'
-        own scatter is left alone (applied, it walks the map at random).
+        walls that agree on it, or one wall heard from ``TRUSTED_VIEWS`` places (a single
+        match with a young track may be a stray image: in clean polygon rooms such
+        matches moved whole maps by centimetres), and one within the views' own scatter
+        is left alone (applied, it walks the map at random).
         """
         pairs = []
         for _, local in fo:
@@ -213,28 +224,29 @@ class FastPlanner:
                 if self.stop_no not in t.stops and approx_equal(
                     t.wall, w, math.radians(MATCH_ANGLE_DEG), MATCH_OFFSET_M
                 ):
-                    pairs.append((local, t.wall, len(t.views), t.independent()))
+                    pairs.append(Match(local, t.wall, len(t.views), t.independent()))
                     break
-        if len(pairs) < 2 and not (pairs and pairs[0][3] >= TRUSTED_VIEWS):  # one young track may be a stray
+        if len(pairs) < 2 and not (pairs and pairs[0].places >= TRUSTED_VIEWS):  # one young track may be a stray
             return
         dth = np.array(
-            [math.remainder(t.angle_rad - transform(lw, self.pose).angle_rad, 2 * math.pi) for lw, t, _, _ in pairs]
+            [math.remainder(p.track.angle_rad - transform(p.local, self.pose).angle_rad, 2 * math.pi) for p in pairs]
         )
         agree = np.abs(dth - np.median(dth)) <= math.radians(AGREE_DEG) / 2
         if agree.sum() < min(2, len(pairs)):
             return
         pairs = [p for p, ok in zip(pairs, agree, strict=True) if ok]
-        weights = np.array([n for _, _, n, _ in pairs], dtype=float)
+        weights = np.array([p.views for p in pairs], dtype=float)
         turn = float(np.average(dth[agree], weights=weights))
         if abs(turn) > math.radians(MAX_DRIFT_DEG):
             return
         pose = self.pose + np.array([0.0, 0.0, turn])
-        a = np.array([t.normal for _, t, _, _ in pairs])
-        b = np.array([t.offset_m - transform(lw, pose).offset_m for lw, t, _, _ in pairs])
+        a = np.array([p.track.normal for p in pairs])
+        b = np.array([p.track.offset_m - transform(p.local, pose).offset_m for p in pairs])
         shift = np.linalg.lstsq(a * weights[:, None], b * weights, rcond=None)[0]  # along the normals seen only
-        if float(np.linalg.norm(shift)) > MAX_DRIFT_M or float(np.max(np.abs(a @ shift - b))) > AGREE_M:
+        moved = float(np.linalg.norm(shift))
+        if moved > MAX_DRIFT_M or float(np.max(np.abs(a @ shift - b))) > AGREE_M:
             return
-        if abs(turn) < math.radians(MIN_DRIFT_DEG) and float(np.linalg.norm(shift)) < MIN_DRIFT_M:
+        if abs(turn) < math.radians(MIN_DRIFT_DEG) and moved < MIN_DRIFT_M:
             return
         self.pose = pose + np.array([shift[0], shift[1], 0.0])
         turned = self.pose[2] - odometry[2]
