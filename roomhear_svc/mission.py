@@ -7,9 +7,10 @@ runs on in-process backends and on Zenoh proxies of driver services.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -114,7 +115,7 @@ def run_mission(
             averaged = False
             used = action.extension_m
 
-            def acquire(r: float, c_m_s: float) -> Acquired | None:
+            def acquire(r: float, c_m_s: float, started: Callable[[], None]) -> Acquired | None:
                 """Set the arms, measure, and average while the noise asks for it (rig time counted)."""
                 nonlocal used, rot, ext, level
                 state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
@@ -126,7 +127,7 @@ def run_mission(
                 k.rig_time_s += rig.arms(state.rotation_rad - rot, max(state.extensions_m) - ext)
                 rot, ext = state.rotation_rad, max(state.extensions_m)
                 req = MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions())
-                meas = audio.measure(req)
+                meas = audio.measure(req, started)
                 k.measurements += 1
                 k.rig_time_s += rig.measurement()
                 rirs = meas.rirs
@@ -143,9 +144,25 @@ def run_mission(
             # the arms turn and the sweep plays meanwhile, over services the audio driver
             # computes in its own process. It starts after the direct paths have updated
             # c, so every step sees what the one-at-a-time order would have shown it.
+            def start(r: float, c_m_s: float) -> Future[Acquired | None]:
+                """Acquire at ``r`` in the worker; return once its sweep is under way (or it failed).
+
+                The analysis must not start earlier: numpy releases and retakes the GIL every
+                few microseconds, and each release restarts a waiting thread's timed wait, so
+                a command sent or answered while the analysis runs gets the GIL only after it
+                (over services an arm move took 8 ms instead of 2.5, a measure request waited
+                3.5 ms to go out). Started once the request is out, the analysis overlaps the
+                sweep alone, and its reply comes after the analysis is done.
+                """
+                going = threading.Event()
+                fut = pool.submit(acquire, r, c_m_s, going.set)
+                fut.add_done_callback(lambda _: going.set())
+                going.wait()
+                return fut
+
             with ThreadPoolExecutor(1, thread_name_prefix="acquire") as pool:
                 todo = list(action.rotations_rad)
-                pending = pool.submit(acquire, todo[0], prm.c_m_s) if todo else None
+                pending = start(todo[0], prm.c_m_s) if todo else None
                 for i in range(len(todo)):
                     assert pending is not None
                     got = pending.result()
@@ -158,7 +175,7 @@ def run_mission(
                             c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
                             if c_seen:
                                 prm = replace(prm, c_m_s=speed_of_sound(c_seen) or cfg.c_m_s)
-                    pending = pool.submit(acquire, todo[i + 1], prm.c_m_s) if i + 1 < len(todo) else None
+                    pending = start(todo[i + 1], prm.c_m_s) if i + 1 < len(todo) else None
                     if got is not None:
                         configs.append(configuration(got.rirs, m0.mics_m, m0.fs_hz, prm, m0.t0_s))
             pose = base.pose().as_array()

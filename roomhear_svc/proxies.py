@@ -6,6 +6,7 @@ and repeat the command that was cut (see ``roomhear_svc.watch``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -91,11 +92,11 @@ class ArmsProxy(_Proxy):
 class AudioProxy(_Proxy):
     service = "audio"
 
-    def measure(self, req: MeasureRequest) -> Measurement:
+    def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
         body = req.model_dump_json().encode()
 
         def go(tok: zenoh.CancellationToken | None) -> Measurement:
-            ans = call_full(self.s, self._k("measure"), body, self.timeout_s, tok)
+            ans = call_full(self.s, self._k("measure"), body, self.timeout_s, tok, sent=started)
             return MeasurementWire.decode(ans.payload, ans.attachment)
 
         return go(None) if self.watch is None else self.watch.call(self.service, go)

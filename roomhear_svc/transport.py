@@ -200,8 +200,10 @@ def call_full(
     payload: bytes = b"",
     timeout_s: float = DEFAULT_TIMEOUT_S,
     cancel: zenoh.CancellationToken | None = None,
+    sent: Callable[[], None] | None = None,
 ) -> Answer:
-    """As ``call``, keeping the reply's attachment. ``cancel`` abandons the wait (a driver seen to die)."""
+    """As ``call``, keeping the reply's attachment. ``cancel`` abandons the wait (a driver seen to die);
+    ``sent`` is called once the query is out, before the wait."""
     kw = {"cancellation_token": cancel} if cancel is not None else {}
     try:
         replies = s.get(key_expr, payload=payload, timeout=timeout_s, **kw)
@@ -211,6 +213,8 @@ def call_full(
         if cancel is not None and cancel.is_cancelled:
             raise NoReply(f"{key_expr}: cancelled (its service was lost)") from None
         raise
+    if sent is not None:
+        sent()
     for reply in replies:
         if reply.ok is not None:
             att = reply.ok.attachment

@@ -137,12 +137,14 @@ class FakeDevice:
         self.rirs, self.latency, self.fs = rirs, latency, fs
         self.gain = gain  # the microphone preamps: the room's RIRs are far louder than full scale at unit gain
         self.xrun = xrun
+        self.played = 0
 
     def get_status(self):
         return self.xrun  # PortAudio's CallbackFlags are truthy when an xrun happened
 
     def playrec(self, out, samplerate, input_mapping, device, dtype, blocking):
         assert samplerate == self.fs and len(input_mapping) == 5 and blocking
+        self.played += 1
         x = out[:, 0].astype(float)
         n = out.shape[0]
         rec = np.zeros((n, 5))
@@ -168,7 +170,9 @@ def test_audio_contract(name):
     if name == "sounddevice":
         audio, rirs, mics = sounddevice_backend()
         req = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())
-        m = audio.measure(req)
+        calls = []
+        m = audio.measure(req, started=lambda: calls.append(audio.sd.played))
+        assert calls == [0] and audio.sd.played == 1  # told before the sweep played, once
         assert m.rirs.shape == (4, 2400) and m.fs_hz == 48_000
         assert abs(m.t0_s) <= 0.5 / 48_000  # whole samples of latency removed, the rest in t0
         for k in range(4):
@@ -183,7 +187,11 @@ def test_audio_contract(name):
     with backend("audio", name) as (audio, world):
         assert isinstance(audio, Audio)
         world.set_arms(0.2, np.array([0.3, 0.3, 0.3, 0.3]))
-        m = audio.measure(MeasureRequest(rir_length_s=0.05))
+        calls = []
+        m = audio.measure(MeasureRequest(rir_length_s=0.05), started=lambda: calls.append(world.renders))
+        assert len(calls) == 1 and world.renders == 1  # told once, before the answer
+        if name == "sim":
+            assert calls == [0]  # ... and before the room was heard (over Zenoh the driver may be quicker)
         assert m.rirs.shape == (4, 4800) and m.fs_hz == 96_000
         assert m.mics_m.shape == (4, 2)
         assert np.linalg.norm(m.mics_m, axis=1) == pytest.approx([0.3] * 4)

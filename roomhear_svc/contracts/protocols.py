@@ -6,6 +6,7 @@ implements them; the planner cannot tell which.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 from roomhear_svc.contracts.messages import (
@@ -35,4 +36,7 @@ class Arms(Protocol):
 
 @runtime_checkable
 class Audio(Protocol):
-    def measure(self, req: MeasureRequest) -> Measurement: ...
+    def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
+        """Emit, record, deconvolve. ``started`` is called once the measurement is under way
+        (the sweep playing; over Zenoh, the request sent): the caller may use the wait."""
+        ...

@@ -17,6 +17,7 @@ xrun) to test that the driver notices them.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -76,7 +77,7 @@ class SimAudio:
             self._sweeps[cfg] = Sweep(cfg)
         return self._sweeps[cfg]
 
-    def measure(self, req: MeasureRequest) -> Measurement:
+    def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
         w = self.world
         opts = self.options
         cfg = req.sweep or opts.sweep
@@ -84,6 +85,8 @@ class SimAudio:
         if cfg.fs_hz != fs:
             raise ValueError(f"sweep.fs_hz: the simulated device runs at {fs} Hz, got {cfg.fs_hz}")
         n = int(round(req.rir_length_s * fs))
+        if started is not None:  # the simulated sweep is the computation that follows
+            started()
         self.attempts += 1
         fault = opts.faults.get(self.attempts)
         got = w.render_measurement(req.rir_length_s)

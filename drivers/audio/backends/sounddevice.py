@@ -14,6 +14,7 @@ fraction goes into ``t0_s``, so sample 0 is the emission.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,7 @@ class SoundDeviceAudio:
         self.sweep = Sweep(opts.sweep)
         self.seq = 0
 
-    def measure(self, req: MeasureRequest) -> Measurement:
+    def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
         if req.mics_m is None:
             raise ValueError("mics_m: a real audio device needs the microphone positions from the arms' state")
         o, sweep = self.o, self.sweep
@@ -61,6 +62,8 @@ class SoundDeviceAudio:
         out[: x.size, o.output_channel] = x
         out[: x.size, o.loopback_output_channel] = x
         inputs = [o.loopback_input_channel, *o.mic_channels]
+        if started is not None:  # the blocking call below plays at once
+            started()
         rec = self.sd.playrec(
             out, samplerate=fs, input_mapping=[c + 1 for c in inputs], device=o.device, dtype="float32", blocking=True
         )
