@@ -53,7 +53,7 @@ def config(
     # A peer that vanishes without closing its link (cable, power) is declared gone
     # after the lease: 1.5 s instead of Zenoh's 10 s, so liveliness notices within 2 s.
     cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-    if mode == "client" and wait:
+    if wait:
         cfg.insert_json5("connect/timeout_ms", "-1")
         cfg.insert_json5("connect/exit_on_failure", "false")
     if connect:

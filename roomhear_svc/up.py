@@ -72,7 +72,19 @@ def child_commands(
     py = [sys.executable, "-m", "roomhear_svc.cli"]
     cmds: dict[str, list[str]] = {}
     if world is not None:
-        cmds["sim"] = [*py, "world", "--robot", rig.robot, "--connect", endpoint, "--world", json.dumps(world)]
+        z = rig.zenoh  # the world joins as the drivers do: a peer of theirs when they are peers
+        zenoh_args = ["--mode", z.mode, *(a for e in z.listen for a in ("--listen", e))]
+        cmds["sim"] = [
+            *py,
+            "world",
+            "--robot",
+            rig.robot,
+            "--connect",
+            endpoint,
+            *zenoh_args,
+            "--world",
+            json.dumps(world),
+        ]
     for kind in ("base", "arms", "audio"):
         extra = ["--options", json.dumps(audio)] if kind == "audio" and audio else []
         cmds[kind] = [*py, "driver", kind, "--rig", rig_path, "--connect", endpoint, *extra]

@@ -6,11 +6,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from roomhear_svc import transport
 from roomhear_svc.cli import _remote_mission
 from roomhear_svc.config import MissionConfig
+from roomhear_svc.contracts.rig import load_rig
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
-from tests.services import services
+from tests.services import ROOT, services
 
 ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "engine": "fast"}
@@ -121,6 +123,14 @@ def test_up_publishes_states_answers_map_and_stops_cleanly_on_sigterm(tmp_path):
             alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get("roomhear/rh1/alive/*"))
         assert got["base"] >= 8 and got["arms"] >= 8  # 10 Hz publications
         assert alive == ["arms", "audio", "base", "planner", "sim"]
+        # sim.toml's services are peers: one more, introduced by the router, links to each directly
+        z = load_rig(ROOT / "deploy/rigs/sim.toml").zenoh
+        assert z.mode == "peer"
+        with transport.session(transport.config(z.mode, [ep], z.listen)) as p:
+            deadline = time.monotonic() + 10.0
+            while len(p.info.peers_zid()) < 5 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert len(p.info.peers_zid()) == 5 and len(p.info.routers_zid()) == 1
         out = subprocess.run(
             [sys.executable, "-m", "roomhear_svc.cli", "map", "--connect", ep],
             capture_output=True,

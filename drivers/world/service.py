@@ -100,7 +100,11 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``roomhear world --robot R --connect EP --world JSON``: the simulated world as a service."""
+    """``roomhear world --robot R --connect EP --world JSON``: the simulated world as a service.
+
+    ``--mode peer --listen EP`` as the rig's drivers (``roomhear up`` passes the rig's):
+    the world answers every sweep, so it links directly with the peers that ask.
+    """
     import argparse
     import signal
 
@@ -111,12 +115,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot", default="rh1")
     ap.add_argument("--connect", action="append", required=True)
     ap.add_argument("--world", required=True, help="world options as JSON (room, start, heading_deg, seed, engine)")
+    ap.add_argument("--mode", choices=["client", "peer"], default="client")
+    ap.add_argument("--listen", action="append", default=[], help="a peer's own endpoint (tcp/127.0.0.1:0: any port)")
     args = ap.parse_args(argv)
     world = create(json.loads(args.world))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with transport.session(transport.config("client", args.connect, wait=True)) as s:
+    with transport.session(transport.config(args.mode, args.connect, args.listen, wait=True)) as s:
         svc = serve_world(s, args.robot, world)
         stop.wait()
         svc.close()
