@@ -219,9 +219,11 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> d
 
 def cmd_mission(args: argparse.Namespace) -> int:
     """A whole mission: in one process on the sim backends, or through the services at --connect."""
-    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.config import MissionConfig, odometry_spec
 
-    cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops)
+    cfg = MissionConfig(
+        planner=args.planner, seed=args.seed, max_stops=args.max_stops, **odometry_spec(world_options(args)[0])
+    )
     if args.connect:
         res = _remote_mission(args.connect, args.robot, cfg)
     else:
@@ -288,14 +290,15 @@ def cmd_router(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: services up on the sim backends, a mission through them, the map printed, a picture."""
     from roomhear_svc import transport
-    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.config import MissionConfig, odometry_spec
     from roomhear_svc.up import default_rig, running
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     wopts, aopts = world_options(args)
     with running(args.rig or default_rig(), wopts, aopts, str(out / "map.sqlite"), args.listen) as endpoint:
-        res = _remote_mission(endpoint, "rh1", MissionConfig(planner=args.planner, seed=args.seed))
+        cfg = MissionConfig(planner=args.planner, seed=args.seed, **odometry_spec(wopts))
+        res = _remote_mission(endpoint, "rh1", cfg)
         with transport.session(transport.config("client", [endpoint])) as s:
             the_map = json.loads(transport.call(s, "roomhear/rh1/map"))
     print(_summary(res))

@@ -9,6 +9,7 @@ defaults describe a small research platform (documented in docs/mission.md).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -55,6 +56,12 @@ class MissionConfig(BaseModel):
     offset_tol_m: float = Field(0.03, gt=0, le=1)
     robot_radius_m: float = Field(0.15, gt=0, le=2, description="base footprint")
     no_progress_stops: int = Field(80, ge=1, description="stops without a new wall before giving up")
+    odometry_error_frac: float = Field(
+        0.0, ge=0, le=0.5, description="the base's odometry spec: distance error, 1-sigma fraction (0: exact)"
+    )
+    heading_drift_deg_per_m: float = Field(
+        0.0, ge=0, le=20, description="the base's odometry spec: heading drift, 1-sigma degrees per metre driven"
+    )
     measure_c: bool | None = Field(
         None, description="estimate the speed of sound from the direct paths (default: only for planner fast)"
     )
@@ -87,3 +94,11 @@ class MissionConfig(BaseModel):
             if not EXTENSION_MIN_M <= e <= EXTENSION_MAX_M:
                 raise ValueError(f"extensions_m[{i}] must be in [{EXTENSION_MIN_M}, {EXTENSION_MAX_M}] m, got {e}")
         return v
+
+
+def odometry_spec(world: dict[str, Any]) -> dict[str, float]:
+    """MissionConfig's odometry spec for a simulated base: the spec the world draws its errors from."""
+    return {
+        "odometry_error_frac": float(world.get("odometry_error_frac", 0.0)),
+        "heading_drift_deg_per_m": math.degrees(float(world.get("odometry_heading_error_rad_per_m", 0.0))),
+    }

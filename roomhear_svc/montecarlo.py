@@ -118,7 +118,7 @@ def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str)
 
 
 def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
-    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.config import MissionConfig, odometry_spec
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission
 
@@ -126,7 +126,8 @@ def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str
     spec["audio"]["fidelity"] = fidelity
     rig = sim_rig(spec["world"], spec["audio"])
     t = time.process_time()
-    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=seed, planner=planner), truth=rig.world.truth())
+    cfg = MissionConfig(seed=seed, planner=planner, **odometry_spec(spec["world"]))
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     err = res.get("errors", {})
     ok = bool(res["success"] and err.get("shape_correct"))
     return {

@@ -59,6 +59,7 @@ MAX_DRIFT_DEG, MAX_DRIFT_M = 3.0, 0.1  # a larger correction at one stop is a wr
 MIN_DRIFT_DEG, MIN_DRIFT_M = 0.03, 0.002  # a smaller one is the views' own scatter, not drift
 AGREE_DEG, AGREE_M = 0.2, 0.005  # walls that localise the robot together must agree on it this well
 TRUSTED_VIEWS = 3  # a wall heard from this many places may localise the robot alone
+DRIFT_SIGMAS = 3.0  # a young wall alone may correct the pose by up to this many sigmas of odometry drift
 
 
 class Match(NamedTuple):
@@ -68,12 +69,14 @@ class Match(NamedTuple):
     track: Wall
     views: int  # the track's views: its weight
     places: int  # the distinct places it was heard from
+    since_m: float  # path driven since its last view: how far the odometry may have drifted from it
 
 
 @dataclass
 class Track:
     views: list[tuple[int, Wall]] = field(default_factory=list)
     places: list[np.ndarray] = field(default_factory=list)  # where each view was heard from
+    driven_m: list[float] = field(default_factory=list)  # the path length at each view
 
     @property
     def wall(self) -> Wall:
@@ -103,6 +106,7 @@ class FastPlanner:
         self.noisy_prm = StopParams(c_m_s=cfg.c_m_s, support_frac=NOISY_SUPPORT_FRAC)
         self.pose = np.zeros(3)  # in the map frame: the odometry corrected by ``fix``
         self.fix = np.zeros(3)  # rigid map-from-odometry transform (dx, dy, dtheta): the drift the walls showed
+        self.driven_m = 0.0  # path length so far (odometry)
         self.stop_no = 0
         self.new_stop = True
         self.batches = 0
@@ -131,6 +135,7 @@ class FastPlanner:
 
     def observe(self, obs: Observation) -> Action:
         if isinstance(obs, MoveResult):
+            self.driven_m += obs.travelled_m
             self.pose = self._corrected(obs.pose)
             self.visited.append(self.pose[:2].copy())
             self.new_stop = True
@@ -214,8 +219,11 @@ class FastPlanner:
         (its offset); two non-parallel ones fix the whole pose. A correction needs two
         walls that agree on it, or one wall heard from ``TRUSTED_VIEWS`` places (a single
         match with a young track may be a stray image: in clean polygon rooms such
-        matches moved whole maps by centimetres), and one within the views' own scatter
-        is left alone (applied, it walks the map at random).
+        matches moved whole maps by centimetres), or one young wall whose correction the
+        base's odometry spec explains (``DRIFT_SIGMAS`` times its drift over the path since
+        that wall's last view: a stray match moves the pose by more than drift can; with
+        exact odometry, no young single match corrects), and one within the views' own
+        scatter is left alone (applied, it walks the map at random).
         """
         pairs = []
         for _, local in fo:
@@ -224,9 +232,11 @@ class FastPlanner:
                 if self.stop_no not in t.stops and approx_equal(
                     t.wall, w, math.radians(MATCH_ANGLE_DEG), MATCH_OFFSET_M
                 ):
-                    pairs.append(Match(local, t.wall, len(t.views), t.independent()))
+                    pairs.append(Match(local, t.wall, len(t.views), t.independent(), self.driven_m - t.driven_m[-1]))
                     break
-        if len(pairs) < 2 and not (pairs and pairs[0].places >= TRUSTED_VIEWS):  # one young track may be a stray
+        young = len(pairs) == 1 and pairs[0].places < TRUSTED_VIEWS  # one young track: a stray, or drift
+        bound = self._drift_bound(pairs[0].since_m) if young else None
+        if not pairs or (bound is not None and max(bound) == 0.0):
             return
         dth = np.array(
             [math.remainder(p.track.angle_rad - transform(p.local, self.pose).angle_rad, 2 * math.pi) for p in pairs]
@@ -248,10 +258,17 @@ class FastPlanner:
             return
         if abs(turn) < math.radians(MIN_DRIFT_DEG) and moved < MIN_DRIFT_M:
             return
+        if bound is not None and (abs(turn) > bound[0] or moved > bound[1]):
+            return
         self.pose = pose + np.array([shift[0], shift[1], 0.0])
         turned = self.pose[2] - odometry[2]
         self.fix = np.array([*(self.pose[:2] - rotation(turned) @ odometry[:2]), turned])
         self.map.stops[-1] = self.pose.copy()
+
+    def _drift_bound(self, driven_m: float) -> tuple[float, float]:
+        """The largest heading (rad) and position (m) error the odometry may gather over ``driven_m``."""
+        turn = DRIFT_SIGMAS * math.radians(self.cfg.heading_drift_deg_per_m) * driven_m
+        return turn, DRIFT_SIGMAS * self.cfg.odometry_error_frac * driven_m + turn * driven_m
 
     def _move(self, dx: float, dy: float) -> Move:
         """A displacement in the map frame, as the odometry (which the base follows) sees it."""
@@ -265,8 +282,9 @@ class FastPlanner:
                 if self.stop_no not in t.stops:
                     t.views.append((self.stop_no, w))
                     t.places.append(here)
+                    t.driven_m.append(self.driven_m)
                 return
-        self.tracks.append(Track([(self.stop_no, w)], [here]))
+        self.tracks.append(Track([(self.stop_no, w)], [here], [self.driven_m]))
 
     def _confirm(self) -> None:
         """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
