@@ -87,8 +87,9 @@ def test_a_dask_cluster_gives_the_same_numbers(tmp_path):
     assert strip(remote) == strip(local)
 
 
-def test_a_row_reruns_alone_with_roomhear_mission(tmp_path, capsys):
-    s = evaluate("random", 1, ["fast"], 4, tmp_path, jobs=1)
+@pytest.mark.parametrize("scenario", ["random", "noisy"])  # noisy: the world's errors and the planner's spec
+def test_a_row_reruns_alone_with_roomhear_mission(tmp_path, capsys, scenario):
+    s = evaluate(scenario, 1, ["fast"], 4, tmp_path, jobs=1)
     row = s["rows"][0]
     args = shlex.split(row["command"])[1:] + ["--out", str(tmp_path / "again.json")]
     assert main(args) == 0

@@ -122,3 +122,34 @@ def test_a_noisy_room_is_mapped_through_noise_drift_offsets_and_a_wrong_speed_of
         assert res["c_m_s"] == pytest.approx(343.0 * 1.008, rel=3e-4)
         sides += res["errors"]["side_error_m"]
     assert max(sides) < 0.02 and float(np.median(sides)) < 0.005
+
+
+@pytest.mark.parametrize(
+    ("spec", "drift_m", "corrected"),
+    [
+        ({}, 0.01, False),  # exact odometry: one young wall is never enough
+        ({"odometry_error_frac": 0.01, "heading_drift_deg_per_m": 0.5}, 0.01, True),  # drift the spec explains
+        ({"odometry_error_frac": 0.01, "heading_drift_deg_per_m": 0.5}, 0.05, False),  # more than 0.5 m can drift
+    ],
+)
+def test_one_young_wall_corrects_only_the_drift_the_odometry_spec_explains(spec, drift_m, corrected):
+    from roomhear_svc.estimation.walls import Wall, transform
+    from roomhear_svc.planning.fast import FastPlanner, Track
+
+    p = FastPlanner(MissionConfig(planner="fast", **spec))
+    track = Wall(math.pi / 2, 3.0, support=5)  # heard once, 0.5 m back along it
+    p.tracks = [Track([(1, track)], [np.zeros(2)], [0.0])]
+    p.stop_no, p.driven_m = 2, 0.5
+    odo = np.array([0.5, 0.0, 0.0])
+    p.pose = odo.copy()
+    p.map.stops.append(odo.copy())
+    turn = math.radians(0.2)
+    heard = Wall(math.pi / 2 - turn, 3.0 - drift_m, support=5)  # the robot really is drift_m nearer, turned
+    p._relocalise(odo, [(None, heard)])
+    if corrected:
+        again = transform(heard, p.pose)
+        assert again.angle_rad == pytest.approx(track.angle_rad, abs=1e-9)
+        assert again.offset_m == pytest.approx(track.offset_m, abs=1e-9)
+        assert p._corrected(odo) == pytest.approx(p.pose)  # later odometry carries the fix
+    else:
+        assert np.array_equal(p.pose, odo) and np.array_equal(p.fix, np.zeros(3))
