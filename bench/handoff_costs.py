@@ -6,8 +6,10 @@ Two figures behind the services' overhead (README, "Measured figures"):
    back, after a 6 ms sleep, and after a 6 ms busy wait. A service waits idle for
    its request and then computes; on a shared virtual machine the work after an
    idle wait runs slower, in CPU time, than the same work back to back.
-2. A Zenoh query through a router (as ``roomhear up`` runs them) answered with a
-   small payload and with a 300 kB one (four RIRs of 0.1 s at 96 kHz, float64).
+2. A Zenoh query answered with a small payload and with a 300 kB one (four RIRs
+   of 0.1 s at 96 kHz, float64): between clients of a router, and between peers
+   that the router introduced and that then link directly (as the services of
+   ``deploy/rigs/sim.toml`` do).
 
     python bench/handoff_costs.py
 """
@@ -25,6 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
+import zenoh  # noqa: E402
 
 from roomhear_svc import transport  # noqa: E402
 from roomhear_svc.measurement.sweep import Sweep, convolve  # noqa: E402
@@ -64,8 +67,12 @@ def idle_penalty(n: int = 100) -> None:
     print(f"   after a 6 ms busy wait {after_spin - 6:6.2f} (the wait's own 6 ms taken off)")
 
 
-def _serve(endpoint: str) -> None:
-    with transport.session(transport.config("client", [endpoint], wait=True)) as s:
+def _zenoh(mode: str, endpoint: str) -> zenoh.Config:
+    return transport.config(mode, [endpoint], ["tcp/127.0.0.1:0"] if mode == "peer" else None, wait=True)
+
+
+def _serve(mode: str, endpoint: str) -> None:
+    with transport.session(_zenoh(mode, endpoint)) as s:
         svc = transport.Service(s, "bench", "echo")
         big = bytes(RIR_BYTES)
         svc.serve("small", lambda p: b"{}")
@@ -74,35 +81,41 @@ def _serve(endpoint: str) -> None:
         time.sleep(120)
 
 
-def round_trips(n: int = 200) -> None:
+def round_trips(mode: str, n: int = 200) -> None:
     with socket.socket() as sk:
         sk.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{sk.getsockname()[1]}"
-    with transport.session(transport.config("peer", listen=[endpoint])):  # the router, as `up` runs it
-        server = subprocess.Popen([sys.executable, __file__, "--serve", endpoint])
+    with transport.session(transport.config("router", listen=[endpoint])):  # the router, as `up` runs it
+        server = subprocess.Popen([sys.executable, __file__, "--serve", mode, endpoint])
         try:
-            with transport.session(transport.config("client", [endpoint])) as s:
+            with transport.session(_zenoh(mode, endpoint)) as s:
                 if wait_alive(s, "bench", ["echo"], 30.0):
                     raise RuntimeError("the echo service did not start")
+                if mode == "peer":
+                    deadline = time.monotonic() + 10.0
+                    while not s.info.peers_zid() and time.monotonic() < deadline:
+                        time.sleep(0.05)  # the direct link follows the router's introduction
                 for verb in ("small", "big"):
                     k = f"roomhear/bench/echo/{verb}"
                     transport.call_full(s, k)  # warm the route
                     wall, _ = _cpu_ms(lambda k=k: transport.call_full(s, k), n)
                     size = "2 bytes" if verb == "small" else f"{RIR_BYTES // 1000} kB"
-                    print(f"  query through the router, reply of {size:>8}: {wall:5.2f} ms a round trip ({n} calls)")
+                    how = "through the router," if mode == "client" else "peer to peer,"
+                    print(f"  query {how:<19} reply of {size:>8}: {wall:5.2f} ms a round trip ({n} calls)")
         finally:
             server.kill()
             server.wait()
 
 
 def main() -> None:
-    if len(sys.argv) == 3 and sys.argv[1] == "--serve":
-        _serve(sys.argv[2])
+    if len(sys.argv) == 4 and sys.argv[1] == "--serve":
+        _serve(sys.argv[2], sys.argv[3])
         return
     keep_freed_buffers()
     idle_penalty()
-    print("Zenoh, client -> router -> service process and back:")
-    round_trips()
+    print("Zenoh, a query to a service process and its reply:")
+    round_trips("client")
+    round_trips("peer")
 
 
 if __name__ == "__main__":
