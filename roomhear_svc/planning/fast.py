@@ -59,6 +59,8 @@ MAX_DRIFT_DEG, MAX_DRIFT_M = 3.0, 0.1  # a larger correction at one stop is a wr
 MIN_DRIFT_DEG, MIN_DRIFT_M = 0.03, 0.002  # a smaller one is the views' own scatter, not drift
 AGREE_DEG, AGREE_M = 0.2, 0.005  # walls that localise the robot together must agree on it this well
 TRUSTED_VIEWS = 3  # a wall heard from this many places may localise the robot alone
+STUCK_STOPS = 5  # stops without a new wall, in a room still open, before the robot goes back to a young wall
+YOUNG_RECENT_STOPS = 10  # ... heard within this many stops (an older one is more likely a stray)
 DRIFT_SIGMAS = 3.0  # a young wall alone may correct the pose by up to this many sigmas of odometry drift
 
 
@@ -196,6 +198,8 @@ class FastPlanner:
             self.goal = corner
         elif self.map.polygon is not None:
             self.goal = self._follow_candidate()
+        elif self.since_progress >= STUCK_STOPS:
+            self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
             self.map.status = "failed"
             return Finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
@@ -352,6 +356,26 @@ class FastPlanner:
             sign = 1.0 if len(t.places) % 2 else -1.0
             return t.places[-1] + sign * 0.3 * len(t.places) * tangent
         return None
+
+    def _follow_young(self) -> np.ndarray | None:
+        """An open room and no new wall for a while: go back to hear again the young wall nearest to
+        confirmation (the push away from the walls heard would drive the robot off a wall it just heard
+        from afar, the only place that far wall's echo stood out of the noise)."""
+        confirmed = self.map.walls()
+        young = [
+            t
+            for t in self.tracks
+            if t.independent() < 3
+            and self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS
+            and not any(approx_equal(t.wall, c, *self._tols()) for c in confirmed)
+        ]
+        if not young:
+            return None
+        t = max(young, key=lambda t: (t.independent(), len(t.views), max(t.stops)))
+        w = t.wall
+        tangent = np.array([-w.normal[1], w.normal[0]])
+        sign = 1.0 if len(t.places) % 2 else -1.0
+        return t.places[-1] + sign * 0.3 * len(t.places) * tangent
 
     def _next_extension(self, walls: list[Wall]) -> float:
         """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
