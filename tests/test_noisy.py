@@ -157,15 +157,16 @@ def test_one_young_wall_corrects_only_the_drift_the_odometry_spec_explains(spec,
 
 def test_an_open_room_without_progress_goes_back_to_the_young_wall_it_heard():
     """A far wall heard once, from the one place where its echo stood out of the noise: the goal is
-    beside that place along the wall (a stray heard long ago, or a wall heard from three places, is not)."""
+    beside that place along the wall, no farther than 2 m from it (a stray heard long ago, or a wall
+    heard from three places, is not)."""
     from roomhear_svc.estimation.walls import Wall
     from roomhear_svc.planning.fast import YOUNG_RECENT_STOPS, FastPlanner, Track
 
     p = FastPlanner(MissionConfig(planner="fast"))
-    far = Wall(math.pi, 4.0, support=3)  # x = -4, heard from (-2.5, 0) at stop 6
-    p.tracks = [Track([(6, far)], [np.array([-2.5, 0.0])], [3.0])]
+    far = Wall(math.pi, 4.0, support=3)  # x = -4, heard from (-0.5, 0) at stop 6
+    p.tracks = [Track([(6, far)], [np.array([-0.5, 0.0])], [3.0])]
     p.stop_no = 8
-    assert p._follow_young() == pytest.approx([-2.5, -0.3])
+    assert p._follow_young() == pytest.approx([-2.0, -0.3])  # 2 m from it, beside the place it was heard
     p.stop_no = 6 + YOUNG_RECENT_STOPS + 1
     assert p._follow_young() is None
     p.stop_no = 8

@@ -61,6 +61,7 @@ AGREE_DEG, AGREE_M = 0.2, 0.005  # walls that localise the robot together must a
 TRUSTED_VIEWS = 3  # a wall heard from this many places may localise the robot alone
 STUCK_STOPS = 5  # stops without a new wall, in a room still open, before the robot goes back to a young wall
 YOUNG_RECENT_STOPS = 10  # ... heard within this many stops (an older one is more likely a stray)
+YOUNG_LISTEN_M = 2.0  # ... listened to from at most this far (its echo then comes back from 4 m)
 DRIFT_SIGMAS = 3.0  # a young wall alone may correct the pose by up to this many sigmas of odometry drift
 
 
@@ -375,7 +376,10 @@ class FastPlanner:
         w = t.wall
         tangent = np.array([-w.normal[1], w.normal[0]])
         sign = 1.0 if len(t.places) % 2 else -1.0
-        return t.places[-1] + sign * 0.3 * len(t.places) * tangent
+        there = t.places[-1]
+        gap = -float(w.signed_distance(there)[0])  # how far inside the wall it was heard from
+        nearer = max(0.0, gap - YOUNG_LISTEN_M) * w.normal  # a far wall is heard better from nearer
+        return there + nearer + sign * 0.3 * len(t.places) * tangent
 
     def _next_extension(self, walls: list[Wall]) -> float:
         """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
