@@ -9,6 +9,8 @@ import sys
 import threading
 import time
 
+import pytest
+
 from roomhear_svc import transport
 from roomhear_svc.contracts.rig import parse_rig
 from roomhear_svc.mapstore import MapStore
@@ -50,19 +52,29 @@ def test_a_kill_during_a_write_leaves_the_previous_state_readable(tmp_path):
         store.close()
 
 
-def test_a_driver_service_outlives_a_restart_of_its_router(tmp_path):
+@pytest.mark.parametrize("mode", ["client", "peer"])  # peer: as the services of sim.toml
+def test_a_driver_service_outlives_a_restart_of_its_router(tmp_path, mode):
     """Its session reconnects by itself; queries in the gap time out instead of hanging."""
     from drivers.service import run
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
+    listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
     rig = parse_rig(
-        {"robot": "rc", "base": {"backend": "sim"}, "arms": {"backend": "sim"}, "audio": {"backend": "sim"}}
+        {
+            "robot": "rc",
+            "zenoh": {"mode": mode, "listen": listen},
+            "base": {"backend": "sim"},
+            "arms": {"backend": "sim"},
+            "audio": {"backend": "sim"},
+        }
     )
     world_opts = json.dumps({"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}, "start": [2, 2], "seed": 1})
     stop = threading.Event()
+    zenoh_args = ["--mode", mode, *(a for e in listen for a in ("--listen", e))]
     world = subprocess.Popen(
-        [sys.executable, "-m", "roomhear_svc.cli", "world", "--robot", "rc", "--connect", ep, "--world", world_opts],
+        [sys.executable, "-m", "roomhear_svc.cli", "world", "--robot", "rc", "--connect", ep, *zenoh_args]
+        + ["--world", world_opts],
         cwd=ROOT,
     )
     driver = threading.Thread(target=run, args=("arms", rig, [ep], stop, {}), daemon=True)
