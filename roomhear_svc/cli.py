@@ -221,16 +221,14 @@ def cmd_mission(args: argparse.Namespace) -> int:
     """A whole mission: in one process on the sim backends, or through the services at --connect."""
     from roomhear_svc.config import MissionConfig, odometry_spec
 
-    cfg = MissionConfig(
-        planner=args.planner, seed=args.seed, max_stops=args.max_stops, **odometry_spec(world_options(args)[0])
-    )
+    wopts, aopts = world_options(args)  # through services: the world is up's; its odometry spec is the base's
+    cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops, **odometry_spec(wopts))
     if args.connect:
         res = _remote_mission(args.connect, args.robot, cfg)
     else:
         from roomhear_svc.inprocess import sim_rig
         from roomhear_svc.mission import run_mission
 
-        wopts, aopts = world_options(args)
         rig = sim_rig(wopts, aopts)
         res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth(), progress=print)
     print(_summary(res))

@@ -89,6 +89,14 @@ class Track:
     def stops(self) -> set[int]:
         return {s for s, _ in self.views}
 
+    def strip_step(self, nearer_m: float = 0.0) -> np.ndarray:
+        """Where to hear it from next: beside where it was last heard (``nearer_m`` closer to it), along it,
+        alternately either way and farther each time (a short wall is heard only from in front of it)."""
+        w = self.wall
+        tangent = np.array([-w.normal[1], w.normal[0]])
+        sign = 1.0 if len(self.places) % 2 else -1.0
+        return self.places[-1] + nearer_m * w.normal + sign * 0.3 * len(self.places) * tangent
+
     def independent(self, apart_m: float = 0.2) -> int:
         """Views from places at least ``apart_m`` apart (a revisited place adds nothing)."""
         kept: list[np.ndarray] = []
@@ -346,40 +354,31 @@ class FastPlanner:
         """A candidate that cuts the room, heard from too few places: step along its strip to hear it again."""
         poly = self.map.polygon
         assert poly is not None
-        confirmed = self.map.walls()
-        for t in self.tracks:
-            w = t.wall
-            if t.independent() >= 3 or any(approx_equal(w, c, *self._tols()) for c in confirmed):
-                continue
-            if np.all(w.signed_distance(poly.corners) <= 1e-3):
+        for t in self._unconfirmed():
+            if np.all(t.wall.signed_distance(poly.corners) <= 1e-3):
                 continue  # it cuts nothing off the room
-            tangent = np.array([-w.normal[1], w.normal[0]])
-            sign = 1.0 if len(t.places) % 2 else -1.0
-            return t.places[-1] + sign * 0.3 * len(t.places) * tangent
+            return t.strip_step()
         return None
 
     def _follow_young(self) -> np.ndarray | None:
         """An open room and no new wall for a while: go back to hear again the young wall nearest to
         confirmation (the push away from the walls heard would drive the robot off a wall it just heard
         from afar, the only place that far wall's echo stood out of the noise)."""
-        confirmed = self.map.walls()
-        young = [
-            t
-            for t in self.tracks
-            if t.independent() < 3
-            and self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS
-            and not any(approx_equal(t.wall, c, *self._tols()) for c in confirmed)
-        ]
+        young = [t for t in self._unconfirmed() if self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS]
         if not young:
             return None
         t = max(young, key=lambda t: (t.independent(), len(t.views), max(t.stops)))
-        w = t.wall
-        tangent = np.array([-w.normal[1], w.normal[0]])
-        sign = 1.0 if len(t.places) % 2 else -1.0
-        there = t.places[-1]
-        gap = -float(w.signed_distance(there)[0])  # how far inside the wall it was heard from
-        nearer = max(0.0, gap - YOUNG_LISTEN_M) * w.normal  # a far wall is heard better from nearer
-        return there + nearer + sign * 0.3 * len(t.places) * tangent
+        gap = -float(t.wall.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
+        return t.strip_step(max(0.0, gap - YOUNG_LISTEN_M))  # a far wall is heard better from nearer
+
+    def _unconfirmed(self) -> list[Track]:
+        """Tracks heard from fewer than three places that no confirmed wall already stands for."""
+        confirmed = self.map.walls()
+        return [
+            t
+            for t in self.tracks
+            if t.independent() < 3 and not any(approx_equal(t.wall, c, *self._tols()) for c in confirmed)
+        ]
 
     def _next_extension(self, walls: list[Wall]) -> float:
         """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
