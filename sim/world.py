@@ -82,6 +82,7 @@ class World:
     start_pose: np.ndarray = field(init=False)
     renders: int = field(init=False, default=0)
     _tail: tuple[tuple[float, ...], int] | None = field(init=False, default=None)  # (configuration, tail counter)
+    _last: tuple[tuple[object, ...], np.ndarray, np.ndarray] | None = field(init=False, default=None)
     moves: int = field(init=False, default=0)
     mic_error: np.ndarray = field(init=False)
 
@@ -188,20 +189,27 @@ class World:
 
     # --- acoustics -----------------------------------------------------------------
     def render(self, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Noise-free RIRs at the current pose and the direct-path peak per microphone."""
-        mics = self.mic_positions()
-        src = self.pose[:2]
-        rirs = render_rirs(
-            self.room,
-            src,
-            mics,
-            self.config.fs_hz,
-            duration_s,
-            self.config.engine,
-            rng=self.stream("tail", self._tail_counter()),
-        )
+        """Noise-free RIRs at the current pose and the direct-path peak per microphone (read-only).
+
+        A sweep repeated without moving hears the same RIRs (the tail included), so the last
+        render is reused: in noise a mission averages up to 16 sweeps per arm setting, and
+        rendering each again was a third of a noisy trial's time for the same bits.
+        """
+        counter = self._tail_counter()
+        assert self._tail is not None
+        key = (*self._tail[0], duration_s, counter)
+        if self._last is None or self._last[0] != key:
+            mics = self.mic_positions()
+            src = self.pose[:2]
+            rirs = render_rirs(
+                self.room, src, mics, self.config.fs_hz, duration_s, self.config.engine, rng=self.stream("tail", counter)
+            )
+            rirs.setflags(write=False)
+            peak = direct_peak(self.room, src, mics)
+            peak.setflags(write=False)
+            self._last = (key, rirs, peak)
         self.renders += 1
-        return rirs, direct_peak(self.room, src, mics)
+        return self._last[1], self._last[2]
 
     def _tail_counter(self) -> int:
         """The statistical tail is part of the room: a sweep repeated without moving hears the same

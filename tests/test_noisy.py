@@ -48,6 +48,7 @@ def test_a_sweep_repeated_in_place_hears_the_same_room_and_only_new_noise():
     rig = rig_at(0.5, None)
     a, b = rig.world.render(0.1)[0], rig.world.render(0.1)[0]
     assert np.array_equal(a, b)  # the statistical tail belongs to the room, not to the sweep
+    assert not a.flags.writeable  # reused for the next sweep in place: nobody may write into it
     rig.world.set_arms(0.4, np.full(4, 0.5))
     assert not np.array_equal(a, rig.world.render(0.1)[0])
 
