@@ -202,7 +202,13 @@ class World:
             mics = self.mic_positions()
             src = self.pose[:2]
             rirs = render_rirs(
-                self.room, src, mics, self.config.fs_hz, duration_s, self.config.engine, rng=self.stream("tail", counter)
+                self.room,
+                src,
+                mics,
+                self.config.fs_hz,
+                duration_s,
+                self.config.engine,
+                rng=self.stream("tail", counter),
             )
             rirs.setflags(write=False)
             peak = direct_peak(self.room, src, mics)
