@@ -18,6 +18,7 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.messages import (
+    EXTENSION_MIN_M,
     MAX_STEP_M,
     ArmsSet,
     BaseMove,
@@ -115,11 +116,15 @@ def run_mission(
             averaged = False
             used = action.extension_m
 
-            def acquire(r: float, c_m_s: float, started: Callable[[], None]) -> Acquired | None:
+            def acquire(
+                r: float, c_m_s: float, started: Callable[[], None], extension_m: float | None = None
+            ) -> Acquired | None:
                 """Set the arms, measure, and average while the noise asks for it (rig time counted)."""
                 nonlocal used, rot, ext, level
-                state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
-                while not state.ok and used > 0.1 + 1e-9:  # too close to a wall for this extension
+                state = arms.set(
+                    ArmsSet(rotation_rad=r, extensions_m=[used if extension_m is None else extension_m] * 4)
+                )
+                while extension_m is None and not state.ok and used > 0.1 + 1e-9:  # too close to a wall
                     used = max(0.1, round(used - 0.1, 3))
                     state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
                 if not state.ok:
@@ -160,8 +165,15 @@ def run_mission(
                 going.wait()
                 return fut
 
+            todo = list(action.rotations_rad)
+            if cfg.measures_c and not c_seen and todo:
+                # Direct paths at two extensions: with the arms at one length, c and the microphones'
+                # offsets along their arms are the same unknown (a mean 0.3 mm is 0.06 % of c).
+                cal = acquire(todo[0], prm.c_m_s, lambda: None, EXTENSION_MIN_M)
+                if cal is not None:
+                    m0 = cal.first
+                    c_seen.extend(direct_paths(cal.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
             with ThreadPoolExecutor(1, thread_name_prefix="acquire") as pool:
-                todo = list(action.rotations_rad)
                 pending = start(todo[0], prm.c_m_s) if todo else None
                 for i in range(len(todo)):
                     assert pending is not None
@@ -171,13 +183,16 @@ def run_mission(
                         pre = NOISY_PREFILTER_M if got.want > 1 else None
                         prm = replace(prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
                         m0 = got.first
+                        mics = m0.mics_m
                         if cfg.measures_c:
                             c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
-                            if c_seen:
-                                prm = replace(prm, c_m_s=speed_of_sound(c_seen) or cfg.c_m_s)
+                            fit = array_fit(c_seen)
+                            if fit is not None:
+                                prm = replace(prm, c_m_s=fit.c_m_s)
+                                mics = fit.corrected(mics)
                     pending = start(todo[i + 1], prm.c_m_s) if i + 1 < len(todo) else None
                     if got is not None:
-                        configs.append(configuration(got.rirs, m0.mics_m, m0.fs_hz, prm, m0.t0_s))
+                        configs.append(configuration(got.rirs, mics, m0.fs_hz, prm, m0.t0_s))
             pose = base.pose().as_array()
             obs = ScanResult(pose, used, analyse(configs, prm), averaged)
             if progress:
@@ -242,14 +257,34 @@ TOA_SIGMA_S = 2e-7  # a direct path's TOA at any usable SNR (0.02 sample at 96 k
 
 
 def speed_of_sound(rows: list[list[float]]) -> float | None:
-    """c from the direct paths, with each microphone's mounting offset fitted beside it.
+    """c from the direct paths (``array_fit``'s; None without any)."""
+    fit = array_fit(rows)
+    return fit.c_m_s if fit is not None else None
 
-    A microphone mounted 1 mm off its nominal place is 1 mm nearer or farther: at
-    0.5 m that is 0.2 % of c, and the median over four microphones keeps a bias of
-    that order (1 cm over a 9 m wall). Its TOA is ``(d + u . e_m) / c``: as the arms
-    turn, ``u`` sweeps a sector and the offset ``e_m`` separates from ``1 / c``
-    (linear least squares in ``1/c`` and ``e_m / c``, the offsets held near zero by
-    their prior). Without enough turn it falls back to the median of ``d / toa``.
+
+@dataclass(frozen=True)
+class ArrayFit:
+    c_m_s: float
+    along_m: dict[int, float]  # each microphone's offset along its arm (metres, + outwards)
+
+    def corrected(self, mics: np.ndarray) -> np.ndarray:
+        """The nominal positions (robot frame) moved along their arms by the fitted offsets."""
+        d = np.linalg.norm(mics, axis=1)
+        along = np.array([self.along_m.get(m, 0.0) for m in range(len(mics))])
+        return mics * (1 + along / d)[:, None]
+
+
+def array_fit(rows: list[list[float]]) -> ArrayFit | None:
+    """c from the direct paths, with each microphone's offset along its arm fitted beside it.
+
+    A capsule 1 mm off its nominal place along the arm is 1 mm nearer or farther:
+    at 0.5 m that is 0.2 % of c, and the median of ``d / toa`` over four microphones
+    keeps a bias of that order (1 cm over a 9 m wall). Its TOA is
+    ``(d + a_m) / c`` (an offset across the arm changes it by ``e^2 / 2d``, nothing),
+    linear in ``1/c`` and ``a_m / c``; direct paths at two extensions separate them
+    (the mission's first sweep is at the shortest), the offsets held near zero by
+    their prior. The trilateration then uses the corrected positions; the offsets
+    across the arms no direct path can see. Too few rows: the median, no offsets.
     """
     if not rows:
         return None
@@ -257,17 +292,19 @@ def speed_of_sound(rows: list[list[float]]) -> float | None:
     med = float(np.median(r[:, 0] / r[:, 4]))
     mics = sorted({int(m) for m in r[:, 3]})
     if r.shape[0] < 4 * len(mics) + 4:
-        return med
-    col = {m: 1 + 2 * k for k, m in enumerate(mics)}
-    a = np.zeros((r.shape[0] + 2 * len(mics), 1 + 2 * len(mics)))
+        return ArrayFit(med, {})
+    col = {m: 1 + k for k, m in enumerate(mics)}
+    a = np.zeros((r.shape[0] + len(mics), 1 + len(mics)))
     b = np.zeros(a.shape[0])
-    for k, (d, ux, uy, m, toa) in enumerate(r):
-        a[k, 0], a[k, col[int(m)]], a[k, col[int(m)] + 1], b[k] = d, ux, uy, toa
-    lam = TOA_SIGMA_S / (MOUNT_PRIOR_M / med)  # prior rows: e_m / c ~ 0 within MOUNT_PRIOR_M
-    for j in range(2 * len(mics)):
+    for k, (d, _, _, m, toa) in enumerate(r):
+        a[k, 0], a[k, col[int(m)]], b[k] = d, 1.0, toa
+    lam = TOA_SIGMA_S / (MOUNT_PRIOR_M / med)  # prior rows: a_m / c ~ 0 within MOUNT_PRIOR_M
+    for j in range(len(mics)):
         a[r.shape[0] + j, 1 + j] = lam
     x = np.linalg.lstsq(a, b, rcond=None)[0]
-    return float(1.0 / x[0]) if x[0] > 0 else med
+    if x[0] <= 0:
+        return ArrayFit(med, {})
+    return ArrayFit(float(1.0 / x[0]), {m: float(x[col[m]] / x[0]) for m in mics})
 
 
 def build_result(

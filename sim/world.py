@@ -49,7 +49,7 @@ class WorldConfig:
     mic_clearance_m: float = 0.02
     odometry_error_frac: float = 0.0  # of distance travelled (1-sigma)
     odometry_heading_error_rad_per_m: float = 0.0  # 1-sigma heading drift per metre
-    mic_position_error_m: float = 0.0  # uniform per axis, fixed per microphone
+    mic_position_error_m: float = 0.0  # uniform per axis (along, across its arm), fixed per microphone
     c_true_m_s: float | None = None  # the air's real speed of sound; default room.c
 
 
@@ -126,8 +126,16 @@ class World:
         return max(self.config.footprint_radius_m, float(np.max(ext)) + self.config.mic_clearance_m)
 
     def mic_positions(self) -> np.ndarray:
-        """True microphone positions in the room frame (including any mounting error)."""
-        return to_world(self.pose, mic_offsets(self.rotation_rad, self.extensions_m) + self.mic_error)
+        """True microphone positions in the room frame (including any mounting error).
+
+        A capsule sits off its nominal place on its arm (along it: the extension's zero; across
+        it: the mount), so the error turns with the arms: (along, across) in the arm's frame.
+        """
+        ang = self.rotation_rad + np.arange(N_MICS) * (np.pi / 2)
+        c, s = np.cos(ang), np.sin(ang)
+        along, across = self.mic_error[:, 0], self.mic_error[:, 1]
+        err = np.stack([along * c - across * s, along * s + across * c], axis=1)
+        return to_world(self.pose, mic_offsets(self.rotation_rad, self.extensions_m) + err)
 
     def fits(self, xy: np.ndarray, extensions_m: np.ndarray | None = None) -> bool:
         return bool(self.room.contains(np.asarray(xy)[None], margin=self.clearance_radius(extensions_m))[0])

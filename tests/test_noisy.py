@@ -11,7 +11,7 @@ from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.messages import MeasureRequest
 from roomhear_svc.estimation import noise
 from roomhear_svc.inprocess import sim_rig
-from roomhear_svc.mission import run_mission, speed_of_sound
+from roomhear_svc.mission import array_fit, run_mission, speed_of_sound
 
 RECT = {"corners": [[0, 0], [8, 0], [8, 6], [0, 6]]}
 
@@ -55,11 +55,13 @@ def test_a_sweep_repeated_in_place_hears_the_same_room_and_only_new_noise():
 
 def test_noisy_scans_average_sweeps_and_clean_ones_do_not():
     """One batch of three orientations: 3 sweeps in a clean room; at 30 dB (24 dB re 1 m, 12 dB short of
-    the 36 dB wanted) about 16 each, the noise estimate being good to ~1 dB."""
+    the 36 dB wanted) about 16 each, the noise estimate being good to ~1 dB. Before them, one sweep at
+    the shortest extension for the speed of sound (its direct path leaves no quiet window to read the
+    noise in, so it is not repeated)."""
     cfg = MissionConfig(seed=3, planner="fast", max_stops=1, rotations=3)
     clean, noisy = rig_at(0.5, None), rig_at(0.5, 30.0)
-    assert run_mission(clean.base, clean.arms, clean.audio, cfg)["measurements"] == 3
-    assert 3 * 12 <= run_mission(noisy.base, noisy.arms, noisy.audio, cfg)["measurements"] <= 3 * 16
+    assert run_mission(clean.base, clean.arms, clean.audio, cfg)["measurements"] == 1 + 3
+    assert 1 + 3 * 12 <= run_mission(noisy.base, noisy.arms, noisy.audio, cfg)["measurements"] <= 1 + 3 * 16
 
 
 @pytest.mark.parametrize("seed", [0, 1, 4])
@@ -82,23 +84,46 @@ def test_fast_corrects_odometry_drift_on_the_walls_it_hears_again(seed):
     assert abs(odo[2]) > math.radians(0.5)  # the odometry did drift: the correction was needed
 
 
-def test_the_speed_of_sound_is_fitted_beside_each_microphones_mounting_offset():
-    """Microphones 1 mm off their nominal places: the median of d / toa keeps a bias of ~0.1 %;
-    the fit over the arms' turn recovers c to a few parts in 1e5 (0.3 mm over a 9 m wall)."""
+def test_the_speed_of_sound_is_fitted_beside_each_microphones_offset_along_its_arm():
+    """Capsules up to 1 mm off their places on the arms (the offsets turn with the arms): the median of
+    d / toa keeps a bias of ~0.1 %; one sweep at the shortest extension beside the scan at 0.5 m
+    separates c (a few parts in 1e5: 0.3 mm over a 9 m wall) from the offsets along the arms, to
+    0.05 mm; the offsets across the arms change no direct path and are left at zero."""
     rng = np.random.default_rng(7)
-    c_true, ext = 345.1, 0.5
-    offsets = rng.uniform(-1e-3, 1e-3, size=(4, 2))
+    c_true = 345.1
+    along, across = rng.uniform(-1e-3, 1e-3, size=(2, 4))
     rows = []
-    for rot in np.radians(np.arange(0, 90, 7.5)):
-        for m in range(4):
-            u = np.array([math.cos(rot + m * math.pi / 2), math.sin(rot + m * math.pi / 2)])
-            toa = np.linalg.norm(ext * u + offsets[m]) / c_true + rng.normal(0, 2e-8)
-            rows.append([ext, *u, m, toa])
+    for ext, rots in ((0.1, [0.0]), (0.5, np.radians(np.arange(0, 90, 7.5)))):
+        for rot in rots:
+            for m in range(4):
+                u = np.array([math.cos(rot + m * math.pi / 2), math.sin(rot + m * math.pi / 2)])
+                true = (ext + along[m]) * u + across[m] * np.array([-u[1], u[0]])
+                rows.append([ext, *u, m, np.linalg.norm(true) / c_true + rng.normal(0, 2e-8)])
     median = float(np.median([r[0] / r[4] for r in rows]))
-    fitted = speed_of_sound(rows)
-    assert abs(fitted / c_true - 1) < 3e-5 < abs(median / c_true - 1)
+    fit = array_fit(rows)
+    assert fit is not None
+    assert abs(fit.c_m_s / c_true - 1) < 3e-5 < abs(median / c_true - 1)
+    assert [fit.along_m[m] for m in range(4)] == pytest.approx(along, abs=5e-5)
+    nominal = np.array([[0.5, 0.0], [0.0, 0.5], [-0.5, 0.0], [0.0, -0.5]])
+    assert np.linalg.norm(fit.corrected(nominal), axis=1) == pytest.approx(0.5 + along, abs=5e-5)
+    without = array_fit(rows[4:])  # the scan alone: c and the mean offset are one unknown
+    assert without is not None and abs(without.c_m_s / c_true - 1) > 10 * abs(fit.c_m_s / c_true - 1)
     assert speed_of_sound(rows[:8]) == pytest.approx(float(np.median([r[0] / r[4] for r in rows[:8]])))
     assert speed_of_sound([]) is None
+
+
+def test_a_microphones_mounting_error_turns_with_its_arm():
+    rig = rig_at(0.5, None, mic_position_error_m=0.001)
+    w = rig.world
+    for rot in (0.0, 0.7, 2.0):
+        w.set_arms(rot, np.full(4, 0.5))
+        c, s = math.cos(w.pose[2]), math.sin(w.pose[2])
+        rel = (w.mic_positions() - w.pose[:2]) @ np.array([[c, -s], [s, c]])  # robot frame
+        for m in range(4):
+            u = np.array([math.cos(rot + m * math.pi / 2), math.sin(rot + m * math.pi / 2)])
+            err = rel[m] - 0.5 * u
+            assert err @ u == pytest.approx(w.mic_error[m, 0], abs=1e-12)  # along the arm
+            assert err @ np.array([-u[1], u[0]]) == pytest.approx(w.mic_error[m, 1], abs=1e-12)  # across it
 
 
 def test_a_noisy_room_is_mapped_through_noise_drift_offsets_and_a_wrong_speed_of_sound():
