@@ -124,8 +124,8 @@ def run_mission(
                 state = arms.set(
                     ArmsSet(rotation_rad=r, extensions_m=[used if extension_m is None else extension_m] * 4)
                 )
-                while extension_m is None and not state.ok and used > 0.1 + 1e-9:  # too close to a wall
-                    used = max(0.1, round(used - 0.1, 3))
+                while extension_m is None and not state.ok and used > EXTENSION_MIN_M + 1e-9:  # too close to a wall
+                    used = max(EXTENSION_MIN_M, round(used - 0.1, 3))
                     state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
                 if not state.ok:
                     return None
