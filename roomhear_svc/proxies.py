@@ -97,6 +97,6 @@ class AudioProxy(_Proxy):
 
         def go(tok: zenoh.CancellationToken | None) -> Measurement:
             ans = call_full(self.s, self._k("measure"), body, self.timeout_s, tok, sent=started)
-            return MeasurementWire.decode(ans.payload, ans.attachment)
+            return MeasurementWire.decode(ans.payload, ans.data)
 
         return go(None) if self.watch is None else self.watch.call(self.service, go)

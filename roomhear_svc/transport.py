@@ -2,11 +2,16 @@
 
 Conventions (docs/protocol.md): payloads are UTF-8 JSON; a reply is either the
 answer's JSON or a ``reply_err`` whose payload is ``{"error": {"code", "field",
-"message"}}``. Query handlers never run in Zenoh's callback threads: the
-callback only queues the query, and a worker thread per queryable answers it,
-so a slow driver cannot block the session and one driver's commands run in
-order. (Workers wait on a Python queue, not on Zenoh's channel receivers,
-which would have to poll for signals and contend for the GIL.)
+"message"}}``. A reply that carries arrays (RIRs) has their raw bytes as its
+payload, in shared memory where both ends are on one host, and its JSON as the
+attachment: Zenoh hands a shared-memory payload over without copying it through
+the link, an attachment it always copies.
+
+Query handlers never run in Zenoh's callback threads: the callback only
+queues the query, and a worker thread per queryable answers it, so a slow
+driver cannot block the session and one driver's commands run in order.
+(Workers wait on a Python queue, not on Zenoh's channel receivers, which
+would have to poll for signals and contend for the GIL.)
 """
 
 from __future__ import annotations
@@ -22,9 +27,12 @@ from typing import Any
 
 import zenoh
 from pydantic import BaseModel, ValidationError
+from zenoh.shm import GarbageCollect, ShmProvider
 
 DEFAULT_TIMEOUT_S = 10.0
 LEASE_MS = 1500
+SHM_POOL_BYTES = 4 << 20  # a service's shared memory for replies: ~13 sets of RIRs in flight
+SHM_MIN_BYTES = 16 << 10  # below this a copy costs less than a buffer
 
 
 def key(robot: str, service: str, verb: str) -> str:
@@ -127,10 +135,10 @@ def handle(handler: Handler, payload: bytes) -> tuple[bool, bytes | Answer]:
 
 @dataclass(frozen=True)
 class Answer:
-    """A reply with binary data beside the JSON (arrays travel as the attachment)."""
+    """A reply's JSON and the raw bytes of its arrays (on the wire: the attachment and the payload)."""
 
     payload: bytes
-    attachment: bytes | None = None
+    data: bytes | None = None
 
 
 Handler = Callable[[bytes], "bytes | Answer"]
@@ -147,6 +155,8 @@ class Service:
         self._threads: list[threading.Thread] = []
         self._token: Any = None
         self._stop = threading.Event()
+        self._shm: ShmProvider | None = None
+        self._shm_failed = False
 
     def serve(self, verb: str, handler: Handler, key_expr: str | None = None) -> None:
         inbox: queue.Queue[Any] = queue.Queue()
@@ -167,10 +177,27 @@ class Service:
                 if not ok:
                     assert isinstance(out, bytes)
                     query.reply_err(out)
+                elif isinstance(out, Answer) and out.data is not None:
+                    query.reply(query.key_expr, self._shared(out.data), attachment=out.payload)
                 elif isinstance(out, Answer):
-                    query.reply(query.key_expr, out.payload, attachment=out.attachment)
+                    query.reply(query.key_expr, out.payload)
                 else:
                     query.reply(query.key_expr, out)
+
+    def _shared(self, data: bytes) -> Any:
+        """``data`` in a shared-memory buffer (the bytes themselves when small, or when the pool is
+        full or the platform has none: the receiver reads the same either way)."""
+        if len(data) < SHM_MIN_BYTES or self._shm_failed:
+            return data
+        try:
+            if self._shm is None:
+                self._shm = ShmProvider.default_backend(SHM_POOL_BYTES)
+            buf = self._shm.alloc(len(data), GarbageCollect())
+        except zenoh.ZError:  # no shared memory here, or every buffer still held
+            self._shm_failed = self._shm is None
+            return data
+        buf[:] = data
+        return buf
 
     def alive(self) -> None:
         self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
@@ -202,7 +229,7 @@ def call_full(
     cancel: zenoh.CancellationToken | None = None,
     sent: Callable[[], None] | None = None,
 ) -> Answer:
-    """As ``call``, keeping the reply's attachment. ``cancel`` abandons the wait (a driver seen to die);
+    """As ``call``, keeping the reply's raw bytes. ``cancel`` abandons the wait (a driver seen to die);
     ``sent`` is called once the query is out, before the wait."""
     kw = {"cancellation_token": cancel} if cancel is not None else {}
     try:
@@ -218,7 +245,9 @@ def call_full(
     for reply in replies:
         if reply.ok is not None:
             att = reply.ok.attachment
-            return Answer(reply.ok.payload.to_bytes(), att.to_bytes() if att is not None else None)
+            if att is not None:  # arrays: the JSON rides as the attachment, the bytes as the payload
+                return Answer(att.to_bytes(), reply.ok.payload.to_bytes())
+            return Answer(reply.ok.payload.to_bytes())
         err = reply.err.payload.to_bytes()
         try:
             e = json.loads(err)["error"]

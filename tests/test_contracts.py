@@ -210,3 +210,31 @@ def test_a_proxy_reports_a_structured_error_and_nothing_moves():
             raw(arms.s, "roomhear/t/arms/set", b"not json")
         assert e2.value.code == "invalid_request"
         assert (world.rotation_rad, world.extensions_m.tolist()) == (before[0], before[1].tolist())
+
+
+def test_array_replies_carry_the_bytes_as_the_payload_in_shared_memory_and_their_json_beside():
+    """What docs/protocol.md promises a client in any language: a reply with an attachment is JSON
+    there and raw bytes in the payload (shared memory between peers on one host); a full pool or a
+    small array falls back to plain bytes that read the same."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    data = np.arange(4 * 9600, dtype="<f8").tobytes()
+    with ExitStack() as st:
+        st.enter_context(transport.session(transport.config("router", listen=[ep])))
+        srv = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
+        cli = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
+        svc = transport.Service(srv, "t", "echo")
+        st.callback(svc.close)
+        svc.serve("big", lambda _: transport.Answer(b'{"n": 1}', data))
+        svc.serve("small", lambda _: transport.Answer(b'{"n": 2}', data[:800]))
+        svc.serve("json", lambda _: b'{"n": 3}')
+        time.sleep(0.3)
+        replies = list(cli.get("roomhear/t/echo/big", timeout=5.0))
+        assert len(replies) == 1 and replies[0].ok is not None
+        assert replies[0].ok.payload.as_shm() is not None  # handed over, not copied through the link
+        assert replies[0].ok.attachment.to_bytes() == b'{"n": 1}'
+        assert transport.call_full(cli, "roomhear/t/echo/big") == transport.Answer(b'{"n": 1}', data)
+        assert transport.call_full(cli, "roomhear/t/echo/small") == transport.Answer(b'{"n": 2}', data[:800])
+        assert transport.call_full(cli, "roomhear/t/echo/json") == transport.Answer(b'{"n": 3}')
+        held = [list(cli.get("roomhear/t/echo/big", timeout=5.0))[0].ok.payload for _ in range(20)]
+        assert any(p.as_shm() is None for p in held)  # 20 x 307 kB held: the 4 MB pool is full, plain bytes
+        assert all(p.to_bytes() == data for p in held)

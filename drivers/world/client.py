@@ -56,7 +56,7 @@ class WorldClient:
         )
         d = json.loads(ans.payload)
         return Rendered(
-            NDArray.model_validate(d["rirs"]).array(ans.attachment),
+            NDArray.model_validate(d["rirs"]).array(ans.data),
             np.asarray(d["peak"], dtype=float),
             float(d["rotation_rad"]),
             np.asarray(d["extensions_m"], dtype=float),

@@ -153,8 +153,9 @@ class Measurement(BaseModel):
 class NDArray(BaseModel):
     """A numpy array on the wire: little-endian ``dtype`` (``<f8``), ``shape``, and the C-order bytes.
 
-    The bytes are either ``data`` (base64) or, for big arrays, the Zenoh attachment of
-    the same message (``data`` absent), which spares both ends a base64 pass.
+    The bytes are either ``data`` (base64) or, for big arrays, the raw bytes that travel
+    beside the message's JSON (``data`` absent; ``transport.Answer``), which spares both
+    ends a base64 pass.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -167,13 +168,13 @@ class NDArray(BaseModel):
         a = np.ascontiguousarray(a, dtype="<f8")
         return cls(dtype="<f8", shape=list(a.shape), data=base64.b64encode(a.tobytes()).decode() if inline else None)
 
-    def array(self, attachment: bytes | None = None) -> np.ndarray:
+    def array(self, beside: bytes | None = None) -> np.ndarray:
         if self.data is not None:
             raw = base64.b64decode(self.data)
-        elif attachment is not None:
-            raw = attachment
+        elif beside is not None:
+            raw = beside
         else:
-            raise ValueError("data: absent, and the message has no attachment")
+            raise ValueError("data: absent, and the message carries no raw bytes")
         a = np.frombuffer(raw, dtype="<f8")
         if a.size != int(np.prod(self.shape)):
             raise ValueError(f"data: {a.size} values do not fill shape {self.shape}")
@@ -185,7 +186,7 @@ def raw(a: np.ndarray) -> bytes:
 
 
 class MeasurementWire(Message):
-    """``Measurement`` on the wire (what ``audio/measure`` answers): the RIRs travel in the attachment."""
+    """``Measurement`` on the wire (what ``audio/measure`` answers): the RIRs travel as raw bytes beside it."""
 
     fs_hz: float
     rirs: NDArray
@@ -207,11 +208,11 @@ class MeasurementWire(Message):
         return head.model_dump_json().encode(), raw(m.rirs)
 
     @classmethod
-    def decode(cls, payload: bytes, attachment: bytes | None) -> Measurement:
+    def decode(cls, payload: bytes, data: bytes | None) -> Measurement:
         w = cls.model_validate_json(payload)
         return Measurement(
             fs_hz=w.fs_hz,
-            rirs=w.rirs.array(attachment),
+            rirs=w.rirs.array(data),
             mics_m=np.asarray(w.mics_m, dtype=float),
             t0_s=w.t0_s,
             timestamp_s=w.timestamp_s,
