@@ -32,7 +32,7 @@ import zenoh  # noqa: E402
 from roomhear_svc import transport  # noqa: E402
 from roomhear_svc.measurement.sweep import Sweep, convolve  # noqa: E402
 from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
-from roomhear_svc.up import wait_alive  # noqa: E402
+from roomhear_svc.transport import wait_alive  # noqa: E402
 
 RIR_BYTES = 4 * 9600 * 8
 

@@ -27,7 +27,8 @@ from roomhear_svc.contracts.rig import load_rig  # noqa: E402
 from roomhear_svc.inprocess import sim_rig  # noqa: E402
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy  # noqa: E402
 from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
-from roomhear_svc.up import default_rig, running, wait_alive  # noqa: E402
+from roomhear_svc.transport import wait_alive  # noqa: E402
+from roomhear_svc.up import default_rig, running  # noqa: E402
 from roomhear_svc.watch import DriverWatch  # noqa: E402
 
 Totals = collections.defaultdict[str, list[float]]

@@ -180,12 +180,18 @@ def state_of(kind: str, backend: Any) -> bytes | None:
     return None
 
 
+WORLD_WAIT_S = 30.0
+
+
 def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Event, options: dict[str, Any]) -> None:
     section = getattr(rig, kind)
     z = rig.zenoh
     cfg = transport.config(z.mode, connect or z.connect, z.listen, z.config_file, wait=True)
     with transport.session(cfg) as s:
         world = WorldClient(s, rig.robot)
+        if section.backend == "sim" and transport.wait_alive(s, rig.robot, ["sim"], WORLD_WAIT_S):
+            # ``up`` starts the world beside the drivers: a sim backend asks it for state at once
+            print(f"roomhear driver {kind}: no simulated world after {WORLD_WAIT_S} s", file=sys.stderr, flush=True)
         backend = registry.create(kind, section.backend, {**section.options, **options}, world)
         lock = threading.Lock()
         svc = transport.Service(s, rig.robot, kind)

@@ -20,6 +20,7 @@ import json
 import queue
 import re
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -221,6 +222,22 @@ class Service:
             self._token.undeclare()
 
 
+def wait_alive(s: Any, robot: str, names: list[str], timeout_s: float) -> list[str]:
+    """Names of ``robot``'s services still without a liveliness token when ``timeout_s`` runs out (empty: all up)."""
+    deadline = time.monotonic() + timeout_s
+    missing = list(names)
+    while missing and time.monotonic() < deadline:
+        seen = {
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in s.liveliness().get(f"roomhear/{robot}/alive/*", timeout=1.0)
+            if r.ok
+        }
+        missing = [n for n in names if n not in seen]
+        if missing:
+            time.sleep(0.1)
+    return missing
+
+
 def call(s: zenoh.Session, key_expr: str, payload: bytes = b"", timeout_s: float = DEFAULT_TIMEOUT_S) -> bytes:
     """One request, one answer; RemoteError for an error reply, NoReply when nobody answers in time."""
     return call_full(s, key_expr, payload, timeout_s).payload
@@ -237,6 +254,7 @@ def call_full(
     """As ``call``, keeping the reply's raw bytes. ``cancel`` abandons the wait (a driver seen to die);
     ``sent`` is called once the query is out, before the wait."""
     kw = {"cancellation_token": cancel} if cancel is not None else {}
+    t0 = time.monotonic()
     try:
         replies = s.get(key_expr, payload=payload, timeout=timeout_s, **kw)
     except zenoh.ZError:
@@ -259,6 +277,8 @@ def call_full(
             raise RemoteError(e.get("code", "error"), e.get("message", ""), e.get("field"))
         except (json.JSONDecodeError, KeyError, TypeError):
             raise RemoteError("error", err.decode(errors="replace")) from None
+    if time.monotonic() - t0 < 0.9 * timeout_s:  # Zenoh knew of no queryable and ended the query at once
+        raise NoReply(f"{key_expr}: no service answers it (is it running?)")
     raise NoReply(f"{key_expr}: no reply within {timeout_s} s (is the service running?)")
 
 

@@ -29,6 +29,7 @@ from typing import Any
 
 from roomhear_svc import transport
 from roomhear_svc.contracts.rig import RigConfig, load_rig
+from roomhear_svc.transport import wait_alive
 
 SERVICES = ("sim", "base", "arms", "audio", "planner")
 BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)
@@ -90,22 +91,6 @@ def child_commands(
         cmds[kind] = [*py, "driver", kind, "--rig", rig_path, "--connect", endpoint, *extra]
     cmds["planner"] = [*py, "planner", "--rig", rig_path, "--connect", endpoint, *(["--db", db] if db else [])]
     return cmds
-
-
-def wait_alive(s: Any, robot: str, names: list[str], timeout_s: float) -> list[str]:
-    """Names still without a liveliness token when ``timeout_s`` runs out (empty: all up)."""
-    deadline = time.monotonic() + timeout_s
-    missing = list(names)
-    while missing and time.monotonic() < deadline:
-        seen = {
-            str(r.ok.key_expr).rsplit("/", 1)[-1]
-            for r in s.liveliness().get(f"roomhear/{robot}/alive/*", timeout=1.0)
-            if r.ok
-        }
-        missing = [n for n in names if n not in seen]
-        if missing:
-            time.sleep(0.1)
-    return missing
 
 
 def log(msg: str) -> None:

@@ -238,3 +238,14 @@ def test_array_replies_carry_the_bytes_as_the_payload_in_shared_memory_and_their
         held = [list(cli.get("roomhear/t/echo/big", timeout=5.0))[0].ok.payload for _ in range(20)]
         assert any(p.as_shm() is None for p in held)  # 20 x 307 kB held: the 4 MB pool is full, plain bytes
         assert all(p.to_bytes() == data for p in held)
+
+
+def test_a_call_nobody_serves_fails_at_once_and_says_so():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with ExitStack() as st:
+        st.enter_context(transport.session(transport.config("router", listen=[ep])))
+        cli = st.enter_context(transport.session(transport.config("client", [ep])))
+        t0 = time.monotonic()
+        with pytest.raises(transport.NoReply, match="no service answers it"):
+            transport.call(cli, "roomhear/t/nobody/here", b"", 10.0)
+        assert time.monotonic() - t0 < 5.0  # not the whole timeout
