@@ -159,18 +159,15 @@ class Service:
         self._shm: ShmProvider | None = None
         self._shm_failed = False
 
-    def serve(
-        self, verb: str, handler: Handler, key_expr: str | None = None, after: Callable[[], None] | None = None
-    ) -> None:
-        """Answer ``verb`` with ``handler``; ``after`` runs once each reply is out (work that must not delay it)."""
+    def serve(self, verb: str, handler: Handler, key_expr: str | None = None) -> None:
         inbox: queue.Queue[Any] = queue.Queue()
         q = self.session.declare_queryable(key_expr or key(self.robot, self.name, verb), inbox.put)
         self._queryables.append((q, inbox))
-        t = threading.Thread(target=self._loop, args=(inbox, handler, after), name=f"{self.name}/{verb}", daemon=True)
+        t = threading.Thread(target=self._loop, args=(inbox, handler), name=f"{self.name}/{verb}", daemon=True)
         t.start()
         self._threads.append(t)
 
-    def _loop(self, inbox: queue.Queue[Any], handler: Handler, after: Callable[[], None] | None) -> None:
+    def _loop(self, inbox: queue.Queue[Any], handler: Handler) -> None:
         while True:
             query = inbox.get()
             if query is None:  # closed
@@ -187,8 +184,6 @@ class Service:
                     query.reply(query.key_expr, out.payload)
                 else:
                     query.reply(query.key_expr, out)
-            if after is not None:
-                after()
 
     def _shared(self, data: bytes) -> Any:
         """``data`` in a shared-memory buffer (the bytes themselves when small, or when the pool is

@@ -203,30 +203,9 @@ class World:
         render is reused: in noise a mission averages up to 16 sweeps per arm setting, and
         rendering each again was a third of a noisy trial's time for the same bits.
         """
-        here = self._here()
-        if self._tail is None or self._tail[0] != here:
-            self._tail = (here, self.renders)
-        got = self._rendered(here, duration_s, self._tail[1])
-        self.renders += 1
-        return got
-
-    def prepare(self, duration_s: float) -> None:
-        """Render what the next sweep at this configuration will hear, counting nothing.
-
-        The world service calls it after the arms or the base moved, while the request
-        for that sweep is still on its way; ``render`` then finds it done.
-        """
-        here = self._here()
-        counter = self._tail[1] if self._tail is not None and self._tail[0] == here else self.renders
-        self._rendered(here, duration_s, counter)
-
-    def _here(self) -> tuple[float, ...]:
-        return (*self.pose.tolist(), self.rotation_rad, *self.extensions_m.tolist())
-
-    def _rendered(self, here: tuple[float, ...], duration_s: float, counter: int) -> tuple[np.ndarray, np.ndarray]:
-        """The statistical tail is part of the room: a sweep repeated without moving hears the same
-        one (``counter``, only its noise is new), so averaging repeats cannot average the tail away."""
-        key = (*here, duration_s, counter)
+        counter = self._tail_counter()
+        assert self._tail is not None
+        key = (*self._tail[0], duration_s, counter)
         if self._last is None or self._last[0] != key:
             mics = self.mic_positions()
             src = self.pose[:2]
@@ -243,7 +222,16 @@ class World:
             peak = direct_peak(self.room, src, mics)
             peak.setflags(write=False)
             self._last = (key, rirs, peak)
+        self.renders += 1
         return self._last[1], self._last[2]
+
+    def _tail_counter(self) -> int:
+        """The statistical tail is part of the room: a sweep repeated without moving hears the same
+        one (only its noise is new), so averaging repeats cannot average the tail away."""
+        here = (*self.pose.tolist(), self.rotation_rad, *self.extensions_m.tolist())
+        if self._tail is None or self._tail[0] != here:
+            self._tail = (here, self.renders)
+        return self._tail[1]
 
     def render_measurement(self, duration_s: float) -> Rendered:
         """Everything a simulated audio device needs for one measurement, in one call (one round trip)."""

@@ -53,23 +53,6 @@ def test_a_sweep_repeated_in_place_hears_the_same_room_and_only_new_noise():
     assert not np.array_equal(a, rig.world.render(0.1)[0])
 
 
-def test_a_render_prepared_ahead_is_the_one_the_sweep_would_have_heard():
-    """The world service renders after each move, before the sweep is asked for: what the sweep then
-    hears, and every later sweep's tail and noise, are those of a world that was never asked ahead."""
-    ahead, plain = rig_at(0.5, 30.0).world, rig_at(0.5, 30.0).world
-    moves = [(0.4, 0.5), (0.4, 0.3), (1.0, 0.5), (0.4, 0.3), (1.0, 0.5)]  # away and back with no sweep between
-    for k, (rot, ext) in enumerate(moves):
-        for w in (ahead, plain):
-            w.set_arms(rot, np.full(4, ext))
-        ahead.prepare(0.1)
-        assert ahead.renders == plain.renders
-        if k == 2:
-            continue  # moved on before any sweep here
-        for _ in range(2):
-            a, b = ahead.render_measurement(0.1), plain.render_measurement(0.1)
-            assert np.array_equal(a.rirs, b.rirs) and a.noise_key == b.noise_key
-
-
 def test_noisy_scans_average_sweeps_and_clean_ones_do_not():
     """One batch of three orientations: 3 sweeps in a clean room; at 30 dB (24 dB re 1 m, 12 dB short of
     the 36 dB wanted) about 16 each, the noise estimate being good to ~1 dB. Before them, one sweep at

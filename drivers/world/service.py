@@ -46,14 +46,6 @@ class SimRender(_Strict):
 def serve_world(session: Any, robot: str, world: World) -> Service:
     svc = Service(session, robot, "sim")
     lock = threading.Lock()  # one truth: the world's verbs run one at a time
-    asked: list[float] = []  # the duration the audio device renders (known from its first sweep)
-
-    def ahead() -> None:
-        """Once the arms or the base have moved, render the next sweep while its request travels
-        (arm reply to the planner, measure request to the audio driver, render request here)."""
-        if asked:
-            with lock:
-                world.prepare(asked[-1])
 
     def move(p: bytes) -> bytes:
         d = SimMove.model_validate_json(p)
@@ -84,7 +76,6 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
 
     def render(p: bytes) -> Answer:
         d = SimRender.model_validate_json(p)
-        asked[:] = [d.duration_s]
         with lock:
             r = world.render_measurement(d.duration_s)
         head = json.dumps(
@@ -103,7 +94,7 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
             return json.dumps(world.truth()).encode()
 
     for verb, h in (("move", move), ("set_arms", set_arms), ("state", state), ("render", render), ("truth", truth)):
-        svc.serve(verb, h, after=ahead if verb in ("move", "set_arms") else None)
+        svc.serve(verb, h)
     svc.alive()
     return svc
 
