@@ -190,12 +190,15 @@ class Service:
         full or the platform has none: the receiver reads the same either way)."""
         if len(data) < SHM_MIN_BYTES or self._shm_failed:
             return data
-        try:
-            if self._shm is None:
+        if self._shm is None:
+            try:
                 self._shm = ShmProvider.default_backend(SHM_POOL_BYTES)
+            except zenoh.ZError:  # no shared memory on this platform: never ask again
+                self._shm_failed = True
+                return data
+        try:
             buf = self._shm.alloc(len(data), GarbageCollect())
-        except zenoh.ZError:  # no shared memory here, or every buffer still held
-            self._shm_failed = self._shm is None
+        except zenoh.ZError:  # every buffer still held by readers
             return data
         buf[:] = data
         return buf
