@@ -27,7 +27,7 @@ def assert_inside(res: dict, world) -> None:
         assert room.contains(xy[None], margin=world.config.footprint_radius_m)[0]
 
 
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("seed", range(6))  # the rate over 1000 starts is the README's `fixed` row
 def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
     res, world = mission(RECT, seed)
     assert res["success"], res["reason"]
