@@ -294,13 +294,14 @@ def array_fit(rows: list[list[float]]) -> ArrayFit | None:
     if r.shape[0] < 4 * len(mics) + 4:
         return ArrayFit(med, {})
     col = {m: 1 + k for k, m in enumerate(mics)}
-    a = np.zeros((r.shape[0] + len(mics), 1 + len(mics)))
+    n = r.shape[0]
+    a = np.zeros((n + len(mics), 1 + len(mics)))
     b = np.zeros(a.shape[0])
-    for k, (d, _, _, m, toa) in enumerate(r):
-        a[k, 0], a[k, col[int(m)]], b[k] = d, 1.0, toa
+    a[:n, 0], b[:n] = r[:, 0], r[:, 4]
+    a[np.arange(n), 1 + np.searchsorted(mics, r[:, 3].astype(int))] = 1.0  # the column of col[m]
     lam = TOA_SIGMA_S / (MOUNT_PRIOR_M / med)  # prior rows: a_m / c ~ 0 within MOUNT_PRIOR_M
     for j in range(len(mics)):
-        a[r.shape[0] + j, 1 + j] = lam
+        a[n + j, 1 + j] = lam
     x = np.linalg.lstsq(a, b, rcond=None)[0]
     if x[0] <= 0:
         return ArrayFit(med, {})
