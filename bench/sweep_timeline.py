@@ -60,8 +60,12 @@ def run(label: str, base: Any, arms: Any, audio: Any, cfg: MissionConfig) -> Non
     n = len(totals["measurement"])
     print(f"{label}: {wall:5.1f} s for {n} sweeps, {wall / n * 1e3:5.1f} ms a sweep")
     for name in ("arm move", "measurement", "analysis"):
-        v = totals[name]
-        print(f"  {name:12s} {sum(v) / len(v) * 1e3:6.2f} ms a call ({len(v)} calls)")
+        v = sorted(totals[name])
+        mid, p90 = v[len(v) // 2], v[int(0.9 * len(v))]
+        print(
+            f"  {name:12s} {sum(v) / len(v) * 1e3:6.2f} ms a call ({len(v)} calls; "
+            f"median {mid * 1e3:.2f}, p90 {p90 * 1e3:.2f})"
+        )
 
 
 def main() -> None:
