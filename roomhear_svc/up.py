@@ -149,15 +149,17 @@ def up(
                         log(f"{name} restarted (pid {procs[name].pid})")
             return 0
         finally:
-            for p in procs.values():
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            for p in procs.values():
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            # The world last: a sim driver still running asks it for its state until it stops.
+            for group in ([p for n, p in procs.items() if n != "sim"], [p for n, p in procs.items() if n == "sim"]):
+                for p in group:
+                    if p.poll() is None:
+                        p.send_signal(signal.SIGTERM)
+                for p in group:
+                    try:
+                        p.wait(10)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait()
             print("roomhear up: stopped", flush=True)
 
 
