@@ -139,10 +139,12 @@ def run_mission(
                 heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, c_m_s)
                 level = heard if heard is not None else level
                 want = noise.repeats(level, cfg.min_level_db, cfg.max_repeats)
-                for n in range(2, want + 1):
-                    rirs = rirs + (audio.measure(req).rirs - rirs) / n  # running mean: the noise falls as 1/sqrt(n)
-                    k.measurements += 1
-                    k.rig_time_s += rig.measurement()
+                if want > 1:  # the rest in one request: the device plays them in place and averages
+                    more = audio.measure(req.model_copy(update={"averages": want - 1}))
+                    rirs = (rirs + more.averages * more.rirs) / (1 + more.averages)  # the noise falls as 1/sqrt(n)
+                    for _ in range(more.averages):
+                        k.measurements += 1
+                        k.rig_time_s += rig.measurement()
                 return Acquired(rirs, meas, want)
 
             # The next arm setting is acquired while this one's echoes are analysed: on a rig

@@ -59,7 +59,7 @@ class Rendered:
     direct_peak: np.ndarray
     rotation_rad: float
     extensions_m: np.ndarray
-    noise_key: list[int]
+    noise_keys: list[list[int]]  # one per sweep heard in place
 
 
 @dataclass
@@ -233,13 +233,18 @@ class World:
             self._tail = (here, self.renders)
         return self._tail[1]
 
-    def render_measurement(self, duration_s: float) -> Rendered:
-        """Everything a simulated audio device needs for one measurement, in one call (one round trip)."""
+    def render_measurement(self, duration_s: float, sweeps: int = 1) -> Rendered:
+        """Everything a simulated audio device needs for ``sweeps`` sweeps in place, in one call (one
+        round trip): the RIRs, heard alike by every sweep, and a noise seed for each sweep."""
         rirs, peak = self.render(duration_s)
-        return Rendered(rirs, peak, self.rotation_rad, self.extensions_m.copy(), self.noise_key())
+        keys = [self.noise_key()]
+        for _ in range(sweeps - 1):  # each sweep counts as a render, as if it had been asked for alone
+            self.renders += 1
+            keys.append(self.noise_key())
+        return Rendered(rirs, peak, self.rotation_rad, self.extensions_m.copy(), keys)
 
     def noise_key(self) -> list[int]:
-        """Seed of the noise of the measurement just rendered: a backend draws it where it runs,
+        """Seed of the noise of the sweep just rendered: a backend draws it where it runs,
         so a recording's noise need not cross the network and is the same in every process layout."""
         return [int(self.config.seed) & 0xFFFFFFFF, *b"noise", int(self.renders)]
 

@@ -53,6 +53,44 @@ def test_a_sweep_repeated_in_place_hears_the_same_room_and_only_new_noise():
     assert not np.array_equal(a, rig.world.render(0.1)[0])
 
 
+def test_sweeps_averaged_in_one_request_are_the_mean_of_the_same_sweeps_asked_for_one_at_a_time():
+    """``fidelity = "sweep"`` records each sweep (its own noise, seeded as if asked for alone) and
+    averages the recordings: the same as four requests averaged by the caller, to rounding."""
+
+    def rig():
+        r = sim_rig({"room": RECT, "seed": 3, "engine": "fast"}, {"fidelity": "sweep", "snr_db": 10.0})
+        r.world.set_arms(0.2, np.full(4, 0.5))
+        return r
+
+    one, many = rig(), rig()
+    together = one.audio.measure(MeasureRequest(rir_length_s=0.05, averages=4))
+    alone = [many.audio.measure(MeasureRequest(rir_length_s=0.05)) for _ in range(4)]
+    assert together.averages == 4 and all(m.averages == 1 for m in alone)
+    assert one.world.renders == many.world.renders == 4  # the world counts each sweep as heard
+    mean = np.mean([m.rirs for m in alone], axis=0)
+    assert np.allclose(together.rirs, mean, rtol=0, atol=1e-12 * np.max(np.abs(mean)))
+    assert not np.allclose(together.rirs, alone[0].rirs, rtol=0, atol=1e-3 * np.max(np.abs(mean)))
+
+
+@pytest.mark.parametrize("averages", [1, 4, 16])
+def test_rir_fidelity_draws_the_noise_of_averaged_sweeps_at_once(averages):
+    """The mean of n sweeps' independent white noise is white with sigma / sqrt(n): checked against the
+    world's noise-free RIRs and direct peaks (38 400 samples: the RMS to ~0.4 %)."""
+    rig = rig_at(0.5, 30.0)
+    m = rig.audio.measure(MeasureRequest(rir_length_s=0.1, averages=averages))
+    clean, peak = rig.world.render(0.1)
+    sigma = np.std(m.rirs - clean, axis=1)
+    want = peak / 10 ** (30.0 / 20) / math.sqrt(averages)
+    assert m.averages == averages
+    assert sigma == pytest.approx(want, rel=0.04)
+
+
+def test_an_averages_count_out_of_range_is_refused_by_name():
+    for bad in (0, 65):
+        with pytest.raises(ValueError, match="averages"):
+            MeasureRequest(rir_length_s=0.1, averages=bad)
+
+
 def test_noisy_scans_average_sweeps_and_clean_ones_do_not():
     """One batch of three orientations: 3 sweeps in a clean room; at 30 dB (24 dB re 1 m, 12 dB short of
     the 36 dB wanted) about 16 each, the noise estimate being good to ~1 dB. Before them, one sweep at

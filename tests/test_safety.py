@@ -157,6 +157,34 @@ def test_the_sounddevice_backend_checks_its_recordings():
     assert audio.measure(req).rirs.shape == (4, 2400)
 
 
+def test_the_sounddevice_backend_averages_sweeps_that_share_one_latency():
+    audio, _, mics = sounddevice_backend()
+    dev: FakeDevice = audio.sd
+    one = audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()))
+    three = audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist(), averages=3))
+    assert dev.played == 1 + 3 and three.averages == 3
+    assert np.allclose(three.rirs, one.rirs, rtol=0, atol=1e-6 * np.max(np.abs(one.rirs)))  # a noiseless device
+    assert three.t0_s == pytest.approx(one.t0_s, abs=1e-9)
+    drift = dev.playrec
+
+    def later(*a, **k):  # the converters' delay grows by a sample after the first sweep
+        out = drift(*a, **k)
+        dev.latency += 1
+        return out
+
+    dev.playrec = later
+    with pytest.raises(RecordingFault, match="latency moved by \\+1.00 samples between sweeps"):
+        audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist(), averages=2))
+
+
+def test_a_refused_averages_count_renders_nothing():
+    audio, world = sim_audio({})
+    verbs = handlers("audio", audio, threading.Lock(), max_attempts=3)
+    ok, err = transport.handle(verbs["measure"], b'{"rir_length_s": 0.03, "averages": 100}')
+    assert not ok and b'"averages"' in err and b"64" in err
+    assert world.renders == 0 and audio.attempts == 0
+
+
 def test_the_recording_checks_on_plain_signals():
     rng = np.random.default_rng(0)
     good = 0.1 * rng.standard_normal((4, 1000))

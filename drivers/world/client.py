@@ -50,17 +50,16 @@ class WorldClient:
     def odometry_pose(self) -> np.ndarray:
         return np.asarray(self._call("state")["odometry"], dtype=float)
 
-    def render_measurement(self, duration_s: float) -> Rendered:
-        ans = call_full(
-            self.s, key(self.robot, "sim", "render"), json.dumps({"duration_s": duration_s}).encode(), self.timeout_s
-        )
+    def render_measurement(self, duration_s: float, sweeps: int = 1) -> Rendered:
+        body = json.dumps({"duration_s": duration_s, "sweeps": sweeps}).encode()
+        ans = call_full(self.s, key(self.robot, "sim", "render"), body, self.timeout_s)
         d = json.loads(ans.payload)
         return Rendered(
             NDArray.model_validate(d["rirs"]).array(ans.data),
             np.asarray(d["peak"], dtype=float),
             float(d["rotation_rad"]),
             np.asarray(d["extensions_m"], dtype=float),
-            [int(v) for v in d["noise_key"]],
+            [[int(v) for v in k] for k in d["noise_keys"]],
         )
 
     def truth(self) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from roomhear_svc.contracts.messages import NDArray, raw
+from roomhear_svc.contracts.messages import MAX_AVERAGES, NDArray, raw
 from roomhear_svc.transport import Answer, Service
 from sim.world import World
 
@@ -41,6 +41,7 @@ class SimArms(_Strict):
 
 class SimRender(_Strict):
     duration_s: float = Field(gt=0, le=2.0)
+    sweeps: int = Field(1, ge=1, le=MAX_AVERAGES)
 
 
 def serve_world(session: Any, robot: str, world: World) -> Service:
@@ -77,14 +78,14 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
     def render(p: bytes) -> Answer:
         d = SimRender.model_validate_json(p)
         with lock:
-            r = world.render_measurement(d.duration_s)
+            r = world.render_measurement(d.duration_s, d.sweeps)
         head = json.dumps(
             {
                 "rirs": NDArray.of(r.rirs, inline=False).model_dump(),
                 "peak": r.direct_peak.tolist(),
                 "rotation_rad": r.rotation_rad,
                 "extensions_m": r.extensions_m.tolist(),
-                "noise_key": r.noise_key,
+                "noise_keys": r.noise_keys,
             }
         ).encode()
         return Answer(head, raw(r.rirs))

@@ -18,6 +18,7 @@ from roomhear_svc.measurement.sweep import SweepConfig
 
 SCHEMA_VERSION = 1
 N_MICS = 4
+MAX_AVERAGES = 64  # sweeps one measure request may average (64 at 1 s a sweep: about a minute in place)
 EXTENSION_MIN_M = 0.1
 EXTENSION_MAX_M = 0.5
 MAX_STEP_M = 0.5
@@ -125,6 +126,12 @@ class ArmsState(Message):
 class MeasureRequest(Message):
     rir_length_s: float = Field(0.1, ge=0.005, le=2.0)
     sweep: SweepConfig | None = None
+    averages: int = Field(
+        1,
+        ge=1,
+        le=MAX_AVERAGES,
+        description="sweeps played in place, one after another, and averaged: the noise falls as 1/sqrt(averages)",
+    )
     mics_m: list[list[float]] | None = Field(
         None, description="microphone positions (robot frame) from the arms' state; a real audio device needs them"
     )
@@ -148,6 +155,7 @@ class Measurement(BaseModel):
     t0_s: float = 0.0
     timestamp_s: float = 0.0
     seq: int = 0
+    averages: int = 1  # sweeps averaged into these RIRs
 
 
 class NDArray(BaseModel):
@@ -194,6 +202,7 @@ class MeasurementWire(Message):
     t0_s: float = 0.0
     timestamp_s: float = 0.0
     seq: int = 0
+    averages: int = Field(1, ge=1, le=MAX_AVERAGES)
 
     @classmethod
     def encode(cls, m: Measurement) -> tuple[bytes, bytes]:
@@ -204,6 +213,7 @@ class MeasurementWire(Message):
             t0_s=m.t0_s,
             timestamp_s=m.timestamp_s,
             seq=m.seq,
+            averages=m.averages,
         )
         return head.model_dump_json().encode(), raw(m.rirs)
 
@@ -217,6 +227,7 @@ class MeasurementWire(Message):
             t0_s=w.t0_s,
             timestamp_s=w.timestamp_s,
             seq=w.seq,
+            averages=w.averages,
         )
 
 

@@ -3,7 +3,10 @@
 ``fidelity = "sweep"`` plays the sweep through the (optionally distorting)
 loudspeaker into the rendered room, adds noise to the recording and
 deconvolves it exactly as a real recording is. ``fidelity = "rir"`` hands the
-rendered RIR plus noise straight on, for Monte-Carlo runs. SNR is the
+rendered RIR plus noise straight on, for Monte-Carlo runs. Sweeps averaged in
+place (``MeasureRequest.averages``) hear the same room and differ in noise
+only: ``sweep`` records each and averages the recordings, ``rir`` draws their
+mean noise at once. SNR is the
 direct-path peak over the noise RMS *where the noise enters*: on the
 recording for ``sweep``, on the RIR for ``rir``.
 
@@ -87,30 +90,43 @@ class SimAudio:
         n = int(round(req.rir_length_s * fs))
         if started is not None:  # the simulated sweep is the computation that follows
             started()
-        self.attempts += 1
-        fault = opts.faults.get(self.attempts)
-        got = w.render_measurement(req.rir_length_s)
+        sweeps = req.averages
+        got = w.render_measurement(req.rir_length_s, sweeps)
         rirs, peak = got.rirs, got.direct_peak
-        noise = np.random.default_rng(np.random.SeedSequence(got.noise_key))
+
+        def noise(j: int) -> np.random.Generator:
+            return np.random.default_rng(np.random.SeedSequence(got.noise_keys[j]))
+
         if opts.fidelity == "rir":
+            self.attempts += sweeps
             if opts.snr_db is not None:
-                rirs = rirs + noise.standard_normal(rirs.shape) * (peak / 10 ** (opts.snr_db / 20))[:, None]
+                # The mean of the sweeps' independent white noise is white noise sqrt(sweeps) times
+                # weaker: drawn once, the same in distribution as drawing each sweep's and averaging.
+                sigma = peak / 10 ** (opts.snr_db / 20) / np.sqrt(sweeps)
+                rirs = rirs + noise(0).standard_normal(rirs.shape) * sigma[:, None]
         else:
             sweep = self._sweep(cfg)
             x = sweep.signal
             if opts.distortion_db is not None:
                 k, a = 10 ** (opts.distortion_db / 20), cfg.amplitude
                 x = x + k * (x**2 / a + x**3 / a**2)
-            rec = convolve(rirs, x, sweep if opts.distortion_db is None else None)
-            if opts.snr_db is not None:
-                sigma = cfg.amplitude * peak / 10 ** (opts.snr_db / 20)
-                rec = rec + noise.standard_normal(rec.shape) * sigma[:, None]
-            full_scale = 2.0 * float(np.max(np.abs(rec)))
-            xrun = False
-            if fault is not None:
-                rec, xrun = corrupt(rec, full_scale, fault)
-            check_recording(rec, full_scale, xrun)
-            rirs = deconvolve(rec, sweep, n)
+            clean = convolve(rirs, x, sweep if opts.distortion_db is None else None)  # what every sweep hears
+            sigma = cfg.amplitude * peak / 10 ** (opts.snr_db / 20) if opts.snr_db is not None else None
+            full_scale = 0.0
+            total: np.ndarray | None = None
+            for j in range(sweeps):
+                self.attempts += 1
+                rec = clean if sigma is None else clean + noise(j).standard_normal(clean.shape) * sigma[:, None]
+                if j == 0:  # the input gain, set once for the sweeps in place
+                    full_scale = 2.0 * float(np.max(np.abs(rec)))
+                xrun = False
+                if (fault := opts.faults.get(self.attempts)) is not None:
+                    rec, xrun = corrupt(rec, full_scale, fault)
+                check_recording(rec, full_scale, xrun)
+                total = rec if total is None else total + rec
+            assert total is not None
+            # Deconvolution is linear: the mean of the recordings gives the mean of their RIRs.
+            rirs = deconvolve(total if sweeps == 1 else total / sweeps, sweep, n)
         self.seq += 1
         return Measurement(
             fs_hz=fs,
@@ -118,6 +134,7 @@ class SimAudio:
             mics_m=mic_offsets(got.rotation_rad, got.extensions_m),
             timestamp_s=time.time(),
             seq=self.seq,
+            averages=sweeps,
         )
 
     def halt(self) -> None:

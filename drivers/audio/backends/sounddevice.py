@@ -5,7 +5,9 @@ goes out on ``loopback_output_channel``, wired straight back into
 ``loopback_input_channel``, so every measurement carries its own latency
 (playback to capture, converters included); ``mic_channels`` are the four
 microphones in arm order. The latency is removed to the sample and its
-fraction goes into ``t0_s``, so sample 0 is the emission.
+fraction goes into ``t0_s``, so sample 0 is the emission. Averaged sweeps
+(``MeasureRequest.averages``) are played one after another and their
+recordings averaged, provided every one came back at the same latency.
 
 ``sounddevice`` is imported only when the backend starts, so this module loads
 (and is tested, with a stand-in device) on machines without PortAudio.
@@ -20,10 +22,12 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from drivers.audio.quality import check_recording
+from drivers.audio.quality import RecordingFault, check_recording
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.estimation.toa import refine
 from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
+
+LATENCY_TOLERANCE_SAMPLES = 0.1  # averaged sweeps must share the converters' delay (1 us, 0.3 mm at 96 kHz)
 
 
 class SoundDeviceOptions(BaseModel):
@@ -64,26 +68,38 @@ class SoundDeviceAudio:
         inputs = [o.loopback_input_channel, *o.mic_channels]
         if started is not None:  # the blocking call below plays at once
             started()
-        rec = self.sd.playrec(
-            out, samplerate=fs, input_mapping=[c + 1 for c in inputs], device=o.device, dtype="float32", blocking=True
-        )
-        rec = np.asarray(rec, dtype=float).T  # channels x samples
-        # PortAudio's flags of the last blocking call: input overflow / output underflow.
-        status = self.sd.get_status() if hasattr(self.sd, "get_status") else None
-        check_recording(rec, 1.0, xrun=bool(status))  # float32 samples: full scale is 1.0
-        loop = deconvolve(rec[:1], sweep, int(o.max_latency_s * fs))[0]
-        k = int(np.argmax(loop))
-        lat, _ = refine(loop, np.array([k]))
-        whole = int(np.round(lat[0]))  # the rest, within half a sample, goes into t0_s
-        rirs = deconvolve(rec[1:], sweep, n_rir, latency_samples=whole)
+        mapping = [c + 1 for c in inputs]
+        total: np.ndarray | None = None
+        first, whole = 0.0, 0
+        for j in range(req.averages):
+            rec = self.sd.playrec(
+                out, samplerate=fs, input_mapping=mapping, device=o.device, dtype="float32", blocking=True
+            )
+            rec = np.asarray(rec, dtype=float).T  # channels x samples
+            # PortAudio's flags of the last blocking call: input overflow / output underflow.
+            status = self.sd.get_status() if hasattr(self.sd, "get_status") else None
+            check_recording(rec, 1.0, xrun=bool(status))  # float32 samples: full scale is 1.0
+            loop = deconvolve(rec[:1], sweep, int(o.max_latency_s * fs))[0]
+            lat, _ = refine(loop, np.array([int(np.argmax(loop))]))
+            if j == 0:
+                first, whole = float(lat[0]), int(np.round(lat[0]))  # the rest, within half a sample, goes into t0_s
+            elif abs(float(lat[0]) - first) > LATENCY_TOLERANCE_SAMPLES:
+                # Averaging sweeps that arrived at different delays would smear every echo.
+                moved = float(lat[0]) - first
+                raise RecordingFault("xrun", f"the loopback latency moved by {moved:+.2f} samples between sweeps")
+            total = rec if total is None else total + rec
+        assert total is not None
+        mean = total if req.averages == 1 else total / req.averages
+        rirs = deconvolve(mean[1:], sweep, n_rir, latency_samples=whole)
         self.seq += 1
         return Measurement(
             fs_hz=fs,
             rirs=rirs,
             mics_m=np.asarray(req.mics_m, dtype=float),
-            t0_s=-(float(lat[0]) - whole) / fs,
+            t0_s=-(first - whole) / fs,
             timestamp_s=time.time(),
             seq=self.seq,
+            averages=req.averages,
         )
 
     def halt(self) -> None:
