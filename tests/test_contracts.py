@@ -197,6 +197,9 @@ def test_audio_contract(name):
         assert np.linalg.norm(m.mics_m, axis=1) == pytest.approx([0.3] * 4)
         d = np.linalg.norm(m.mics_m[0]) / 343.0 * 96_000
         assert int(np.argmax(m.rirs[0])) in (int(np.floor(d)), int(np.ceil(d)))  # sample 0 is the emission
+        m3 = audio.measure(MeasureRequest(rir_length_s=0.05, averages=3))  # three sweeps in place, one request
+        assert m3.averages == 3 and world.renders == 1 + 3  # the world heard each sweep
+        assert np.array_equal(m3.rirs, m.rirs)  # a noiseless room: the mean of equal sweeps
 
 
 def test_a_proxy_reports_a_structured_error_and_nothing_moves():
