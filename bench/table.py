@@ -9,6 +9,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def fmt(x: float | None, spec: str = ".4f") -> str:
     return "-" if x is None else format(x, spec)
@@ -41,27 +43,34 @@ def main() -> None:
 
 
 def overlays(out: Path, img: Path) -> None:
-    """errors and steps histograms per scenario, both planners overlaid (densities: trial counts differ)."""
+    """errors and steps histograms per scenario, both planners overlaid (fractions: trial counts differ)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
     from roomhear_svc.plots import plt
 
     img.mkdir(parents=True, exist_ok=True)
     for scen in ("fixed", "random", "polygon", "noisy"):
         fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-        for planner in ("paper", "fast"):
-            f = out / f"{scen}-{planner}" / "summary.json"
-            if not f.exists():
-                continue
-            rows = json.loads(f.read_text())["rows"]
-            key = "corner_error_cm" if scen == "polygon" else "side_error_cm"
-            errs = [e for r in rows if r["success"] for e in r[key]]
-            if errs:
-                axes[0].hist(errs, bins=40, density=True, alpha=0.6, label=f"{planner} ({len(rows)} trials)")
-            axes[1].hist([r["stops"] for r in rows], bins=range(0, 102, 2), density=True, alpha=0.6, label=planner)
+        found = {p: out / f"{scen}-{p}" / "summary.json" for p in ("paper", "fast")}
+        runs = {p: json.loads(f.read_text())["rows"] for p, f in found.items() if f.exists()}
+        top = max((r["stops"] for rows in runs.values() for r in rows), default=100)
+        bins = range(0, max(102, top + 2 * (top // 100 + 1)), 2 * (top // 100 + 1))  # the stop budget shown whole
+        key = "corner_error_cm" if scen == "polygon" else "side_error_cm"
+        errs = {p: np.array([e for r in rows if r["success"] for e in r[key]]) for p, rows in runs.items()}
+        seen = np.concatenate([e[e > 0] for e in errs.values()] or [np.ones(1)])
+        # Log-spaced bins shared by both planners: their errors differ by orders of magnitude.
+        ebins = np.geomspace(seen.min(), seen.max() * 1.0001, 41) if seen.size and seen.min() < seen.max() else 40
+        for planner, rows in runs.items():
+            e = np.maximum(errs[planner], seen.min())
+            if e.size:
+                w = np.full(e.size, 1.0 / e.size)
+                axes[0].hist(e, bins=ebins, weights=w, alpha=0.6, label=f"{planner} ({len(rows)} trials)")
+            axes[1].hist([r["stops"] for r in rows], bins=bins, density=True, alpha=0.6, label=planner)
+        axes[0].set_xscale("log")
         axes[0].set_xlabel("corner error (cm)" if scen == "polygon" else "dimension error (cm)")
+        axes[0].set_ylabel(f"fraction of successful trials' {'corners' if scen == 'polygon' else 'sides'}")
         axes[1].set_xlabel("robot steps (stops) to finish")
+        axes[1].set_ylabel("density")
         for ax in axes:
-            ax.set_ylabel("density")
             ax.legend(fontsize=8)
         fig.suptitle(f"scenario {scen}")
         fig.tight_layout()
