@@ -8,13 +8,12 @@ RH=${RH:-roomhear}
 time $RH eval --scenario fixed --trials 1000 --jobs 2 --seed 1 --planner fast --out "$OUT/fixed-fast"
 time $RH eval --scenario random --trials 1000 --jobs 2 --seed 1 --planner fast --out "$OUT/random-fast"
 $RH eval --scenario polygon --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/polygon-fast"
-# noisy rooms average up to 16 sweeps per arm configuration: ~15 s of CPU per trial (~25 min here)
+# noisy rooms average up to 16 sweeps per arm configuration (in one request): ~2 s of CPU per trial
 $RH eval --scenario noisy --trials "${NOISY_TRIALS:-200}" --jobs 2 --seed 1 --planner fast --out "$OUT/noisy-fast"
-# the paper's planner takes ~15x longer per trial (about 30 min for each 1000 here), ~10x more again on
-# polygons, and in noisy rooms its 36 orientations a scan, each averaged over 16 sweeps, make minutes a
-# trial: those two get PAPER_POLYGON_TRIALS / PAPER_NOISY_TRIALS (20 / 10 by default)
+# the paper's planner takes ~10x longer per trial (about 35 min for each 1000 here), 30-36 s of CPU a
+# trial on polygons and in noisy rooms (36 orientations a scan, up to 200 stops): 50-60 min for each 200
 P=${PAPER_TRIALS:-1000}
 $RH eval --scenario fixed --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/fixed-paper"
 $RH eval --scenario random --trials "$P" --jobs 2 --seed 1 --planner paper --out "$OUT/random-paper"
-$RH eval --scenario polygon --trials "${PAPER_POLYGON_TRIALS:-20}" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
-$RH eval --scenario noisy --trials "${PAPER_NOISY_TRIALS:-10}" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"
+$RH eval --scenario polygon --trials "${PAPER_POLYGON_TRIALS:-200}" --jobs 2 --seed 1 --planner paper --out "$OUT/polygon-paper"
+$RH eval --scenario noisy --trials "${PAPER_NOISY_TRIALS:-200}" --jobs 2 --seed 1 --planner paper --out "$OUT/noisy-paper"
