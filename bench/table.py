@@ -57,10 +57,11 @@ def overlays(out: Path, img: Path) -> None:
         key = "corner_error_cm" if scen == "polygon" else "side_error_cm"
         errs = {p: np.array([e for r in rows if r["success"] for e in r[key]]) for p, rows in runs.items()}
         seen = np.concatenate([e[e > 0] for e in errs.values()] or [np.ones(1)])
+        floor = float(seen.min()) if seen.size else 1.0  # no success anywhere: nothing to draw on the left
         # Log-spaced bins shared by both planners: their errors differ by orders of magnitude.
-        ebins = np.geomspace(seen.min(), seen.max() * 1.0001, 41) if seen.size and seen.min() < seen.max() else 40
+        ebins = np.geomspace(floor, seen.max() * 1.0001, 41) if seen.size and floor < seen.max() else 40
         for planner, rows in runs.items():
-            e = np.maximum(errs[planner], seen.min())
+            e = np.maximum(errs[planner], floor)
             if e.size:
                 w = np.full(e.size, 1.0 / e.size)
                 axes[0].hist(e, bins=ebins, weights=w, alpha=0.6, label=f"{planner} ({len(rows)} trials)")
