@@ -142,8 +142,8 @@ def run_mission(
                 if want > 1:  # the rest in one request: the device plays them in place and averages
                     more = audio.measure(req.model_copy(update={"averages": want - 1}))
                     rirs = (rirs + more.averages * more.rirs) / (1 + more.averages)  # the noise falls as 1/sqrt(n)
-                    for _ in range(more.averages):
-                        k.measurements += 1
+                    k.measurements += more.averages
+                    for _ in range(more.averages):  # added one sweep at a time, as the rest of the rig time is
                         k.rig_time_s += rig.measurement()
                 return Acquired(rirs, meas, want)
 
