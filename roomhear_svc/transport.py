@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import queue
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -136,10 +137,15 @@ def handle(handler: Handler, payload: bytes) -> tuple[bool, bytes | Answer]:
 
 @dataclass(frozen=True)
 class Answer:
-    """A reply's JSON and the raw bytes of its arrays (on the wire: the attachment and the payload)."""
+    """A reply's JSON and the raw bytes of its arrays (on the wire: the attachment and the payload).
+
+    ``then`` runs on the service's thread once the reply is out: work the asker need not
+    wait for (the world service prepares the next render there).
+    """
 
     payload: bytes
     data: bytes | None = None
+    then: Callable[[], None] | None = None
 
 
 Handler = Callable[[bytes], "bytes | Answer"]
@@ -156,12 +162,19 @@ class Service:
         self._threads: list[threading.Thread] = []
         self._token: Any = None
         self._stop = threading.Event()
+        self._on_close: list[Callable[[], None]] = []
         self._shm: ShmProvider | None = None
         self._shm_failed = False
 
-    def serve(self, verb: str, handler: Handler, key_expr: str | None = None) -> None:
+    def serve(self, verb: str, handler: Handler, key_expr: str | None = None, inline: bool = False) -> None:
+        """Answer ``verb`` with ``handler``. ``inline``: in Zenoh's own callback thread, one thread
+        wake-up less a query, for handlers that are brief and never wait on Zenoh themselves."""
+        k = key_expr or key(self.robot, self.name, verb)
+        if inline:
+            self._queryables.append((self.session.declare_queryable(k, lambda q: self._answer(q, handler)), None))
+            return
         inbox: queue.Queue[Any] = queue.Queue()
-        q = self.session.declare_queryable(key_expr or key(self.robot, self.name, verb), inbox.put)
+        q = self.session.declare_queryable(k, inbox.put)
         self._queryables.append((q, inbox))
         t = threading.Thread(target=self._loop, args=(inbox, handler), name=f"{self.name}/{verb}", daemon=True)
         t.start()
@@ -172,18 +185,27 @@ class Service:
             query = inbox.get()
             if query is None:  # closed
                 return
-            with query:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                ok, out = handle(handler, payload)
-                if not ok:
-                    assert isinstance(out, bytes)
-                    query.reply_err(out)
-                elif isinstance(out, Answer) and out.data is not None:
-                    query.reply(query.key_expr, self._shared(out.data), attachment=out.payload)
-                elif isinstance(out, Answer):
-                    query.reply(query.key_expr, out.payload)
-                else:
-                    query.reply(query.key_expr, out)
+            self._answer(query, handler)
+
+    def _answer(self, query: Any, handler: Handler) -> None:
+        with query:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            ok, out = handle(handler, payload)
+            if not ok:
+                assert isinstance(out, bytes)
+                query.reply_err(out)
+            elif isinstance(out, Answer) and out.data is not None:
+                query.reply(query.key_expr, self._shared(out.data), attachment=out.payload)
+            elif isinstance(out, Answer):
+                query.reply(query.key_expr, out.payload)
+            else:
+                query.reply(query.key_expr, out)
+        # out of the ``with``: the query is closed, so the asker has its answer and its end
+        if isinstance(out, Answer) and out.then is not None:
+            try:
+                out.then()
+            except Exception as exc:  # after the reply: nobody to tell but the log
+                print(f"roomhear {self.name}: after a reply: {exc!r}", file=sys.stderr, flush=True)
 
     def _shared(self, data: bytes) -> Any:
         """``data`` in a shared-memory buffer (the bytes themselves when small, or when the pool is
@@ -209,11 +231,22 @@ class Service:
     def publisher(self, verb: str) -> Any:
         return self.session.declare_publisher(key(self.robot, self.name, verb))
 
+    @property
+    def closed(self) -> bool:
+        return self._stop.is_set()
+
+    def on_close(self, f: Callable[[], None]) -> None:
+        """``f`` runs when the service closes: to wake a thread of the service's own so that it ends."""
+        self._on_close.append(f)
+
     def close(self) -> None:
         self._stop.set()
+        for f in self._on_close:
+            f()
         for q, inbox in self._queryables:
             q.undeclare()
-            inbox.put(None)
+            if inbox is not None:
+                inbox.put(None)
         for t in self._threads:
             t.join(5.0)
         if self._token is not None:
