@@ -1,12 +1,15 @@
 """Work the simulator does ahead of need: the same bits as done on demand, and it is actually used.
 
-Through the services the world renders an arm setting's RIRs once the move is answered: that
-only moves work off the sweep's critical path (bench/services_overhead.py), so everything it
-returns must equal what a world without it returns.
+Through the services the world renders an arm setting's RIRs once the move is answered, and
+the simulated device draws the next sweep's noise while it waits; both only move work off the
+sweep's critical path (bench/services_overhead.py), so everything they return must equal what
+a simulator without them returns.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 import threading
 import time
 
@@ -14,9 +17,12 @@ import numpy as np
 import pytest
 
 import sim.world as world_module
+from drivers.audio.backends.sim import in_idle_thread
 from drivers.world.client import WorldClient
 from drivers.world.service import serve_world
 from roomhear_svc import transport
+from roomhear_svc.contracts.messages import MeasureRequest
+from roomhear_svc.inprocess import sim_rig
 from sim.world import create as create_world
 from tests.services import free_port
 
@@ -83,6 +89,32 @@ def test_the_prepared_render_is_not_computed_again(renders):
     assert renders[0] == n + 2
 
 
+def test_noise_drawn_ahead_is_the_noise_each_sweep_would_draw():
+    """The same sweeps, one device drawing ahead and one not: equal RIRs bit for bit, including after
+    a sweep the device did not hear (its seed was not the one drawn) and an averaged request."""
+
+    def rig():
+        r = sim_rig(WORLD, {"fidelity": "sweep", "snr_db": 20.0})
+        r.world.set_arms(0.2, np.full(4, 0.4))
+        return r
+
+    ahead, plain = rig(), rig()
+    plain.audio._draw_ahead = lambda *_: None  # type: ignore[method-assign]
+    req = MeasureRequest(rir_length_s=0.05)
+    for step in ["sweep", "sweep", "arms", "sweep", "unheard", "sweep", "averaged", "sweep"]:
+        for r in (ahead, plain):
+            if step == "arms":
+                r.world.set_arms(1.1, np.full(4, 0.45))
+            elif step == "unheard":
+                r.world.render_measurement(0.05)  # a sweep outside this device: the next seed moves on
+            else:
+                m = r.audio.measure(req.model_copy(update={"averages": 3}) if step == "averaged" else req)
+                r.got = [*getattr(r, "got", []), m.rirs]
+    assert all(np.array_equal(a, b) for a, b in zip(ahead.got, plain.got, strict=True))
+    # drawn ahead: every sweep after the first but the one after the unheard sweep
+    assert ahead.audio.drawn_ahead == 4 and plain.audio.drawn_ahead == 0
+
+
 def test_the_world_service_prepares_the_render_that_follows_an_arm_move(renders):
     ep = f"tcp/127.0.0.1:{free_port()}"
     world, twin = create_world(WORLD), create_world(WORLD)
@@ -137,3 +169,11 @@ def test_work_after_a_reply_runs_once_the_reply_is_out_and_its_fault_only_logs(i
         finally:
             svc.close()
     assert "after-work failed" in capfd.readouterr().err
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SCHED_IDLE is Linux's")
+def test_idle_priority_is_the_calling_threads_alone():
+    seen: list[int] = []
+    in_idle_thread("probe", lambda: seen.append(os.sched_getscheduler(0))).join(5.0)
+    assert seen == [os.SCHED_IDLE]
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

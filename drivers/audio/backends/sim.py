@@ -19,8 +19,12 @@ xrun) to test that the driver notices them.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any, Literal
 
 import numpy as np
@@ -67,6 +71,26 @@ def corrupt(rec: np.ndarray, full_scale: float, kind: str) -> tuple[np.ndarray, 
     return out, True
 
 
+def in_idle_thread(name: str, work: Callable[[], None]) -> threading.Thread:
+    """Start ``work`` on a daemon thread that runs only on a CPU with nothing else to do (Linux ``SCHED_IDLE``).
+
+    For work done ahead of need: on the two cores of a laptop or CI machine it must not delay
+    the messages of the sweep in hand, which a normal-priority thread did (an arm move over
+    the services took 4.3 ms instead of 2.9). Only for work that holds the GIL little (numpy's
+    draws release it): a thread holding it at idle priority would stall its whole process.
+    Elsewhere than Linux the thread keeps its normal priority.
+    """
+
+    def run() -> None:
+        with contextlib.suppress(AttributeError, OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        work()
+
+    t = threading.Thread(target=run, name=name, daemon=True)
+    t.start()
+    return t
+
+
 class SimAudio:
     def __init__(self, world: World, options: SimAudioOptions) -> None:
         self.world = world
@@ -74,6 +98,8 @@ class SimAudio:
         self._sweeps: dict[SweepConfig, Sweep] = {}
         self.seq = 0
         self.attempts = 0
+        self.drawn_ahead = 0  # sweeps whose noise was ready when they were heard
+        self._ahead: tuple[tuple[int, ...], tuple[int, ...], Future[np.ndarray]] | None = None
 
     def _sweep(self, cfg: SweepConfig) -> Sweep:
         if cfg not in self._sweeps:
@@ -116,7 +142,7 @@ class SimAudio:
             total: np.ndarray | None = None
             for j in range(sweeps):
                 self.attempts += 1
-                rec = clean if sigma is None else clean + noise(j).standard_normal(clean.shape) * sigma[:, None]
+                rec = clean if sigma is None else clean + self._white(got.noise_keys[j], clean.shape) * sigma[:, None]
                 if j == 0:  # the input gain, set once for the sweeps in place
                     full_scale = 2.0 * float(np.max(np.abs(rec)))
                 xrun = False
@@ -127,6 +153,8 @@ class SimAudio:
             assert total is not None
             # Deconvolution is linear: the mean of the recordings gives the mean of their RIRs.
             rirs = deconvolve(total if sweeps == 1 else total / sweeps, sweep, n)
+            if sigma is not None:
+                self._draw_ahead(got.noise_keys[-1], clean.shape)
         self.seq += 1
         return Measurement(
             fs_hz=fs,
@@ -136,6 +164,35 @@ class SimAudio:
             seq=self.seq,
             averages=sweeps,
         )
+
+    def _white(self, key: list[int], shape: tuple[int, ...]) -> np.ndarray:
+        """Unit white noise of the sweep with noise seed ``key``: the one drawn ahead if it is this one."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == tuple(key) and ahead[1] == shape:
+            self.drawn_ahead += 1
+            return ahead[2].result()
+        return np.random.default_rng(np.random.SeedSequence(key)).standard_normal(shape)
+
+    def _draw_ahead(self, last: list[int], shape: tuple[int, ...]) -> None:
+        """Draw the next sweep's recording noise, at idle priority, while the device waits for it.
+
+        The world numbers its sweeps, so the next one's seed is the last one's plus one
+        (if it is not, ``_white`` draws afresh: the same bits either way). The noise is a
+        fifth of a simulated sweep (5 ms of 23 here); through the services it is drawn
+        while the messages of the next arm move travel, off the sweep's critical path.
+        In one process the mission's own work fills that time, so little is gained there.
+        """
+        key = (*last[:-1], last[-1] + 1)
+        fut: Future[np.ndarray] = Future()
+
+        def draw() -> None:
+            try:
+                fut.set_result(np.random.default_rng(np.random.SeedSequence(list(key))).standard_normal(shape))
+            except BaseException as exc:  # handed to the sweep that uses it
+                fut.set_exception(exc)
+
+        in_idle_thread("sim-audio/noise", draw)
+        self._ahead = (key, shape, fut)
 
     def halt(self) -> None:
         """A simulated sweep takes no time: nothing is playing to silence."""
