@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import queue
 import re
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -137,15 +136,10 @@ def handle(handler: Handler, payload: bytes) -> tuple[bool, bytes | Answer]:
 
 @dataclass(frozen=True)
 class Answer:
-    """A reply's JSON and the raw bytes of its arrays (on the wire: the attachment and the payload).
-
-    ``then`` runs on the service's thread once the reply is out: work the asker need not
-    wait for (the world service prepares the next render there).
-    """
+    """A reply's JSON and the raw bytes of its arrays (on the wire: the attachment and the payload)."""
 
     payload: bytes
     data: bytes | None = None
-    then: Callable[[], None] | None = None
 
 
 Handler = Callable[[bytes], "bytes | Answer"]
@@ -162,7 +156,6 @@ class Service:
         self._threads: list[threading.Thread] = []
         self._token: Any = None
         self._stop = threading.Event()
-        self._on_close: list[Callable[[], None]] = []
         self._shm: ShmProvider | None = None
         self._shm_failed = False
 
@@ -200,12 +193,6 @@ class Service:
                 query.reply(query.key_expr, out.payload)
             else:
                 query.reply(query.key_expr, out)
-        # out of the ``with``: the query is closed, so the asker has its answer and its end
-        if isinstance(out, Answer) and out.then is not None:
-            try:
-                out.then()
-            except Exception as exc:  # after the reply: nobody to tell but the log
-                print(f"roomhear {self.name}: after a reply: {exc!r}", file=sys.stderr, flush=True)
 
     def _shared(self, data: bytes) -> Any:
         """``data`` in a shared-memory buffer (the bytes themselves when small, or when the pool is
@@ -231,18 +218,8 @@ class Service:
     def publisher(self, verb: str) -> Any:
         return self.session.declare_publisher(key(self.robot, self.name, verb))
 
-    @property
-    def closed(self) -> bool:
-        return self._stop.is_set()
-
-    def on_close(self, f: Callable[[], None]) -> None:
-        """``f`` runs when the service closes: to wake a thread of the service's own so that it ends."""
-        self._on_close.append(f)
-
     def close(self) -> None:
         self._stop.set()
-        for f in self._on_close:
-            f()
         for q, inbox in self._queryables:
             q.undeclare()
             if inbox is not None:

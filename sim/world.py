@@ -203,26 +203,9 @@ class World:
         render is reused: in noise a mission averages up to 16 sweeps per arm setting, and
         rendering each again was a third of a noisy trial's time for the same bits.
         """
-        rirs, peak = self._rendered(duration_s, self._tail_counter())
-        self.renders += 1
-        return rirs, peak
-
-    def prepare(self, duration_s: float) -> None:
-        """Compute what the next ``render(duration_s)`` will return, if nothing moves first, without
-        rendering: no sweep is heard, no counter moves, so what follows is unchanged bit for bit.
-
-        The world service calls it once an arm move is answered: the render request comes
-        a few round trips later, and the RIRs are then ready instead of computed while the
-        audio driver waits (bench/sweep_timeline.py). In one process nothing waits between
-        the two, so the in-process rig never calls it.
-        """
-        here = self._here()
-        counter = self._tail[1] if self._tail is not None and self._tail[0] == here else self.renders
-        self._rendered(duration_s, counter)
-
-    def _rendered(self, duration_s: float, counter: int) -> tuple[np.ndarray, np.ndarray]:
-        """The current configuration's RIRs and peaks with tail ``counter``: cached, computed on a miss."""
-        key = (*self._here(), duration_s, counter)
+        counter = self._tail_counter()
+        assert self._tail is not None
+        key = (*self._tail[0], duration_s, counter)
         if self._last is None or self._last[0] != key:
             mics = self.mic_positions()
             src = self.pose[:2]
@@ -239,15 +222,13 @@ class World:
             peak = direct_peak(self.room, src, mics)
             peak.setflags(write=False)
             self._last = (key, rirs, peak)
+        self.renders += 1
         return self._last[1], self._last[2]
-
-    def _here(self) -> tuple[float, ...]:
-        return (*self.pose.tolist(), self.rotation_rad, *self.extensions_m.tolist())
 
     def _tail_counter(self) -> int:
         """The statistical tail is part of the room: a sweep repeated without moving hears the same
         one (only its noise is new), so averaging repeats cannot average the tail away."""
-        here = self._here()
+        here = (*self.pose.tolist(), self.rotation_rad, *self.extensions_m.tolist())
         if self._tail is None or self._tail[0] != here:
             self._tail = (here, self.renders)
         return self._tail[1]

@@ -8,7 +8,6 @@ sim backends and reports use them.
 from __future__ import annotations
 
 import json
-import sys
 import threading
 from typing import Any
 
@@ -48,25 +47,6 @@ class SimRender(_Strict):
 def serve_world(session: Any, robot: str, world: World) -> Service:
     svc = Service(session, robot, "sim")
     lock = threading.Lock()  # one truth: the world's verbs run one at a time
-    rendered_s: list[float] = []  # the last render's length: the next one is almost surely the same
-    wanted = threading.Event()
-
-    def preparer() -> None:
-        """The next render's RIRs, computed once an arm move is answered.
-
-        At normal priority: at idle priority it held the GIL while the CPUs were busy, and
-        the render request it prepared for waited on it (bench/services_overhead.py: 1.20
-        against 1.13, median of 5 same-run pairs)."""
-        while True:
-            wanted.wait()
-            wanted.clear()
-            if svc.closed:
-                return
-            try:
-                with lock:
-                    world.prepare(rendered_s[-1])
-            except Exception as exc:  # the render will compute it then: slower, the same
-                print(f"roomhear world: preparing a render: {exc!r}", file=sys.stderr, flush=True)
 
     def move(p: bytes) -> bytes:
         d = SimMove.model_validate_json(p)
@@ -76,15 +56,12 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
             {"travelled_m": out.travelled_m, "contact": out.contact, "odometry": out.odometry.tolist()}
         ).encode()
 
-    def set_arms(p: bytes) -> Answer:
+    def set_arms(p: bytes) -> bytes:
         d = SimArms.model_validate_json(p)
         with lock:
             ok = world.set_arms(d.rotation_rad, np.asarray(d.extensions_m, dtype=float))
             rot, ext = world.arms_state()
-        # A sweep follows an arm move: its RIRs are computed while the reply travels and the
-        # audio driver's request comes, not after (the result is the same bits either way).
-        then = wanted.set if ok and rendered_s else None
-        return Answer(json.dumps({"ok": ok, "rotation_rad": rot, "extensions_m": ext.tolist()}).encode(), then=then)
+        return json.dumps({"ok": ok, "rotation_rad": rot, "extensions_m": ext.tolist()}).encode()
 
     def state(_: bytes) -> bytes:
         with lock:
@@ -102,7 +79,6 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
         d = SimRender.model_validate_json(p)
         with lock:
             r = world.render_measurement(d.duration_s, d.sweeps)
-            rendered_s[:] = [d.duration_s]
         head = json.dumps(
             {
                 "rirs": NDArray.of(r.rirs, inline=False).model_dump(),
@@ -118,8 +94,8 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
         with lock:
             return json.dumps(world.truth()).encode()
 
-    threading.Thread(target=preparer, name="sim/prepare", daemon=True).start()
-    svc.on_close(wanted.set)
+    # Inline, in Zenoh's callback thread: the world's verbs are brief and never wait on Zenoh, and
+    # each sweep asks it twice (set_arms, render), so a thread wake-up less each time counts.
     for verb, h in (("move", move), ("set_arms", set_arms), ("state", state), ("render", render), ("truth", truth)):
         svc.serve(verb, h, inline=True)
     svc.alive()
