@@ -31,16 +31,18 @@ def test_noise_drawn_ahead_is_the_noise_each_sweep_would_draw():
     ahead, plain = rig(), rig()
     plain.audio._draw_ahead = lambda *_: None  # type: ignore[method-assign]
     req = MeasureRequest(rir_length_s=0.05)
+    heard: dict[str, list[np.ndarray]] = {"ahead": [], "plain": []}
     for step in ["sweep", "sweep", "arms", "sweep", "unheard", "sweep", "averaged", "sweep"]:
-        for r in (ahead, plain):
+        for name, r in (("ahead", ahead), ("plain", plain)):
             if step == "arms":
                 r.world.set_arms(1.1, np.full(4, 0.45))
             elif step == "unheard":
                 r.world.render_measurement(0.05)  # a sweep outside this device: the next seed moves on
             else:
                 m = r.audio.measure(req.model_copy(update={"averages": 3}) if step == "averaged" else req)
-                r.got = [*getattr(r, "got", []), m.rirs]
-    assert all(np.array_equal(a, b) for a, b in zip(ahead.got, plain.got, strict=True))
+                heard[name].append(m.rirs)
+    assert len(heard["ahead"]) == 6
+    assert all(np.array_equal(a, b) for a, b in zip(heard["ahead"], heard["plain"], strict=True))
     # drawn ahead: every sweep after the first but the one after the unheard sweep
     assert ahead.audio.drawn_ahead == 4 and plain.audio.drawn_ahead == 0
 

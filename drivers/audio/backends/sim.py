@@ -14,7 +14,8 @@ The simulated converter's full scale sits 6 dB above the loudest clean
 sample (a well-set input gain), so a clean recording never clips and the
 recording checks of ``drivers.audio.quality`` run on the same path as on a
 rig. ``faults`` corrupts chosen attempts on purpose (clipped, silent channel,
-xrun) to test that the driver notices them.
+xrun) to test that the driver notices them. The next sweep's noise is drawn
+between requests (``SimAudio._draw_ahead``), off the sweep's critical path.
 """
 
 from __future__ import annotations
