@@ -39,12 +39,30 @@ def test_noise_drawn_ahead_is_the_noise_each_sweep_would_draw():
             elif step == "unheard":
                 r.world.render_measurement(0.05)  # a sweep outside this device: the next seed moves on
             else:
+                if r.audio._ahead is not None:  # let the idle thread finish, however busy the machine
+                    r.audio._ahead[2].result(timeout=30.0)
                 m = r.audio.measure(req.model_copy(update={"averages": 3}) if step == "averaged" else req)
                 heard[name].append(m.rirs)
     assert len(heard["ahead"]) == 6
     assert all(np.array_equal(a, b) for a, b in zip(heard["ahead"], heard["plain"], strict=True))
     # drawn ahead: every sweep after the first but the one after the unheard sweep
     assert ahead.audio.drawn_ahead == 4 and plain.audio.drawn_ahead == 0
+
+
+def test_a_sweep_whose_noise_is_not_ready_draws_its_own(monkeypatch):
+    """An idle-priority thread starved by a busy machine is not waited for: the sweep draws its noise
+    itself, the same bits, without stalling until the machine is idle."""
+    import drivers.audio.backends.sim as sim_audio
+
+    monkeypatch.setattr(sim_audio, "in_idle_thread", lambda name, work: None)  # the thread never runs
+    rigs = [sim_rig(WORLD, {"fidelity": "sweep", "snr_db": 20.0}) for _ in range(2)]
+    rigs[1].audio._draw_ahead = lambda *_: None  # type: ignore[method-assign]
+    req = MeasureRequest(rir_length_s=0.05)
+    for _ in range(3):
+        a, b = (r.audio.measure(req) for r in rigs)
+        assert np.array_equal(a.rirs, b.rirs)
+    assert rigs[0].audio._ahead is not None and not rigs[0].audio._ahead[2].done()
+    assert rigs[0].audio.drawn_ahead == 0
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SCHED_IDLE is Linux's")

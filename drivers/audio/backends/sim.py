@@ -167,9 +167,11 @@ class SimAudio:
         )
 
     def _white(self, key: list[int], shape: tuple[int, ...]) -> np.ndarray:
-        """Unit white noise of the sweep with noise seed ``key``: the one drawn ahead if it is this one."""
+        """Unit white noise of the sweep with noise seed ``key``: the one drawn ahead if it is this one
+        and is ready. Never waited for: on a machine kept busy by other work an idle-priority thread
+        may not run for seconds, and the sweep then draws its own (the same bits)."""
         ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] == tuple(key) and ahead[1] == shape:
+        if ahead is not None and ahead[0] == tuple(key) and ahead[1] == shape and ahead[2].done():
             self.drawn_ahead += 1
             return ahead[2].result()
         return np.random.default_rng(np.random.SeedSequence(key)).standard_normal(shape)
