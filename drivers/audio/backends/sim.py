@@ -24,7 +24,7 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from typing import Any, Literal
 
@@ -70,6 +70,11 @@ def corrupt(rec: np.ndarray, full_scale: float, kind: str) -> tuple[np.ndarray, 
     mid = rec.shape[1] // 2
     out[:, mid : mid + 1024] = 0.0
     return out, True
+
+
+def white(key: Sequence[int], shape: tuple[int, ...]) -> np.ndarray:
+    """Unit white noise seeded by a sweep's noise key: the same bits in whichever process draws it."""
+    return np.random.default_rng(np.random.SeedSequence(list(key))).standard_normal(shape)
 
 
 def in_idle_thread(name: str, work: Callable[[], None]) -> threading.Thread:
@@ -121,16 +126,13 @@ class SimAudio:
         got = w.render_measurement(req.rir_length_s, sweeps)
         rirs, peak = got.rirs, got.direct_peak
 
-        def noise(j: int) -> np.random.Generator:
-            return np.random.default_rng(np.random.SeedSequence(got.noise_keys[j]))
-
         if opts.fidelity == "rir":
             self.attempts += sweeps
             if opts.snr_db is not None:
                 # The mean of the sweeps' independent white noise is white noise sqrt(sweeps) times
                 # weaker: drawn once, the same in distribution as drawing each sweep's and averaging.
                 sigma = peak / 10 ** (opts.snr_db / 20) / np.sqrt(sweeps)
-                rirs = rirs + noise(0).standard_normal(rirs.shape) * sigma[:, None]
+                rirs = rirs + white(got.noise_keys[0], rirs.shape) * sigma[:, None]
         else:
             sweep = self._sweep(cfg)
             x = sweep.signal
@@ -143,7 +145,7 @@ class SimAudio:
             total: np.ndarray | None = None
             for j in range(sweeps):
                 self.attempts += 1
-                rec = clean if sigma is None else clean + self._white(got.noise_keys[j], clean.shape) * sigma[:, None]
+                rec = clean if sigma is None else clean + self._noise(got.noise_keys[j], clean.shape) * sigma[:, None]
                 if j == 0:  # the input gain, set once for the sweeps in place
                     full_scale = 2.0 * float(np.max(np.abs(rec)))
                 xrun = False
@@ -166,7 +168,7 @@ class SimAudio:
             averages=sweeps,
         )
 
-    def _white(self, key: list[int], shape: tuple[int, ...]) -> np.ndarray:
+    def _noise(self, key: list[int], shape: tuple[int, ...]) -> np.ndarray:
         """Unit white noise of the sweep with noise seed ``key``: the one drawn ahead if it is this one
         and is ready. Never waited for: on a machine kept busy by other work an idle-priority thread
         may not run for seconds, and the sweep then draws its own (the same bits)."""
@@ -174,13 +176,13 @@ class SimAudio:
         if ahead is not None and ahead[0] == tuple(key) and ahead[1] == shape and ahead[2].done():
             self.drawn_ahead += 1
             return ahead[2].result()
-        return np.random.default_rng(np.random.SeedSequence(key)).standard_normal(shape)
+        return white(key, shape)
 
     def _draw_ahead(self, last: list[int], shape: tuple[int, ...]) -> None:
         """Draw the next sweep's recording noise, at idle priority, while the device waits for it.
 
         The world numbers its sweeps, so the next one's seed is the last one's plus one
-        (if it is not, ``_white`` draws afresh: the same bits either way). The noise is a
+        (if it is not, ``_noise`` draws afresh: the same bits either way). The noise is a
         fifth of a simulated sweep (5 ms of 23 here); through the services it is drawn
         while the messages of the next arm move travel, off the sweep's critical path.
         In one process the mission's own work fills that time, so little is gained there.
@@ -190,7 +192,7 @@ class SimAudio:
 
         def draw() -> None:
             try:
-                fut.set_result(np.random.default_rng(np.random.SeedSequence(list(key))).standard_normal(shape))
+                fut.set_result(white(key, shape))
             except BaseException as exc:  # handed to the sweep that uses it
                 fut.set_exception(exc)
 
