@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -164,25 +165,36 @@ def _summary(res: dict[str, Any]) -> str:
 
 
 PLANNER_GONE_S = 120.0
+RESULT_POLL_S = 0.2  # a mission's status is asked this often while no end was heard
 
 
 def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> dict[str, Any]:
-    """Run a mission through the planner service at ``endpoint``; print its progress (``echo``)."""
-    import time
+    """Run a mission through the planner service at ``endpoint``; print its progress (``echo``).
+
+    The planner publishes the mission's last progress once its result is stored, so the
+    result is fetched then, not up to a poll period later; the poll stays for a lost
+    publication and for a planner that restarts (it resumes from its database).
+    """
+    import threading
 
     from roomhear_svc import transport
     from roomhear_svc.mapstore import RESUMABLE
     from roomhear_svc.mission import add_truth
 
+    ended = threading.Event()
+    mid = ""
+
+    def on_progress(sample: Any) -> None:
+        text = sample.payload.to_bytes().decode()
+        if echo:
+            print("progress: " + text, flush=True)
+        with contextlib.suppress(ValueError, TypeError, KeyError):
+            p = json.loads(text)
+            if p["mission_id"] == mid and p["status"] not in RESUMABLE:
+                ended.set()
+
     with transport.session(transport.config("client", [endpoint])) as s:
-        sub = (
-            s.declare_subscriber(
-                transport.key(robot, "planner", "progress"),
-                lambda smp: print("progress: " + smp.payload.to_bytes().decode(), flush=True),
-            )
-            if echo
-            else None
-        )
+        sub = s.declare_subscriber(transport.key(robot, "planner", "progress"), on_progress)
         mid = json.loads(transport.call(s, transport.key(robot, "planner", "start"), cfg.model_dump_json().encode()))[
             "mission_id"
         ]
@@ -190,7 +202,10 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> d
             print(f"mission {mid} started", flush=True)
         quiet_since: float | None = None
         while True:
-            time.sleep(0.2)
+            if ended.is_set():  # its thread is in its last statements, "running" until it is gone
+                time.sleep(0.005)
+            else:
+                ended.wait(RESULT_POLL_S)
             try:
                 st = json.loads(
                     transport.call(
@@ -205,8 +220,7 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> d
             quiet_since = None
             if st["status"] not in RESUMABLE:
                 break
-        if sub is not None:
-            sub.undeclare()
+        sub.undeclare()
         res = st["result"]
         if res is None:
             raise CliError(f"mission {mid} ended without a result (status {st['status']}); see the planner's log")

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from roomhear_svc import transport
+from roomhear_svc import cli, transport
 from roomhear_svc.cli import _remote_mission
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.rig import load_rig
@@ -19,12 +19,19 @@ WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "eng
 AUDIO = {"fidelity": "rir", "snr_db": None}
 
 
-def test_services_give_the_in_process_result(tmp_path):
+def test_services_give_the_in_process_result(tmp_path, monkeypatch):
     cfg = MissionConfig(seed=5)
     rig = sim_rig(WORLD, AUDIO)
     local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    # With no poll for an hour, only the planner's announcement of the end brings the result back.
+    monkeypatch.setattr(cli, "RESULT_POLL_S", 3600.0)
+    got: list[dict] = []
     with services(WORLD, AUDIO, db=str(tmp_path / "map.sqlite")) as ep:
-        remote = _remote_mission(ep, "rh1", cfg)
+        t = threading.Thread(target=lambda: got.append(_remote_mission(ep, "rh1", cfg)), daemon=True)
+        t.start()
+        t.join(120.0)
+    assert got, "the client did not return when the mission ended"
+    remote = got[0]
     assert remote["success"] and local["success"]
     assert remote["stops"] == local["stops"] and remote["measurements"] == local["measurements"]
     assert np.max(np.abs(np.array(remote["corners"]) - np.array(local["corners"]))) < 1e-9
