@@ -6,9 +6,10 @@ process, on loopback); start-up is not counted. Run:
 
     python bench/services_overhead.py [--fidelity sweep|rir] [--repeat N]
 
-``--repeat N`` alternates the two N times and reports each pair's ratio and their
-median: on a shared virtual machine the same CPU-bound work varies by tens of
-per cent from minute to minute, so one pair alone says little.
+``--repeat N`` runs N pairs and reports each pair's ratio and their median: on a
+shared virtual machine the same CPU-bound work varies by tens of per cent from
+minute to minute, so one pair alone says little. The two sides take turns at
+going first.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -36,21 +38,31 @@ def main() -> None:
     ap.add_argument("--fidelity", choices=["sweep", "rir"], default="sweep")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rig", default=None, help="rig file (default deploy/rigs/sim.toml)")
-    ap.add_argument("--repeat", type=int, default=1, help="alternate the two runs this many times")
+    ap.add_argument("--repeat", type=int, default=1, help="pairs to run (each side first in every other one)")
     args = ap.parse_args()
     world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed)
     ratios = []
-    for k in range(args.repeat):
+
+    def in_one_process() -> tuple[dict[str, Any], float]:
         t = time.perf_counter()
         rig = sim_rig(world, audio)
-        local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
-        t_local = time.perf_counter() - t
+        out = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+        return out, time.perf_counter() - t
 
+    def through_the_services() -> tuple[dict[str, Any], float]:
         with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
             t = time.perf_counter()
-            remote = _remote_mission(endpoint, "rh1", cfg, echo=False)
-            t_remote = time.perf_counter() - t
+            out = _remote_mission(endpoint, "rh1", cfg, echo=False)
+            return out, time.perf_counter() - t
+
+    for k in range(args.repeat):
+        # Each side goes first in every other pair: whatever the order does to the second run
+        # (the first one's memory, a neighbour's load ending) falls on both sides alike.
+        if k % 2 == 0:
+            (local, t_local), (remote, t_remote) = in_one_process(), through_the_services()
+        else:
+            (remote, t_remote), (local, t_local) = through_the_services(), in_one_process()
         same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
         if k == 0:
             print(
