@@ -7,16 +7,22 @@ payload, in shared memory where both ends are on one host, and its JSON as the
 attachment: Zenoh hands a shared-memory payload over without copying it through
 the link, an attachment it always copies.
 
-Query handlers never run in Zenoh's callback threads: the callback only
-queues the query, and a worker thread per queryable answers it, so a slow
+Query handlers run in Zenoh's callback threads only when they are brief and
+never wait on Zenoh (the simulated world's, ``inline``); otherwise the callback
+only queues the query, and a worker thread per queryable answers it, so a slow
 driver cannot block the session and one driver's commands run in order.
 (Workers wait on a Python queue, not on Zenoh's channel receivers, which
 would have to poll for signals and contend for the GIL.)
+
+With ``ROOMHEAR_TRACE`` set to a directory, every process appends a line per
+query event to ``<dir>/<pid>.trace`` (``trace``): what ``bench/hop_trace.py``
+turns into where a sweep's time goes between the processes.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import queue
 import re
 import threading
@@ -34,6 +40,30 @@ DEFAULT_TIMEOUT_S = 10.0
 LEASE_MS = 1500
 SHM_POOL_BYTES = 4 << 20  # a service's shared memory for replies: ~13 sets of RIRs in flight
 SHM_MIN_BYTES = 16 << 10  # below this a copy costs less than a buffer
+TRACE_ENV = "ROOMHEAR_TRACE"
+_trace_files: dict[str, Any] = {}
+_trace_lock = threading.Lock()
+
+
+def trace(event: str, key_expr: Any) -> None:
+    """Log ``<monotonic ns> <event> <key> <thread>`` to ``$ROOMHEAR_TRACE/<pid>.trace``, if set.
+
+    Events: a caller's ``ask`` (just before the query goes out) and ``answered``; a
+    service's ``in`` (Zenoh handed the query over) and ``start``/``end`` of its handler
+    (``end``: the reply goes out next). Each is logged before what it names can be seen
+    elsewhere, so causes precede effects across processes: all of a machine's processes
+    share CLOCK_MONOTONIC, and their logs merge into one timeline. Unset, it costs an
+    environment lookup.
+    """
+    d = os.environ.get(TRACE_ENV)
+    if not d:
+        return
+    t = time.monotonic_ns()
+    with _trace_lock:
+        f = _trace_files.get(d)
+        if f is None:
+            f = _trace_files[d] = open(os.path.join(d, f"{os.getpid()}.trace"), "a", buffering=1)  # noqa: SIM115
+        f.write(f"{t} {event} {key_expr} {threading.current_thread().name}\n")
 
 
 def key(robot: str, service: str, verb: str) -> str:
@@ -164,10 +194,20 @@ class Service:
         wake-up less a query, for handlers that are brief and never wait on Zenoh themselves."""
         k = key_expr or key(self.robot, self.name, verb)
         if inline:
-            self._queryables.append((self.session.declare_queryable(k, lambda q: self._answer(q, handler)), None))
+
+            def now(q: Any) -> None:
+                trace("in", k)
+                self._answer(q, handler)
+
+            self._queryables.append((self.session.declare_queryable(k, now), None))
             return
         inbox: queue.Queue[Any] = queue.Queue()
-        q = self.session.declare_queryable(k, inbox.put)
+
+        def later(q: Any) -> None:
+            trace("in", k)
+            inbox.put(q)
+
+        q = self.session.declare_queryable(k, later)
         self._queryables.append((q, inbox))
         t = threading.Thread(target=self._loop, args=(inbox, handler), name=f"{self.name}/{verb}", daemon=True)
         t.start()
@@ -182,8 +222,11 @@ class Service:
 
     def _answer(self, query: Any, handler: Handler) -> None:
         with query:
+            k = query.key_expr
+            trace("start", k)
             payload = query.payload.to_bytes() if query.payload is not None else b""
             ok, out = handle(handler, payload)
+            trace("end", k)
             if not ok:
                 assert isinstance(out, bytes)
                 query.reply_err(out)
@@ -263,6 +306,7 @@ def call_full(
     ``sent`` is called once the query is out, before the wait."""
     kw = {"cancellation_token": cancel} if cancel is not None else {}
     t0 = time.monotonic()
+    trace("ask", key_expr)
     try:
         replies = s.get(key_expr, payload=payload, timeout=timeout_s, **kw)
     except zenoh.ZError:
@@ -274,6 +318,7 @@ def call_full(
     if sent is not None:
         sent()
     for reply in replies:
+        trace("answered", key_expr)
         if reply.ok is not None:
             att = reply.ok.attachment
             if att is not None:  # arrays: the JSON rides as the attachment, the bytes as the payload

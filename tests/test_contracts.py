@@ -252,3 +252,33 @@ def test_a_call_nobody_serves_fails_at_once_and_says_so():
         with pytest.raises(transport.NoReply, match="no service answers it"):
             transport.call(cli, "roomhear/t/nobody/here", b"", 10.0)
         assert time.monotonic() - t0 < 5.0  # not the whole timeout
+
+
+def test_a_trace_logs_each_query_in_causal_order_across_sessions(tmp_path, monkeypatch):
+    """``ROOMHEAR_TRACE``: the caller's ``ask`` before the service's ``in``, its handler's ``start`` and
+    ``end``, then the caller's ``answered``, for worker-thread and inline verbs; unset, nothing is written."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with ExitStack() as st:
+        st.enter_context(transport.session(transport.config("router", listen=[ep])))
+        srv = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
+        cli = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
+        svc = transport.Service(srv, "t", "echo")
+        st.callback(svc.close)
+        svc.serve("worker", lambda _: b"{}")
+        svc.serve("inline", lambda _: b"{}", inline=True)
+        time.sleep(0.3)
+        transport.call(cli, "roomhear/t/echo/worker")  # not traced: the variable is unset
+        monkeypatch.setenv(transport.TRACE_ENV, str(tmp_path))
+        for verb in ("worker", "inline", "worker"):
+            transport.call(cli, f"roomhear/t/echo/{verb}")
+    (log,) = tmp_path.glob("*.trace")  # both sessions are this process's
+    lines = [ln.split(" ", 3) for ln in log.read_text().splitlines()]
+    times = [int(t) for t, *_ in lines]
+    assert times == sorted(times)
+    events = [(e, k.rsplit("/", 1)[-1]) for _, e, k, _ in lines]
+    one = ["ask", "in", "start", "end", "answered"]
+    assert events == [(e, v) for v in ("worker", "inline", "worker") for e in one]
+    inline = {e: name for _, e, k, name in lines if k.endswith("inline")}
+    worker = {e: name for _, e, k, name in lines if k.endswith("worker")}
+    assert inline["in"] == inline["start"]  # answered in the thread Zenoh handed it to
+    assert worker["in"] != worker["start"] == "echo/worker"  # queued for the verb's own thread
