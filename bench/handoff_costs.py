@@ -9,7 +9,8 @@ Two figures behind the services' overhead (README, "Measured figures"):
 2. A Zenoh query answered with a small payload and with a 300 kB one (four RIRs
    of 0.1 s at 96 kHz, float64): between clients of a router, and between peers
    that the router introduced and that then link directly (as the services of
-   ``deploy/rigs/sim.toml`` do).
+   ``deploy/rigs/sim.toml`` do); and the small one peer to peer after 25 ms of
+   idling, a sweep's length, which is how a mission's queries come.
 
     python bench/handoff_costs.py
 """
@@ -102,6 +103,16 @@ def round_trips(mode: str, n: int = 200) -> None:
                     size = "2 bytes" if verb == "small" else f"{RIR_BYTES // 1000} kB"
                     how = "through the router," if mode == "client" else "peer to peer,"
                     print(f"  query {how:<19} reply of {size:>8}: {wall:5.2f} ms a round trip ({n} calls)")
+                if mode == "peer":
+                    k = "roomhear/bench/echo/small"
+                    took = []
+                    for _ in range(n):
+                        time.sleep(0.025)
+                        t = time.perf_counter()
+                        transport.call_full(s, k)
+                        took.append(time.perf_counter() - t)
+                    wall = sum(took) / n * 1e3
+                    print(f"  query {'peer to peer,':<19} reply of  2 bytes: {wall:5.2f} ms, each after 25 ms idle")
         finally:
             server.kill()
             server.wait()
