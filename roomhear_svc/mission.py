@@ -34,6 +34,7 @@ from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, 
 from roomhear_svc.estimation.toa import direct_index, pick
 from roomhear_svc.evaluation import errors
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult, make_planner
+from roomhear_svc.runtime import background_executor
 
 SCHEMA = "roomhear.mission/1"
 NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging (see TrilaterationParams)
@@ -150,7 +151,9 @@ def run_mission(
             # The next arm setting is acquired while this one's echoes are analysed: on a rig
             # the arms turn and the sweep plays meanwhile, over services the audio driver
             # computes in its own process. It starts after the direct paths have updated
-            # c, so every step sees what the one-at-a-time order would have shown it.
+            # c, so every step sees what the one-at-a-time order would have shown it. The
+            # analysis runs below normal priority (``background_executor``): nothing waits
+            # for it until the stop ends, and the acquisition's hops must not wait behind it.
             def start(r: float, c_m_s: float) -> Future[Acquired | None]:
                 """Acquire at ``r`` in the worker; return once its sweep is under way (or it failed).
 
@@ -175,7 +178,8 @@ def run_mission(
                 if cal is not None:
                     m0 = cal.first
                     c_seen.extend(direct_paths(cal.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
-            with ThreadPoolExecutor(1, thread_name_prefix="acquire") as pool:
+            analysed: list[Future[ConfigCandidates]] = []
+            with ThreadPoolExecutor(1, thread_name_prefix="acquire") as pool, background_executor("analyse") as ana:
                 pending = start(todo[0], prm.c_m_s) if todo else None
                 for i in range(len(todo)):
                     assert pending is not None
@@ -194,7 +198,8 @@ def run_mission(
                                 mics = fit.corrected(mics)
                     pending = start(todo[i + 1], prm.c_m_s) if i + 1 < len(todo) else None
                     if got is not None:
-                        configs.append(configuration(got.rirs, mics, m0.fs_hz, prm, m0.t0_s))
+                        analysed.append(ana.submit(configuration, got.rirs, mics, m0.fs_hz, prm, m0.t0_s))
+            configs.extend(f.result() for f in analysed)
             pose = base.pose().as_array()
             obs = ScanResult(pose, used, analyse(configs, prm), averaged)
             if progress:
