@@ -35,7 +35,7 @@ from roomhear_svc.up import default_rig, running  # noqa: E402
 # One sweep, in order: (event, verb) and what the time up to the next step is spent on.
 CHAIN = [
     (("ask", "arms/set"), "planner -> arms driver: the arm move's query"),
-    (("in", "arms/set"), "arms driver: Zenoh's thread -> its worker"),
+    (("in", "arms/set"), "arms driver: Zenoh's thread hands it to its worker"),
     (("start", "arms/set"), "arms driver: the command checked, the world asked"),
     (("ask", "sim/set_arms"), "arms driver -> world"),
     (("start", "sim/set_arms"), "world: the arms set"),
@@ -44,7 +44,7 @@ CHAIN = [
     (("end", "arms/set"), "arms driver -> planner: the reply"),
     (("answered", "arms/set"), "planner: the measure request made"),
     (("ask", "audio/measure"), "planner -> audio driver: the measure query"),
-    (("in", "audio/measure"), "audio driver: Zenoh's thread -> its worker"),
+    (("in", "audio/measure"), "audio driver: Zenoh's thread hands it to its worker"),
     (("start", "audio/measure"), "audio driver: the request checked, the world asked"),
     (("ask", "sim/render"), "audio driver -> world"),
     (("start", "sim/render"), "world: the RIRs rendered"),
@@ -53,7 +53,7 @@ CHAIN = [
     (("end", "audio/measure"), "audio driver -> planner: the RIRs"),
     (("answered", "audio/measure"), "planner: noise level, next arm setting, direct paths"),
 ]
-HOPS = {i for i, (_, what) in enumerate(CHAIN) if "->" in what}
+HOPS = {i for i, (_, what) in enumerate(CHAIN) if "->" in what}  # from one process to another
 
 
 def load(d: Path, robot: str) -> dict[tuple[str, str], list[int]]:
