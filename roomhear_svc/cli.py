@@ -171,9 +171,10 @@ RESULT_POLL_S = 0.2  # a mission's status is asked this often while no end was h
 def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> dict[str, Any]:
     """Run a mission through the planner service at ``endpoint``; print its progress (``echo``).
 
-    The planner publishes the mission's last progress once its result is stored, so the
-    result is fetched then, not up to a poll period later; the poll stays for a lost
-    publication and for a planner that restarts (it resumes from its database).
+    The planner publishes an ended status with the mission's last observation and again
+    once the result is stored; from the first on the result is asked for every 5 ms (the
+    planner says "running" until it is stored), not at the next poll. The poll stays for a
+    lost publication and for a planner that restarts (it resumes from its database).
     """
     import threading
 
@@ -202,7 +203,7 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> d
             print(f"mission {mid} started", flush=True)
         quiet_since: float | None = None
         while True:
-            if ended.is_set():  # its thread is in its last statements, "running" until it is gone
+            if ended.is_set():  # the result is being built and stored
                 time.sleep(0.005)
             else:
                 ended.wait(RESULT_POLL_S)
