@@ -215,18 +215,25 @@ def test_a_proxy_reports_a_structured_error_and_nothing_moves():
         assert (world.rotation_rad, world.extensions_m.tolist()) == (before[0], before[1].tolist())
 
 
-def test_array_replies_carry_the_bytes_as_the_payload_in_shared_memory_and_their_json_beside():
-    """What docs/protocol.md promises a client in any language: a reply with an attachment is JSON
-    there and raw bytes in the payload (shared memory between peers on one host); a full pool or a
-    small array falls back to plain bytes that read the same."""
+@contextmanager
+def echo_peers() -> Iterator[tuple[transport.Service, object]]:
+    """A service ``roomhear/t/echo/*`` and a caller, peers introduced by a router, as the sim rig's services are."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    data = np.arange(4 * 9600, dtype="<f8").tobytes()
     with ExitStack() as st:
         st.enter_context(transport.session(transport.config("router", listen=[ep])))
         srv = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
         cli = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
         svc = transport.Service(srv, "t", "echo")
         st.callback(svc.close)
+        yield svc, cli
+
+
+def test_array_replies_carry_the_bytes_as_the_payload_in_shared_memory_and_their_json_beside():
+    """What docs/protocol.md promises a client in any language: a reply with an attachment is JSON
+    there and raw bytes in the payload (shared memory between peers on one host); a full pool or a
+    small array falls back to plain bytes that read the same."""
+    data = np.arange(4 * 9600, dtype="<f8").tobytes()
+    with echo_peers() as (svc, cli):
         svc.serve("big", lambda _: transport.Answer(b'{"n": 1}', data))
         svc.serve("small", lambda _: transport.Answer(b'{"n": 2}', data[:800]))
         svc.serve("json", lambda _: b'{"n": 3}')
@@ -257,13 +264,7 @@ def test_a_call_nobody_serves_fails_at_once_and_says_so():
 def test_a_trace_logs_each_query_in_causal_order_across_sessions(tmp_path, monkeypatch):
     """``ROOMHEAR_TRACE``: the caller's ``ask`` before the service's ``in``, its handler's ``start`` and
     ``end``, then the caller's ``answered``, for worker-thread and inline verbs; unset, nothing is written."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with ExitStack() as st:
-        st.enter_context(transport.session(transport.config("router", listen=[ep])))
-        srv = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
-        cli = st.enter_context(transport.session(transport.config("peer", [ep], ["tcp/127.0.0.1:0"])))
-        svc = transport.Service(srv, "t", "echo")
-        st.callback(svc.close)
+    with echo_peers() as (svc, cli):
         svc.serve("worker", lambda _: b"{}")
         svc.serve("inline", lambda _: b"{}", inline=True)
         time.sleep(0.3)
