@@ -107,6 +107,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(args.keep or tmp)
         d.mkdir(parents=True, exist_ok=True)
+        if any(d.glob("*.trace")):
+            ap.error(f"--keep: {d} already holds traces (each process appends to its own file); give an empty one")
         os.environ[transport.TRACE_ENV] = str(d)  # the services inherit it from `up`
         with running(default_rig(), demo_world(1), demo_audio("sweep"), ":memory:") as ep:
             t = time.perf_counter()

@@ -48,7 +48,7 @@ def background_executor(name: str) -> ThreadPoolExecutor:
     chain of hops between processes on the machine's few cores: a hop woken on the CPU
     the analysis holds waited behind it (``bench/hop_trace.py``: the measure request's
     hops averaged 2.6 ms against 1.2 at the median). At a lower priority the analysis
-    gives way at once. Elsewhere than Linux (where a thread has a priority of its own) it
+    gives way at once. On Linux a thread has a priority of its own; elsewhere the worker
     runs at normal priority.
     """
 
