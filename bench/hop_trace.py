@@ -79,7 +79,7 @@ def sweeps(ev: dict[tuple[str, str], list[int]]) -> list[list[int]]:
     """
     starts = ev.get(CHAIN[0][0], [])
     moves = ev.get(("ask", "base/move"), [])
-    pos = {k: 0 for k in ev}
+    pos: dict[tuple[str, str], int] = {}  # per step: where the last sweep's search stopped
     out = []
     for n, t0 in enumerate(starts[:-1]):
         t_next, row, t = starts[n + 1], [t0], t0
