@@ -1,4 +1,11 @@
-"""The CAN backends speak ODrive CAN Simple: frames decoded with cantools against the published DBC."""
+"""The CAN backends speak ODrive CAN Simple: frames decoded with cantools against a DBC.
+
+Every frame test runs against the project's own description of the frames
+(``drivers/can/roomhear-cansimple.dbc``, written from ODrive's protocol
+documentation) and, where ``../shared/reference/odrive-cansimple.dbc`` exists
+beside the checkout (CI), against ODrive's published DBC too; a clone with
+nothing beside it shows those as skipped, with the reason.
+"""
 
 import math
 import threading
@@ -16,13 +23,38 @@ from drivers.can.odrive import AxisFault, ODriveBus
 from roomhear_svc.contracts.messages import ArmsSet
 from sim.odrive import SimulatedODrives
 
-DBC = Path(__file__).resolve().parents[2] / "shared" / "reference" / "odrive-cansimple.dbc"
+OURS = Path(cs.__file__).resolve().parent / "roomhear-cansimple.dbc"
+PUBLISHED = Path(__file__).resolve().parents[2] / "shared" / "reference" / "odrive-cansimple.dbc"
 
 
-@pytest.fixture(scope="module")
-def dbc():
-    assert DBC.exists(), f"the ODrive DBC is expected at {DBC} (shared/reference beside the checkout)"
-    return cantools.database.load_file(str(DBC))
+def load_dbc(which: str):
+    path = OURS if which == "roomhear" else PUBLISHED
+    if not path.exists():
+        pytest.skip(f"ODrive's published DBC is not beside this checkout ({path}): the project's own DBC is used")
+    return cantools.database.load_file(str(path))
+
+
+@pytest.fixture(scope="module", params=["roomhear", "odrive"])
+def dbc(request):
+    return load_dbc(request.param)
+
+
+def test_our_dbc_agrees_with_odrives_published_one_on_every_frame_we_use():
+    ours, theirs = load_dbc("roomhear"), load_dbc("odrive")
+    payload_free = {cs.ESTOP, cs.CLEAR_ERRORS}  # no signals: the published 0.5 file leaves them out
+    for m in ours.messages:
+        if m.frame_id in payload_free:
+            continue
+        t = theirs.get_message_by_frame_id(m.frame_id)
+        assert t.name == m.name
+        for sig in m.signals:
+            if sig.name.endswith("_Flag"):  # the 0.5.3 heartbeat flags: inside the published Axis_State word
+                ref = t.get_signal_by_name("Axis_State")
+            else:
+                ref = t.get_signal_by_name(sig.name)
+                assert (sig.is_float, sig.scale, sig.offset) == (ref.is_float, ref.scale, ref.offset), sig.name
+                assert sig.start == ref.start, sig.name
+            assert ref.start <= sig.start and sig.start + sig.length <= ref.start + ref.length, sig.name
 
 
 class Recorder(can.Listener):
