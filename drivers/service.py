@@ -7,8 +7,13 @@ the rules no backend may skip:
 - Emergency stop: any sample on ``roomhear/<robot>/estop`` halts the backend
   (``halt()``, from a thread of its own, so a command in progress cannot delay
   it) and latches; motion verbs then answer ``estopped`` until a
-  ``roomhear/<robot>/<kind>/rearm`` query. Whether a command was cut by the
-  stop or refused after it, it reports ``estopped``, never success.
+  ``roomhear/<robot>/<kind>/rearm`` query for exactly that key. Whether a
+  command was cut by the stop or refused after it, it reports ``estopped``,
+  never success. The latch outlives this process: a driver that starts asks
+  every service's ``safety`` (the planner persists the robot's latch) and comes
+  up latched if any holds it.
+- Commands (every verb but the reads in ``READS``) act only on an exact-key
+  query with a JSON object (``transport.command_refusal``).
 - Recordings: a measurement whose recording is clipped, silent or hit by an
   xrun is repeated up to the rig's ``max_attempts``, then reported.
 """
@@ -34,10 +39,13 @@ from roomhear_svc.contracts.messages import (
     Empty,
     MeasurementWire,
     MeasureRequest,
+    OdometryFrame,
+    SafetyState,
 )
 from roomhear_svc.contracts.rig import RigConfig, load_rig
 
 KINDS = ("base", "arms", "audio")
+READS = {"pose", "get", "frame", "safety"}  # every other verb is a command: exact key, JSON object only
 
 
 class Safety:
@@ -81,6 +89,18 @@ class Safety:
         if self.publish is not None:
             st = {"estopped": self.tripped.is_set(), "halt_s": self.last_halt_s, "detail": detail}
             self.publish(json.dumps(st).encode())
+
+    def latch(self, detail: str) -> None:
+        """Come up latched: the robot's stop was latched when this driver (re)started."""
+        print(f"roomhear driver {self.kind}: starting latched: {detail}", file=sys.stderr, flush=True)
+        self.on_estop()
+
+    def state(self, p: bytes) -> bytes:
+        """The ``safety`` read: whether this driver holds the latch."""
+        if p:
+            Empty.model_validate_json(p)
+        st = SafetyState(estopped=self.tripped.is_set(), halt_s=self.last_halt_s)
+        return st.model_dump_json().encode()
 
     def check(self) -> None:
         if self.tripped.is_set():
@@ -159,6 +179,7 @@ def handlers(
         return {
             "move": locked(lambda p: backend.move(BaseMove.model_validate_json(p)), moves=True),
             "pose": locked(lambda p: (empty(p), backend.pose())[1]),
+            "frame": locked(lambda p: (empty(p), OdometryFrame(frame_id=backend.odometry_frame()))[1]),
             "stop": locked(stop),
         }
     if kind == "arms":
@@ -181,6 +202,20 @@ def state_of(kind: str, backend: Any) -> bytes | None:
 
 
 WORLD_WAIT_S = 30.0
+LATCH_ASK_S = 2.0
+
+
+def latch_holder(s: Any, robot: str, timeout_s: float = LATCH_ASK_S) -> str | None:
+    """The first service of ``robot`` that answers its ``safety`` read as estopped (None: none does)."""
+    for reply in s.get(f"roomhear/{robot}/*/safety", payload=b"{}", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            if SafetyState.model_validate_json(reply.ok.payload.to_bytes()).estopped:
+                return str(reply.ok.key_expr).split("/")[2]
+        except ValueError:
+            continue
+    return None
 
 
 def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Event, options: dict[str, Any]) -> None:
@@ -198,9 +233,13 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
         safety_pub = svc.publisher("safety")
         safety = Safety(kind, rig.robot, backend, safety_pub.put)
         estop_sub = s.declare_subscriber(f"roomhear/{rig.robot}/estop", safety.on_estop)
+        holder = latch_holder(s, rig.robot)  # before serving anything: no command runs unlatched
+        if holder is not None:
+            safety.latch(f"{holder} holds the emergency-stop latch")
         for verb, h in handlers(kind, backend, lock, safety, section.max_attempts).items():
-            svc.serve(verb, h)
-        svc.serve("rearm", safety.rearm(lock))
+            svc.serve(verb, h, command=verb not in READS)
+        svc.serve("rearm", safety.rearm(lock), command=True)
+        svc.serve("safety", safety.state)
         svc.alive()
         pub = svc.publisher("state") if kind != "audio" else None
         period = 1.0 / section.state_rate_hz

@@ -388,7 +388,7 @@ def cmd_rearm(args: argparse.Namespace) -> int:
     from roomhear_svc import transport
 
     with transport.session(transport.config("client", [args.connect])) as s:
-        transport.call(s, f"roomhear/{args.robot}/rearm", b"", args.timeout)
+        transport.call(s, f"roomhear/{args.robot}/rearm", b"{}", args.timeout)
     print(f"roomhear: {args.robot} re-armed")
     return 0
 
@@ -428,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_world_options(u)
     u.add_argument("--rig", help="rig file (default deploy/rigs/sim.toml)")
     u.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
-    u.add_argument("--db", help="map database (default: the rig file's planner.db)")
+    u.add_argument("--db", help="map database (default: the rig file's planner.db, else the robot's state folder)")
     u.set_defaults(func=cmd_up)
 
     de = sub.add_parser("demo", help="the main job: services up, a mission through them, the map, a picture")

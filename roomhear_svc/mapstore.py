@@ -8,6 +8,11 @@ state (trajectory, counters, the move in progress: JSON) and its observations,
 one row each, appended (pickled: they are the planner's own numpy-laden
 dataclasses, written and read only by this code). A map, its state and the
 observation that produced them are written in one transaction.
+
+Each mission also keeps its identity (the rig file's hash and the base's
+odometry frame), so that a planner resumes it only on the robot and in the
+frame it started in, and the robot's emergency-stop latch is kept here too, so
+that a restarted planner is as latched as the one that stopped.
 """
 
 from __future__ import annotations
@@ -33,6 +38,11 @@ CREATE TABLE IF NOT EXISTS missions (
     result TEXT,
     state TEXT
 );
+CREATE TABLE IF NOT EXISTS latch (
+    robot TEXT PRIMARY KEY,
+    estopped INTEGER NOT NULL,
+    updated REAL NOT NULL
+);
 CREATE TABLE IF NOT EXISTS observations (
     mission_id TEXT NOT NULL,
     seq INTEGER NOT NULL,
@@ -43,6 +53,7 @@ CREATE TABLE IF NOT EXISTS observations (
 
 
 RESUMABLE = ("running", "paused", "interrupted")  # a mission whose planner stopped before it ended
+ABANDONED = "abandoned"  # unfinished, and not resumable here: another world, rig or odometry frame
 
 
 class MapStore:
@@ -54,8 +65,9 @@ class MapStore:
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(SCHEMA_SQL)
         cols = {r[1] for r in self._db.execute("PRAGMA table_info(missions)")}
-        if "state" not in cols:  # a database from before resumable missions
-            self._db.execute("ALTER TABLE missions ADD COLUMN state TEXT")
+        for col in ("state", "identity"):  # a database from before resumable missions, or their identity
+            if col not in cols:
+                self._db.execute(f"ALTER TABLE missions ADD COLUMN {col} TEXT")
 
     @contextmanager
     def _transaction(self) -> Iterator[None]:
@@ -68,12 +80,45 @@ class MapStore:
             raise
         self._db.execute("COMMIT")
 
-    def begin(self, mission_id: str, config: dict[str, Any], snapshot: dict[str, Any]) -> None:
+    def begin(
+        self, mission_id: str, config: dict[str, Any], snapshot: dict[str, Any], identity: dict[str, Any] | None = None
+    ) -> None:
         now = time.time()
         with self._lock, self._transaction():
             self._db.execute(
-                "INSERT INTO missions (id, started, updated, status, config, map) VALUES (?, ?, ?, ?, ?, ?)",
-                (mission_id, now, now, snapshot["status"], json.dumps(config), json.dumps(snapshot)),
+                "INSERT INTO missions (id, started, updated, status, config, map, identity) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (
+                    mission_id,
+                    now,
+                    now,
+                    snapshot["status"],
+                    json.dumps(config),
+                    json.dumps(snapshot),
+                    json.dumps(identity) if identity is not None else None,
+                ),
+            )
+
+    def identity(self, mission_id: str) -> dict[str, Any] | None:
+        """What a mission was started on (``begin``'s ``identity``), None if it recorded none."""
+        with self._lock:
+            row = self._db.execute("SELECT identity FROM missions WHERE id = ?", (mission_id,)).fetchone()
+        return json.loads(row[0]) if row and row[0] else None
+
+    def set_identity(self, mission_id: str, identity: dict[str, Any]) -> None:
+        with self._lock, self._transaction():
+            self._db.execute("UPDATE missions SET identity = ? WHERE id = ?", (json.dumps(identity), mission_id))
+
+    def latched(self, robot: str) -> bool:
+        with self._lock:
+            row = self._db.execute("SELECT estopped FROM latch WHERE robot = ?", (robot,)).fetchone()
+        return bool(row and row[0])
+
+    def set_latched(self, robot: str, estopped: bool) -> None:
+        with self._lock, self._transaction():
+            self._db.execute(
+                "INSERT OR REPLACE INTO latch (robot, estopped, updated) VALUES (?, ?, ?)",
+                (robot, int(estopped), time.time()),
             )
 
     def save(

@@ -4,15 +4,24 @@ Keys: ``roomhear/<robot>/planner/start`` (a MissionConfig -> ``{"mission_id"}``)
 ``roomhear/<robot>/planner/result`` (``{"mission_id"?}`` -> status and result),
 ``roomhear/<robot>/map`` (the current or last map, any time),
 ``roomhear/<robot>/rearm`` (after an emergency stop: re-arm every driver and
-resume), publication ``roomhear/<robot>/planner/progress``, liveliness
-``roomhear/<robot>/alive/planner``.
+resume), ``roomhear/<robot>/planner/safety`` (the robot's latch, a read),
+publication ``roomhear/<robot>/planner/progress``, liveliness
+``roomhear/<robot>/alive/planner``. ``start`` and ``rearm`` are commands: they
+act only on their exact key with a JSON object.
 
 Faults (docs/reliability.md): a driver that dies or an emergency stop pauses
 the mission (status ``paused``, with ``paused_reason``) and every motion is
 stopped; it resumes when the driver is back or the robot is re-armed. A
 planner that dies mid-mission finds the mission unfinished in its database
 when it starts again, rebuilds the planner by replaying the logged
-observations, and carries on from there.
+observations, and carries on from there, but only if it is the same mission on
+the same robot: the same rig file, the same mission config, and a base whose
+odometry frame is the one the mission began in (in simulation the frame names
+the world's every option). Anything else marks it ``abandoned``, its map kept.
+
+The emergency-stop latch is the robot's, kept in the database: a planner
+restarted while latched comes up latched and sends the stop again, so that a
+driver that started unlatched before it latches too.
 """
 
 from __future__ import annotations
@@ -28,8 +37,8 @@ from typing import Any
 
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest
-from roomhear_svc.mapstore import RESUMABLE, MapStore
+from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
+from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner, make_planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
@@ -57,9 +66,12 @@ class PlannerService:
         driver_timeout_s: float = 30.0,
         pause_timeout_s: float = 600.0,
         resume: bool = True,
+        rig_id: str | None = None,
     ) -> None:
+        """``rig_id``: the rig file's hash (``contracts.rig.rig_id``), part of every mission's identity."""
         self.s = session
         self.robot = robot
+        self.rig_id = rig_id
         self.store = MapStore(db_path)
         self.timeout_s = driver_timeout_s
         self._lock = threading.Lock()
@@ -68,20 +80,27 @@ class PlannerService:
         self._paused: str | None = None
         self._snapshot: dict[str, Any] | None = self.store.latest()  # survives a restart
         self._map_json = json.dumps(self._snapshot or IDLE_MAP).encode()
-        self.watch = DriverWatch(session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s)
+        latched = self.store.latched(robot)
+        self.watch = DriverWatch(
+            session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s, latched, self._keep_latch
+        )
         self.svc = transport.Service(session, robot, "planner")
-        self.svc.serve("start", self._start)
+        self.svc.serve("safety", self._safety)
+        self.svc.serve("start", self._start, command=True)
         self.svc.serve("result", self._result)
         self.svc.serve("map", self._map, key_expr=f"roomhear/{robot}/map")
-        self.svc.serve("rearm", self._rearm, key_expr=f"roomhear/{robot}/rearm")
+        self.svc.serve("rearm", self._rearm, key_expr=f"roomhear/{robot}/rearm", command=True)
         self.progress = self.svc.publisher("progress")
         self.svc.alive()
+        if latched:  # drivers that started before this planner may not know: tell them again
+            print("roomhear planner: the emergency stop is latched (from before this start)", file=sys.stderr)
+            session.put(f"roomhear/{robot}/estop", b"latched")
         if resume:
             self._resume_unfinished()
 
     # --- queries -------------------------------------------------------------------
     def _start(self, payload: bytes) -> bytes:
-        cfg = MissionConfig.model_validate_json(payload or b"{}")
+        cfg = MissionConfig.model_validate_json(payload)
         make_planner(cfg)  # refuse an unknown planner now, not in the mission thread
         with self._lock:
             if self._thread is not None and self._thread.is_alive():
@@ -111,10 +130,25 @@ class PlannerService:
             status = "paused"  # a pause is not stored: it ends when the fault does
         return json.dumps({"mission_id": mid, "status": status, "result": result}).encode()
 
-    def _map(self, _: bytes) -> bytes:
-        """Any payload: reading moves nothing. The JSON is made once per map change, not per query."""
+    def _map(self, payload: bytes) -> bytes:
+        """Any payload: reading moves nothing. ``{"mission_id"}``: that mission's stored map (an
+        abandoned one's too); anything else, the current map, whose JSON is made once per change."""
+        mid = _mission_id_of(payload)
+        if mid is not None:
+            got = self.store.get(mid)
+            if got is None:
+                raise transport.RemoteError("not_found", f"no mission {mid!r}", "mission_id")
+            return json.dumps(got[0]).encode()
         with self._lock:
             return self._map_json
+
+    def _safety(self, payload: bytes) -> bytes:
+        if payload:
+            Empty.model_validate_json(payload)
+        return SafetyState(estopped=self.watch.estopped).model_dump_json().encode()
+
+    def _keep_latch(self, estopped: bool) -> None:
+        self.store.set_latched(self.robot, estopped)
 
     def _rearm(self, payload: bytes) -> bytes:
         """Re-arm every driver after an emergency stop, then let a paused mission go on."""
@@ -153,6 +187,10 @@ class PlannerService:
         if got is None:
             return
         mid, cfg_json, state, observations = got
+        why = self._not_the_same(mid, cfg_json)
+        if why is not None:
+            self._abandon(mid, why)
+            return
         cfg = MissionConfig.model_validate(cfg_json)
         log = MissionLog()
         if state is not None:
@@ -170,6 +208,28 @@ class PlannerService:
             self._thread = threading.Thread(target=self._run, args=(mid, cfg, log), name=f"mission-{mid}", daemon=True)
             self._thread.start()
 
+    def _not_the_same(self, mid: str, cfg_json: dict[str, Any]) -> str | None:
+        """Why an unfinished mission is not this robot's to resume (None: it is), before any driver is asked."""
+        ident = self.store.identity(mid)
+        if ident is None:
+            return "it recorded no identity (rig, odometry frame) to check against"
+        if ident.get("rig") != self.rig_id:
+            return "the rig file has changed since it started"
+        try:
+            same = MissionConfig.model_validate(cfg_json).model_dump(mode="json") == cfg_json
+        except ValueError:
+            same = False
+        if not same:
+            return "its mission config reads differently in this version"
+        return None
+
+    def _abandon(self, mid: str, why: str) -> None:
+        got = self.store.get(mid)
+        snap = {**(got[0] if got else {}), "status": ABANDONED, "error": f"abandoned: {why}"}
+        self.store.save(mid, snap)
+        print(f"roomhear planner: mission {mid} abandoned, not resumed: {why}", file=sys.stderr, flush=True)
+        self._publish(snap)
+
     def _run(self, mid: str, cfg: MissionConfig, log: MissionLog | None = None) -> None:
         with self._lock:
             self._paused = None
@@ -177,9 +237,10 @@ class PlannerService:
         base = BaseProxy(self.s, self.robot, self.timeout_s, self.watch)
         arms = ArmsProxy(self.s, self.robot, self.timeout_s, self.watch)
         audio = AudioProxy(self.s, self.robot, self.timeout_s, self.watch)
+        resumed = log is not None
         if log is None:
             first = map_snapshot(planner, [], Counters(), mid)
-            self.store.begin(mid, cfg.model_dump(mode="json"), first)
+            self.store.begin(mid, cfg.model_dump(mode="json"), first, {"rig": self.rig_id, "frame": None})
             self._publish(first)
 
         def state_of(lg: MissionLog) -> dict[str, Any]:
@@ -202,6 +263,12 @@ class PlannerService:
 
         log = log or MissionLog()
         try:
+            frame = base.odometry_frame()  # the frame the map is in: a resumed mission must find it again
+            if not resumed:
+                self.store.set_identity(mid, {"rig": self.rig_id, "frame": frame})
+            elif (self.store.identity(mid) or {}).get("frame") != frame:
+                self._abandon(mid, "the base's odometry restarted (another frame: a new world or a new base driver)")
+                return
             result = run_mission(base, arms, audio, cfg, planner=planner, observer=observe, log=log, journal=journal)
             result["mission_id"] = mid
             snap = map_snapshot(planner, result["trajectory"], Counters(measurements=result["measurements"]), mid)
@@ -259,19 +326,31 @@ class PlannerService:
         self.store.close()
 
 
+def _mission_id_of(payload: bytes) -> str | None:
+    """The ``mission_id`` a read names, if its payload is a JSON object that names one."""
+    try:
+        obj = json.loads(payload) if payload else None
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    if not isinstance(obj, dict) or obj.get("mission_id") is None:
+        return None
+    return ResultRequest.model_validate(obj).mission_id
+
+
 def main(argv: list[str] | None = None) -> int:
     """``roomhear planner --rig RIG.toml [--connect EP] [--db FILE]``."""
     import argparse
     import signal
 
-    from roomhear_svc.contracts.rig import load_rig
+    from roomhear_svc.contracts.rig import load_rig, planner_db, rig_id
 
     ap = argparse.ArgumentParser(prog="roomhear planner")
     ap.add_argument("--rig", required=True)
     ap.add_argument("--connect", action="append")
-    ap.add_argument("--db", help="map database (default: the rig file's planner.db)")
+    ap.add_argument("--db", help="map database (default: the rig file's planner.db, else the robot's state folder)")
     args = ap.parse_args(argv)
     rig = load_rig(args.rig)
+    db = planner_db(rig, args.db)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -279,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = transport.config(z.mode, args.connect or z.connect, z.listen, z.config_file, wait=True)
     with transport.session(cfg) as s:
         p = rig.planner
-        svc = PlannerService(s, rig.robot, args.db or p.db, p.driver_timeout_s, p.pause_timeout_s, p.resume)
+        svc = PlannerService(s, rig.robot, db, p.driver_timeout_s, p.pause_timeout_s, p.resume, rig_id(rig))
         stop.wait()
         svc.close()
     return 0

@@ -21,6 +21,7 @@ from roomhear_svc.contracts.messages import (
     Measurement,
     MeasurementWire,
     MeasureRequest,
+    OdometryFrame,
     Pose2D,
     finish_move,
 )
@@ -71,6 +72,9 @@ class BaseProxy(_Proxy):
     def pose(self) -> Pose2D:
         self._last = self._call("pose", Empty(), Pose2D)
         return self._last
+
+    def odometry_frame(self) -> str:
+        return str(self._call("frame", Empty(), OdometryFrame).frame_id)
 
     def stop(self) -> None:
         self._call("stop", Empty(), Ack)

@@ -7,6 +7,12 @@ payload, in shared memory where both ends are on one host, and its JSON as the
 attachment: Zenoh hands a shared-memory payload over without copying it through
 the link, an attachment it always copies.
 
+Commands and reads: a verb that changes anything (``command=True``) acts only on a
+query for exactly its own key whose payload is a JSON object; any other query
+reaching it (``roomhear/**``, an empty payload) is answered ``not_a_command`` and
+its handler never runs. Reads answer wildcards. An exploratory ``get`` can then
+never move a motor, start a mission or release a latch.
+
 Query handlers run in Zenoh's callback threads only when they are brief and
 never wait on Zenoh (the simulated world's, ``inline``); otherwise the callback
 only queues the query, and a worker thread per queryable answers it, so a slow
@@ -150,6 +156,25 @@ def validation_error(exc: ValidationError) -> bytes:
     return error_payload("invalid_request", msg, field)
 
 
+COMMAND_RULE = "a command acts only on a query for exactly its key (no * or **) with a JSON object as payload"
+
+
+def command_refusal(own_key: str, query_key: str, payload: bytes) -> bytes | None:
+    """The ``not_a_command`` error for a query a command must not act on, or None: it may act."""
+    if query_key != own_key:
+        return error_payload("not_a_command", f"{COMMAND_RULE}; this query was for {query_key!r}, not {own_key!r}")
+    try:
+        obj = json.loads(payload) if payload else None
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        obj = None
+        what = "not JSON"
+    else:
+        what = "empty" if not payload else f"a JSON {type(obj).__name__}"
+    if not isinstance(obj, dict):
+        return error_payload("not_a_command", f"{COMMAND_RULE}; the payload is {what}")
+    return None
+
+
 def handle(handler: Handler, payload: bytes) -> tuple[bool, bytes | Answer]:
     """Run a handler the way a service does: ``(True, answer)`` or ``(False, structured error)``."""
     try:
@@ -175,6 +200,21 @@ class Answer:
 Handler = Callable[[bytes], "bytes | Answer"]
 
 
+@dataclass(frozen=True)
+class _Command:
+    """A command's handler behind its guard: it sees only the queries ``command_refusal`` lets through."""
+
+    key: str
+    handler: Handler
+
+    def __call__(self, payload: bytes) -> bytes | Answer:  # direct calls (tests) carry no key: exact
+        return self.handler(payload)
+
+    def answer(self, query_key: str, payload: bytes) -> tuple[bool, bytes | Answer]:
+        refused = command_refusal(self.key, query_key, payload)
+        return (False, refused) if refused is not None else handle(self.handler, payload)
+
+
 class Service:
     """Serve queryables from worker threads; publish; hold a liveliness token. Close to undeclare all."""
 
@@ -189,10 +229,16 @@ class Service:
         self._shm: ShmProvider | None = None
         self._shm_failed = False
 
-    def serve(self, verb: str, handler: Handler, key_expr: str | None = None, inline: bool = False) -> None:
+    def serve(
+        self, verb: str, handler: Handler, key_expr: str | None = None, inline: bool = False, command: bool = False
+    ) -> None:
         """Answer ``verb`` with ``handler``. ``inline``: in Zenoh's own callback thread, one thread
-        wake-up less a query, for handlers that are brief and never wait on Zenoh themselves."""
+        wake-up less a query, for handlers that are brief and never wait on Zenoh themselves.
+        ``command``: the verb changes something, so it acts only on an exact-key query with a JSON
+        object (``command_refusal``)."""
         k = key_expr or key(self.robot, self.name, verb)
+        if command:
+            handler = _Command(k, handler)
         if inline:
 
             def now(q: Any) -> None:
@@ -225,7 +271,7 @@ class Service:
             k = query.key_expr
             trace("start", k)
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            ok, out = handle(handler, payload)
+            ok, out = handle(handler, payload) if not isinstance(handler, _Command) else handler.answer(str(k), payload)
             trace("end", k)
             if not ok:
                 assert isinstance(out, bytes)
@@ -343,5 +389,5 @@ def call_model(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     cancel: zenoh.CancellationToken | None = None,
 ) -> Any:
-    out = call_full(s, key_expr, req.model_dump_json().encode() if req is not None else b"", timeout_s, cancel)
+    out = call_full(s, key_expr, req.model_dump_json().encode() if req is not None else b"{}", timeout_s, cancel)
     return reply_type.model_validate_json(out.payload)

@@ -41,15 +41,20 @@ class DriverWatch:
         on_pause: Callable[[str], None] | None = None,
         on_resume: Callable[[], None] | None = None,
         pause_timeout_s: float = 600.0,
+        estopped: bool = False,
+        on_latch: Callable[[bool], None] | None = None,
     ) -> None:
+        """``estopped``: the latch as it was left (a planner restarted while latched); ``on_latch`` is
+        told every change of it, to keep it (the planner persists it)."""
         self.robot = robot
+        self.on_latch = on_latch
         self.drivers = drivers
         self.on_pause, self.on_resume = on_pause, on_resume
         self.pause_timeout_s = pause_timeout_s
         self._cond = threading.Condition()
         self._alive: set[str] = set()
         self._inflight: dict[str, set[zenoh.CancellationToken]] = {d: set() for d in drivers}
-        self.estopped = False
+        self.estopped = estopped
         self.closed = False
         self.events: list[tuple[float, str]] = []  # (monotonic time, what happened): for logs and tests
         self._live = session.liveliness().declare_subscriber(f"roomhear/{robot}/alive/*", self._on_alive, history=True)
@@ -76,6 +81,8 @@ class DriverWatch:
             self.estopped = True
             self.events.append((time.monotonic(), "estop"))
             self._cond.notify_all()
+        if self.on_latch:
+            self.on_latch(True)
 
     # --- state ------------------------------------------------------------------------
     def rearmed(self) -> None:
@@ -83,6 +90,8 @@ class DriverWatch:
             self.estopped = False
             self.events.append((time.monotonic(), "rearmed"))
             self._cond.notify_all()
+        if self.on_latch:
+            self.on_latch(False)
 
     def alive(self) -> set[str]:
         with self._cond:
@@ -135,6 +144,8 @@ class DriverWatch:
                     raise
                 with self._cond:
                     self.estopped = True  # the driver saw the stop before we did
+                if self.on_latch:
+                    self.on_latch(True)
             finally:
                 with self._cond:
                     self._inflight[driver].discard(tok)

@@ -8,8 +8,10 @@ purpose and counter, so a mission is the same whatever order services run in.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -114,6 +116,16 @@ class World:
         self.start_pose = self.pose.copy()
         self.odometry = np.zeros(3)  # robot start frame
         self.mic_error = self.stream("mic-error").uniform(-1, 1, size=(N_MICS, 2)) * cfg.mic_position_error_m
+
+    @property
+    def frame_id(self) -> str:
+        """The odometry frame's name: the world's every option, hashed. A world made again from the
+        same options puts the robot at the same start, so its odometry is in the same frame; any
+        other world is another frame."""
+        cfg = self.config
+        opts = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "room"} | {"room": cfg.room.to_dict()}
+        text = json.dumps(opts, sort_keys=True, default=repr)
+        return "sim-" + hashlib.sha256(text.encode()).hexdigest()[:24]
 
     def stream(self, purpose: str, counter: int = 0) -> np.random.Generator:
         """An independent random stream for (seed, purpose, counter)."""

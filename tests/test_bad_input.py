@@ -7,7 +7,8 @@ infinities, huge numbers, text, null, nested values) or an unknown field
 added. Only payloads that the handler's own request model rejects are kept;
 for each the handler must answer ``invalid_request`` (naming the field when
 the payload is an object), and the world must be exactly as before: pose,
-arms, renders, sweeps; no mission started.
+arms, renders, sweeps; no mission started. Over Zenoh a command's payload that
+is not a JSON object is refused before its handler, as ``not_a_command``.
 """
 
 from __future__ import annotations
@@ -73,16 +74,19 @@ def accepted(model: type[BaseModel], p: bytes) -> bool:
     return True
 
 
+def is_object(p: bytes) -> bool:
+    try:
+        return isinstance(json.loads(p), dict)
+    except (ValueError, UnicodeDecodeError):
+        return False
+
+
 def refused_properly(out: tuple[bool, Any], p: bytes) -> None:
     ok, body = out
     assert not ok, f"accepted {p!r}"
     err = json.loads(body)["error"]
     assert err["code"] == "invalid_request", err
-    try:
-        is_object = isinstance(json.loads(p), dict)
-    except (ValueError, UnicodeDecodeError):
-        is_object = False
-    if is_object:
+    if is_object(p):
         assert err["field"], f"no field named for {p!r}: {err}"
 
 
@@ -155,7 +159,7 @@ def test_world_handlers_refuse_bad_payloads_over_zenoh(world_service, verb, mode
         before = (world.pose.tolist(), world.rotation_rad, world.extensions_m.tolist(), world.renders)
         with pytest.raises(transport.RemoteError) as e:
             transport.call(s, f"roomhear/fz/sim/{verb}", p, 5.0)
-        assert e.value.code == "invalid_request"
+        assert e.value.code == ("invalid_request" if is_object(p) else "not_a_command")
         assert (world.pose.tolist(), world.rotation_rad, world.extensions_m.tolist(), world.renders) == before
 
     check()

@@ -176,7 +176,7 @@ def test_an_emergency_stop_halts_every_driver_pauses_the_mission_until_rearmed(t
         time.sleep(1.0)  # the robot stays stopped: no motion, no sweep
         assert json.loads(transport.call(s, "roomhear/rh1/arms/get", b"", 5.0)) == arms
         assert json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))["measurements"] == n
-        transport.call(s, "roomhear/rh1/rearm", b"", 30.0)
+        transport.call(s, "roomhear/rh1/rearm", b"{}", 30.0)
         t.join(180)
         assert not any(v["estopped"] for v in safety.values())
         for sub in subs:

@@ -47,6 +47,10 @@ class WorldClient:
             self._arms = (float(d["rotation_rad"]), np.asarray(d["extensions_m"], dtype=float))
         return self._arms[0], self._arms[1].copy()
 
+    @property
+    def frame_id(self) -> str:
+        return str(self._call("state")["frame_id"])
+
     def odometry_pose(self) -> np.ndarray:
         return np.asarray(self._call("state")["odometry"], dtype=float)
 

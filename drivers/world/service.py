@@ -72,6 +72,7 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
                     "extensions_m": ext.tolist(),
                     "odometry": world.odometry_pose().tolist(),
                     "fs_hz": world.fs_hz,
+                    "frame_id": world.frame_id,
                 }
             ).encode()
 
@@ -96,8 +97,9 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
 
     # Inline, in Zenoh's callback thread: the world's verbs are brief and never wait on Zenoh, and
     # each sweep asks it twice (set_arms, render), so a thread wake-up less each time counts.
+    # move, set_arms and render change the world (render: its sweep count, which seeds the noise).
     for verb, h in (("move", move), ("set_arms", set_arms), ("state", state), ("render", render), ("truth", truth)):
-        svc.serve(verb, h, inline=True)
+        svc.serve(verb, h, inline=True, command=verb in ("move", "set_arms", "render"))
     svc.alive()
     return svc
 

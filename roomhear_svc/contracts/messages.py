@@ -241,6 +241,21 @@ class ResultRequest(Message):
     mission_id: str | None = Field(None, pattern=r"^[A-Za-z0-9_-]{1,64}$")
 
 
+class OdometryFrame(Message):
+    """``base/frame``: names the frame the odometry is in. A base whose odometry restarted (a CAN
+    driver started again) is in a new frame, and a map made in the old one no longer fits it."""
+
+    frame_id: str = Field(min_length=1, max_length=128)
+
+
+class SafetyState(Message):
+    """``<service>/safety``: whether this service holds the emergency-stop latch."""
+
+    estopped: bool
+    halt_s: float | None = None
+    detail: str = ""
+
+
 class Ack(Message):
     ok: bool = True
     detail: str = ""

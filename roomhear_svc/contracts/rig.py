@@ -6,6 +6,8 @@ planner, and the tests load every file under ``deploy/rigs`` through it.
 
 from __future__ import annotations
 
+import hashlib
+import os
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -48,7 +50,7 @@ class DriverSection(BaseModel):
 
 class PlannerSection(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    db: str = "roomhear-map.sqlite"
+    db: str | None = Field(None, description="map database (default: the robot's state folder, ``state_dir``)")
     driver_timeout_s: float = Field(30.0, gt=0, le=3600)
     pause_timeout_s: float = Field(600.0, gt=0, le=86400, description="how long a mission waits for a lost driver")
     resume: bool = Field(True, description="resume an unfinished mission when the planner starts")
@@ -62,6 +64,28 @@ class RigConfig(BaseModel):
     arms: DriverSection
     audio: DriverSection
     planner: PlannerSection = PlannerSection()
+
+
+def state_dir(robot: str) -> Path:
+    """A robot's own state folder: ``$XDG_STATE_HOME/roomhear/<robot>/``, else
+    ``~/.local/state/roomhear/<robot>/``; never the working folder, which two runs may share."""
+    root = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(root) / "roomhear" / robot
+
+
+def planner_db(rig: RigConfig, override: str | None = None) -> str:
+    """The planner's database: ``--db``, else the rig file's ``planner.db``, else the state folder's."""
+    path = override or rig.planner.db
+    if path:
+        return path
+    d = state_dir(rig.robot)
+    d.mkdir(parents=True, exist_ok=True)
+    return str(d / "map.sqlite")
+
+
+def rig_id(rig: RigConfig) -> str:
+    """The rig file's content, hashed: a mission resumes only on the rig it started on."""
+    return hashlib.sha256(rig.model_dump_json().encode()).hexdigest()[:24]
 
 
 def _describe(exc: ValidationError) -> str:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+import uuid
 from typing import Any
 
 import numpy as np
@@ -63,6 +64,7 @@ class BaseODrive:
             self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
         self.bus = armed_bus(opts, self.nodes)
         self.odometry = np.zeros(3)
+        self.frame_id = f"odrive-{uuid.uuid4().hex}"  # integrated here: a new process, a new frame
 
     def _wheels(self) -> tuple[float, float]:
         """Wheel travel in metres (forward positive) from the encoders."""
@@ -110,6 +112,9 @@ class BaseODrive:
 
     def pose(self) -> Pose2D:
         return Pose2D.of(self.odometry)
+
+    def odometry_frame(self) -> str:
+        return self.frame_id
 
     def stop(self) -> None:
         """Hold where the wheels are now."""

@@ -19,6 +19,10 @@ class SimBase:
     def pose(self) -> Pose2D:
         return Pose2D.of(self.world.odometry_pose())
 
+    def odometry_frame(self) -> str:
+        """The world's: its odometry lives in the world, so it outlives this backend."""
+        return self.world.frame_id
+
     def stop(self) -> None:
         """Moves are instantaneous in the simulation; nothing is in flight to stop."""
 
