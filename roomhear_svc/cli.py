@@ -30,12 +30,21 @@ def _parse_room(args: argparse.Namespace) -> dict[str, Any]:
         return data
     spec = args.room or "6x5"
     try:
-        w, h = (float(v) for v in spec.lower().split("x"))
+        dims = [float(v) for v in spec.lower().split("x")]
+        if len(dims) not in (2, 3):
+            raise ValueError(spec)
     except ValueError as exc:
-        raise CliError(f"--room: expected WIDTHxDEPTH in metres such as 6x5, got {spec!r}") from exc
+        raise CliError(
+            f"--room: expected WIDTHxDEPTH (the flat world) or WIDTHxDEPTHxHEIGHT in metres such as 6x5x3, got {spec!r}"
+        ) from exc
+    w, h = dims[0], dims[1]
     if not (0.5 < w <= 100 and 0.5 < h <= 100):
         raise CliError(f"--room: sides must be in (0.5, 100] m, got {spec!r}")
-    data = {"corners": [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]}
+    data: dict[str, Any] = {"corners": [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]}
+    if len(dims) == 3:
+        if not 1.0 <= dims[2] <= 20.0:
+            raise CliError(f"--room: the height must be in [1, 20] m, got {spec!r}")
+        data["height"] = dims[2]
     if args.rt60 is not None:
         data["rt60"] = args.rt60
     return data
@@ -55,8 +64,11 @@ def _parse_xy(text: str | None, name: str) -> list[float] | None:
 
 def add_world_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("simulated world")
-    g.add_argument("--room", help="rectangle WIDTHxDEPTH in metres (default 6x5)")
-    g.add_argument("--room-file", help='JSON {"corners": [[x, y], ...], "rt60"?, "height"?}')
+    g.add_argument(
+        "--room", help="WIDTHxDEPTH (the flat world) or WIDTHxDEPTHxHEIGHT (a 3D room), metres (default 6x5)"
+    )
+    g.add_argument("--room-file", help='JSON {"corners": [[x, y], ...], "rt60"?, "height"?, "materials"?}')
+    g.add_argument("--mic-height", type=float, default=None, help="microphone plane above the floor, m (default 0.5)")
     g.add_argument("--rt60", type=float, default=None, help="reverberation time, s (default 0.8)")
     g.add_argument("--start", help="start X,Y in the room frame, m (default: random)")
     g.add_argument("--heading", type=float, default=None, help="start heading, degrees (default: random)")
@@ -72,6 +84,13 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
 
 def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
     world: dict[str, Any] = {"room": _parse_room(args), "seed": args.seed, "engine": args.engine}
+    mh = getattr(args, "mic_height", None)
+    if mh is not None:
+        if not (math.isfinite(mh) and 0.05 <= mh <= 19.95):
+            raise CliError(f"--mic-height: must be in [0.05, 19.95] m above the floor, got {mh}")
+        if "height" not in world["room"]:
+            raise CliError("--mic-height: only a room with a height has a floor (give --room WxDxH or a height)")
+        world["mic_height_m"] = mh
     if args.start is not None:
         world["start"] = _parse_xy(args.start, "--start")
     if args.heading is not None:
@@ -155,11 +174,18 @@ def _summary(res: dict[str, Any]) -> str:
     if res["dimensions"]:
         lines.append("sides (m): " + ", ".join(f"{d:.4f}" for d in res["dimensions"]))
         lines.append(f"area {res['area_m2']:.4f} m^2")
+    if res.get("height_m") is not None:
+        lines.append(
+            f"height {res['height_m']:.4f} m (scatter {res['height_spread_m'] * 100:.3f} cm), microphone plane "
+            f"{res['mic_height_m']:.4f} m above the floor"
+        )
     err = res.get("errors")
     if err and err.get("side_error_m"):
+        height = f", height error {err['height_cm']:.3f} cm" if err.get("height_cm") is not None else ""
         lines.append(
             f"against the truth: {err['walls_found']} of {err['walls_true']} walls, max side error "
             f"{err['max_side_error_m'] * 100:.3f} cm, max corner error {err['max_corner_error_m'] * 100:.3f} cm"
+            + height
         )
     return "\n".join(lines)
 
@@ -234,10 +260,10 @@ def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> d
 
 def cmd_mission(args: argparse.Namespace) -> int:
     """A whole mission: in one process on the sim backends, or through the services at --connect."""
-    from roomhear_svc.config import MissionConfig, odometry_spec
+    from roomhear_svc.config import MissionConfig, world_spec
 
     wopts, aopts = world_options(args)  # through services: the world is up's; its odometry spec is the base's
-    cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops, **odometry_spec(wopts))
+    cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops, **world_spec(wopts))
     if args.connect:
         res = _remote_mission(args.connect, args.robot, cfg)
     else:
@@ -303,14 +329,14 @@ def cmd_router(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: services up on the sim backends, a mission through them, the map printed, a picture."""
     from roomhear_svc import transport
-    from roomhear_svc.config import MissionConfig, odometry_spec
+    from roomhear_svc.config import MissionConfig, world_spec
     from roomhear_svc.up import default_rig, running
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     wopts, aopts = world_options(args)
     with running(args.rig or default_rig(), wopts, aopts, str(out / "map.sqlite"), args.listen) as endpoint:
-        cfg = MissionConfig(planner=args.planner, seed=args.seed, **odometry_spec(wopts))
+        cfg = MissionConfig(planner=args.planner, seed=args.seed, **world_spec(wopts))
         res = _remote_mission(endpoint, "rh1", cfg)
         with transport.session(transport.config("client", [endpoint])) as s:
             the_map = json.loads(transport.call(s, "roomhear/rh1/map"))
@@ -418,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_world_options(mi)
     mi.add_argument("--planner", default="paper", help="planner name (default paper)")
     mi.add_argument("--max-stops", type=int, default=200, help="step budget (default 200)")
-    mi.add_argument("--out", help="write the result (roomhear.mission/1 JSON)")
+    mi.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     mi.add_argument("--plot", help="write a picture of the map (PNG)")
     mi.add_argument("--connect", help="run through the services at this Zenoh endpoint (see roomhear up)")
     mi.add_argument("--robot", default="rh1", help="robot name in the key expressions (default rh1)")
@@ -457,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     ro.set_defaults(func=cmd_router)
 
     for name, what, func, timeout in (
-        ("map", "print the current map (roomhear.map/1 JSON) from a running planner", cmd_map, 5.0),
+        ("map", "print the current map (roomhear.map/2 JSON) from a running planner", cmd_map, 5.0),
         ("estop", "emergency stop: halt every axis until re-armed", cmd_estop, None),
         ("rearm", "re-arm after an emergency stop; a paused mission resumes", cmd_rearm, 30.0),
     ):

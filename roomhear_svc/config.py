@@ -9,7 +9,7 @@ defaults describe a small research platform (documented in docs/mission.md).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -85,6 +85,18 @@ class MissionConfig(BaseModel):
     def measures_c(self) -> bool:
         return self.planner == "fast" if self.measure_c is None else self.measure_c
 
+    space: Literal["plane", "3d"] = Field(
+        "plane", description="'3d': a room with a floor and a ceiling (every real one); 'plane': the paper's flat world"
+    )
+    mic_height_m: float = Field(
+        0.5, ge=0.05, le=20, description="the rig's height of the microphone plane above the floor (3d)"
+    )
+
+    @property
+    def stop_params(self) -> dict[str, Any]:
+        """What a stop's analysis needs to know of the world: ``StopParams`` fields."""
+        return {"space": self.space, "mic_height_m": self.mic_height_m}
+
     rig_time: RigTimeModel = RigTimeModel()
 
     @field_validator("extensions_m")
@@ -94,6 +106,15 @@ class MissionConfig(BaseModel):
             if not EXTENSION_MIN_M <= e <= EXTENSION_MAX_M:
                 raise ValueError(f"extensions_m[{i}] must be in [{EXTENSION_MIN_M}, {EXTENSION_MAX_M}] m, got {e}")
         return v
+
+
+def world_spec(world: dict[str, Any]) -> dict[str, Any]:
+    """MissionConfig's view of a simulated world: its odometry spec, and a 3D room's nominal array height."""
+    out: dict[str, Any] = odometry_spec(world)
+    room = world.get("room")
+    if isinstance(room, dict) and room.get("height") is not None:
+        out |= {"space": "3d", "mic_height_m": float(world.get("mic_height_m", 0.5))}
+    return out
 
 
 def odometry_spec(world: dict[str, Any]) -> dict[str, float]:

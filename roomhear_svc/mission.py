@@ -30,13 +30,14 @@ from roomhear_svc.contracts.messages import (
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation import noise
 from roomhear_svc.estimation.images import TrilaterationParams
-from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration
+from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration, pooled_vertical
 from roomhear_svc.estimation.toa import direct_index, pick
 from roomhear_svc.evaluation import errors
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult, make_planner
 from roomhear_svc.runtime import background_executor
 
-SCHEMA = "roomhear.mission/1"
+SCHEMA = "roomhear.mission/2"
+MAP_SCHEMA = "roomhear.map/2"
 NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging (see TrilaterationParams)
 
 
@@ -86,7 +87,7 @@ def run_mission(
     log: MissionLog | None = None,
     journal: Callable[[MissionLog], None] | None = None,
 ) -> dict[str, Any]:
-    """Run a mission to its end and return the ``roomhear.mission/1`` result.
+    """Run a mission to its end and return the ``roomhear.mission/2`` result.
 
     ``truth``: the simulator's ``truth()`` dict (``corners_start_frame``, ``start_pose``), only
     used to report errors; the planner never sees it. ``observer`` is called after every
@@ -101,7 +102,7 @@ def run_mission(
     rig = cfg.rig_time
     k = log.counters
     c_seen = log.c_seen
-    prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks)
+    prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks, **cfg.stop_params)
     level: float | None = None  # the noise level last measured (dB re the source at 1 m)
     st = arms.state()
     rot, ext = st.rotation_rad, max(st.extensions_m)
@@ -235,9 +236,24 @@ def run_mission(
         log.observations.append(obs)
         if observer:
             observer(planner, log)
-    out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth)
+    out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth, log.observations)
     out["c_m_s"] = prm.c_m_s
     return out
+
+
+def vertical_estimate(observations: list[Any], cfg: MissionConfig | None = None) -> dict[str, float | None]:
+    """The floor and the ceiling over the whole mission, from every scan's candidates pooled.
+
+    ``height_m`` and ``mic_height_m`` (the array's height above the floor, a check of the rig's
+    value) and the scatter of the candidates behind them; all None where they were not both heard
+    (the flat world).
+    """
+    scans = [o.analysis for o in observations if isinstance(o, ScanResult)]
+    prm = StopParams(**(cfg or MissionConfig()).stop_params)
+    v = pooled_vertical(scans, prm) if any(s.heights is not None for s in scans) else None
+    if v is None:
+        return dict.fromkeys(("height_m", "mic_height_m", "height_spread_m"))
+    return {"height_m": v.height_m, "mic_height_m": v.floor_m, "height_spread_m": v.spread_m}
 
 
 def direct_paths(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_nominal: float) -> list[list[float]]:
@@ -323,9 +339,11 @@ def build_result(
     trajectory: list[list[float]],
     compute_s: float,
     truth: Any,
+    observations: list[Any] | None = None,
 ) -> dict[str, Any]:
     m = planner.map
     poly = m.polygon
+    vertical = vertical_estimate(observations or [], cfg)
     out: dict[str, Any] = {
         "schema": SCHEMA,
         "success": end.success,
@@ -341,6 +359,7 @@ def build_result(
         "corners": poly.corners.tolist() if poly is not None else [],
         "dimensions": poly.sides.tolist() if poly is not None else [],
         "area_m2": poly.area if poly is not None else None,
+        **vertical,
         "walls": [
             {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]} for c in m.confirmed
         ],
@@ -357,17 +376,28 @@ def build_result(
 def add_truth(result: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
     """Attach the simulator's truth and the errors against it to a result (reports only)."""
     corners = np.asarray(truth["corners_start_frame"], dtype=float)
-    result["truth"] = {"corners": corners.tolist(), "start": list(truth["start_pose"])}
+    heights = {k: truth.get(k) for k in ("height_m", "mic_height_m")}
+    result["truth"] = {"corners": corners.tolist(), "start": list(truth["start_pose"]), **heights}
     result["errors"] = errors(np.asarray(result["corners"]) if result["corners"] else None, corners)
+    for k, name in (("height_m", "height_cm"), ("mic_height_m", "mic_height_cm")):
+        got, true = result.get(k), heights[k]
+        result["errors"][name] = abs(got - true) * 100 if got is not None and true is not None else None
     return result
 
 
-def map_snapshot(planner: Planner, trajectory: list[list[float]], k: Counters, mission_id: str) -> dict[str, Any]:
-    """The map as ``roomhear/<robot>/map`` answers it (``roomhear.map/1``)."""
+def map_snapshot(
+    planner: Planner,
+    trajectory: list[list[float]],
+    k: Counters,
+    mission_id: str,
+    observations: list[Any] | None = None,
+) -> dict[str, Any]:
+    """The map as ``roomhear/<robot>/map`` answers it (``roomhear.map/2``)."""
     m = planner.map
     poly = m.polygon
     return {
-        "schema": "roomhear.map/1",
+        "schema": MAP_SCHEMA,
+        "height_m": vertical_estimate(observations or [])["height_m"],
         "mission_id": mission_id,
         "status": m.status,
         "stops": len(m.stops),

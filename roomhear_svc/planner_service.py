@@ -45,7 +45,8 @@ from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
 from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
 
 IDLE_MAP: dict[str, Any] = {
-    "schema": "roomhear.map/1",
+    "schema": "roomhear.map/2",
+    "height_m": None,
     "mission_id": None,
     "status": "idle",
     "walls": [],
@@ -256,7 +257,7 @@ class PlannerService:
             self.store.save(mid, None, state=state_of(lg))
 
         def observe(p: Planner, lg: MissionLog) -> None:  # the map, its state and what made it, at once
-            snap = map_snapshot(p, lg.trajectory, lg.counters, mid)
+            snap = map_snapshot(p, lg.trajectory, lg.counters, mid, lg.observations)
             new = (len(lg.observations) - 1, lg.observations[-1])
             self.store.save(mid, snap, state=state_of(lg), observation=new)
             self._publish(snap)
@@ -272,6 +273,7 @@ class PlannerService:
             result = run_mission(base, arms, audio, cfg, planner=planner, observer=observe, log=log, journal=journal)
             result["mission_id"] = mid
             snap = map_snapshot(planner, result["trajectory"], Counters(measurements=result["measurements"]), mid)
+            snap["height_m"] = result["height_m"]
             self.store.save(mid, snap, result)
         except MissionAborted as exc:
             if not self.watch.closed:

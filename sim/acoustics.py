@@ -13,6 +13,13 @@ Two engines render the same physics (image method, pressure amplitude
 
 Sample 0 of every returned RIR is the moment of emission: pyroomacoustics'
 fixed delay of ``frac_delay_length // 2`` samples is removed.
+
+A room with a height is a prism: the loudspeaker and the microphones sit in one
+horizontal plane ``mic_height_m`` above the floor; every plan image combines
+with the floor-ceiling mirror series (``sim.images.vertical_images``), each
+reflection scaled by its surface's ``sqrt(1 - absorption)``. pyroomacoustics
+renders the same room as a 3D ``ShoeBox`` or an extruded polygon, with air
+absorption when asked (the fast engine has none: docs/acoustics.md).
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 
-from sim.images import image_sources, lattice
+from sim.images import image_sources, lattice, vertical_images
 from sim.room import Room
 
 PULSE_TAPS = 81  # pyroomacoustics' default frac_delay_length
@@ -30,15 +37,12 @@ Engine = Literal["pra", "fast"]
 
 
 def absorption(room: Room) -> float:
-    """Energy absorption coefficient giving the room's RT60 by the 2D Sabine formula.
+    """The walls' energy absorption coefficient (``Room.absorptions``: 2D Sabine for a flat room).
 
-    The same formula as ``pyroomacoustics.inverse_sabine`` for 2D rooms, so both
-    engines use the same walls; it holds for any polygon, not only rectangles.
+    The same formula as ``pyroomacoustics.inverse_sabine``, so both engines use the
+    same walls; it holds for any polygon, not only rectangles.
     """
-    alpha = 12.0 * math.log(10.0) * room.area / (room.c * room.perimeter * room.rt60)
-    if alpha > 1.0:
-        raise ValueError(f"rt60: {room.rt60} s is too short for this room (absorption would exceed 1)")
-    return alpha
+    return room.absorptions()["walls"]
 
 
 _HALF = PULSE_TAPS // 2
@@ -110,15 +114,23 @@ def render_rirs(
     engine: Engine = "pra",
     exact_order: int | None = None,
     rng: np.random.Generator | None = None,
+    mic_height_m: float | None = None,
+    air_absorption: bool = False,
 ) -> np.ndarray:
     """RIRs from ``source`` to each microphone (rows), ``duration_s`` long, sample 0 = emission.
 
     ``exact_order``: image order rendered exactly (``pra`` rectangles: the
     inverse-Sabine order, ignoring this; polygons: default 2; ``fast``: default 3).
-    ``rng`` seeds the statistical tail; without it there is no tail.
+    ``rng`` seeds the statistical tail; without it there is no tail. In a room with a
+    height, ``source`` and ``mics`` are plan positions in the plane ``mic_height_m``
+    above the floor; ``air_absorption`` applies to ``pra`` only.
     """
     source = np.asarray(source, dtype=float)
     mics = np.atleast_2d(np.asarray(mics, dtype=float))
+    if room.is_3d:
+        if mic_height_m is None:
+            raise ValueError("mic_height_m: a room with a height needs the acoustic plane's height above the floor")
+        return _render_3d(room, source, mics, mic_height_m, fs, duration_s, engine, exact_order, rng, air_absorption)
     pts = np.vstack([source, mics])
     dims = room.shoebox_dims
     inside = (
@@ -150,6 +162,159 @@ def render_rirs(
         gain = np.concatenate([gain, np.broadcast_to(tgain, (mics.shape[0], tgain.size))], axis=1)
     dist = np.linalg.norm(pos[None, :, :] - mics[:, None, :], axis=2)
     return _pulses(mics.shape[0], n, dist / room.c * fs, gain / np.maximum(dist, 1e-3))
+
+
+def _inside(room: Room, pts: np.ndarray) -> bool:
+    dims = room.shoebox_dims
+    if dims is not None:
+        return bool(np.all((pts > 0) & (pts < np.asarray(dims))))
+    return bool(np.all(room.contains(pts)))
+
+
+def inverse_sabine_order(room: Room) -> int:
+    """The image order pyroomacoustics' ``inverse_sabine`` picks for the room's Sabine RT60 (3D)."""
+    import pyroomacoustics as pra
+
+    assert room.height is not None
+    lo, hi = room.corners.min(axis=0), room.corners.max(axis=0)
+    _, order = pra.inverse_sabine(room.sabine_rt60(), [*(hi - lo), room.height], c=room.c)
+    return int(order)
+
+
+def _render_3d(
+    room: Room,
+    source: np.ndarray,
+    mics: np.ndarray,
+    z: float,
+    fs: float,
+    duration_s: float,
+    engine: Engine,
+    exact_order: int | None,
+    rng: np.random.Generator | None,
+    air_absorption: bool,
+) -> np.ndarray:
+    assert room.height is not None
+    if not (_inside(room, np.vstack([source, mics])) and 0.0 < z < room.height):
+        raise ValueError("source and microphones must lie inside the room")
+    n = int(round(duration_s * fs))
+    a = room.absorptions()
+    if engine == "pra":
+        return _render_pra_3d(room, source, mics, z, fs, n, a, exact_order, rng, air_absorption)
+    if engine != "fast":
+        raise ValueError(f"engine: must be 'pra' or 'fast', got {engine!r}")
+    order = 3 if exact_order is None else exact_order
+    bw, bf, bc = (math.sqrt(1.0 - a[k]) for k in ("walls", "floor", "ceiling"))
+    dims = room.shoebox_dims
+    if dims is not None:
+        sign, offset, orders = lattice(dims[0], dims[1], order)
+        plan = sign * source + offset
+        plan_gain = np.broadcast_to(bw**orders, (mics.shape[0], orders.size))
+    else:
+        ims = image_sources(room, source, mics, order)
+        plan = np.array([im.position for im in ims])
+        orders = np.array([im.order for im in ims])
+        plan_gain = np.where(np.array([im.visible for im in ims]).T, bw**orders, 0.0)
+    dz, fl, ce = vertical_images(room.height, z, order)
+    keep = orders[:, None] + (fl + ce)[None, :] <= order  # plan image x vertical image
+    pi, vi = np.nonzero(keep)
+    pos = np.column_stack([plan[pi], dz[vi]])
+    gain = plan_gain[:, pi] * (bf ** fl[vi] * bc ** ce[vi])[None, :]
+    mics3 = np.column_stack([mics, np.zeros(mics.shape[0])])
+    src3 = np.array([*source, 0.0])
+    if rng is not None:
+        reach = room.c * duration_s + float(np.max(np.linalg.norm(mics - source, axis=1)))
+        tpos, tgain = tail_images_3d(room, src3, pos, reach, a, rng)
+        pos = np.concatenate([pos, tpos])
+        gain = np.concatenate([gain, np.broadcast_to(tgain, (mics.shape[0], tgain.size))], axis=1)
+    dist = np.linalg.norm(pos[None, :, :] - mics3[:, None, :], axis=2)
+    return _pulses(mics.shape[0], n, dist / room.c * fs, gain / np.maximum(dist, 1e-3))
+
+
+def tail_images_3d(
+    room: Room, source: np.ndarray, exact: np.ndarray, r_max: float, a: dict[str, float], rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """``tail_images`` in 3D: images fill space at one per room volume, ``r S / (4 V)`` reflections
+    after a path ``r`` (the mean free path ``4V / S``), each on a surface drawn by its area."""
+    assert room.height is not None
+    vol = room.volume
+    d = np.sort(np.linalg.norm(exact - source, axis=1))
+    complete = np.flatnonzero(np.arange(1, d.size + 1) >= 4.0 / 3.0 * np.pi * d**3 / vol)
+    r0 = float(d[complete[-1]]) if complete.size else 0.0
+    if r0 >= r_max:
+        return np.zeros((0, 3)), np.zeros(0)
+    edges = np.arange(r0, r_max + 0.5, 0.5)
+    have = np.bincount(((d[d >= r0] - r0) / 0.5).astype(np.int64), minlength=edges.size)[: edges.size - 1]
+    want = 4.0 / 3.0 * np.pi * (edges[1:] ** 3 - edges[:-1] ** 3) / vol
+    counts = rng.poisson(np.clip(want - have, 0.0, None))
+    lo, hi = np.repeat(edges[:-1], counts), np.repeat(edges[1:], counts)
+    r = np.cbrt(rng.uniform(lo**3, hi**3))
+    u = rng.standard_normal((r.size, 3))
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    pos = source + r[:, None] * u
+    s_walls, s_flat = room.perimeter * room.height, room.area
+    surface = s_walls + 2 * s_flat
+    log_beta = (
+        s_walls * math.log(math.sqrt(1 - a["walls"]))
+        + s_flat * (math.log(math.sqrt(1 - a["floor"])) + math.log(math.sqrt(1 - a["ceiling"])))
+    ) / surface  # a reflection's mean log amplitude, surfaces weighed by area
+    return pos, np.exp(log_beta * r * surface / (4 * vol))
+
+
+def _render_pra_3d(
+    room: Room,
+    source: np.ndarray,
+    mics: np.ndarray,
+    z: float,
+    fs: float,
+    n: int,
+    a: dict[str, float],
+    exact_order: int | None,
+    rng: np.random.Generator | None,
+    air_absorption: bool,
+) -> np.ndarray:
+    import pyroomacoustics as pra
+
+    assert room.height is not None
+    delay = pra.constants.get("frac_delay_length") // 2
+    dims = room.shoebox_dims
+    mat = {k: pra.Material(a[k]) for k in ("walls", "floor", "ceiling")}
+    if dims is not None:
+        order = inverse_sabine_order(room) if exact_order is None else exact_order
+        walls = {k: mat["walls"] for k in ("east", "west", "north", "south")}
+        pr = pra.ShoeBox(
+            [*dims, room.height],
+            fs=int(fs),
+            materials={**walls, "floor": mat["floor"], "ceiling": mat["ceiling"]},
+            max_order=int(order),
+            air_absorption=air_absorption,
+        )
+    else:
+        order = 2 if exact_order is None else exact_order
+        pr = pra.Room.from_corners(
+            room.corners.T, fs=int(fs), materials=mat["walls"], max_order=order, air_absorption=air_absorption
+        )
+        pr.extrude(room.height, materials={"floor": mat["floor"], "ceiling": mat["ceiling"]})
+    pr.set_sound_speed(room.c)
+    pr.add_source([*source, z])
+    pr.add_microphone_array(np.vstack([mics.T, np.full(mics.shape[0], z)]))
+    hpf = pra.constants.get("rir_hpf_enable")
+    pra.constants.set("rir_hpf_enable", False)
+    try:
+        pr.compute_rir()
+    finally:
+        pra.constants.set("rir_hpf_enable", hpf)
+    out = np.zeros((mics.shape[0], n))
+    for m in range(mics.shape[0]):
+        h = np.asarray(pr.rir[m][0])[delay:]
+        k = min(n, h.shape[0])
+        out[m, :k] = h[:k]
+    if dims is None and rng is not None:
+        src3 = np.array([*source, z])
+        tpos, tgain = tail_images_3d(room, src3, pr.sources[0].images.T, room.c * n / fs + 1.0, a, rng)
+        m3 = np.column_stack([mics, np.full(mics.shape[0], z)])
+        dist = np.linalg.norm(tpos[None, :, :] - m3[:, None, :], axis=2)
+        out += _pulses(mics.shape[0], n, dist / room.c * fs, tgain[None, :] / np.maximum(dist, 1e-3))
+    return out
 
 
 def _render_pra(

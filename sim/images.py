@@ -159,3 +159,86 @@ def lattice(width: float, depth: float, max_order: int) -> tuple[np.ndarray, np.
     shift = np.concatenate([2 * k, 2 * k]).astype(float)
     offset = np.stack(np.broadcast_arrays(shift[:, None] * width, shift[None, :] * depth), axis=-1)[keep]
     return sign, offset, order[keep]
+
+
+@dataclass(frozen=True)
+class ImageSource3D:
+    """An image of a prism room: plan image ``walls`` combined with ``floor`` and ``ceiling`` reflections.
+
+    ``position`` is (x, y, z) with z relative to the acoustic plane (the loudspeaker's
+    height); the plan path decides visibility, since vertical walls project a 3D path
+    onto the plan's. ``surfaces`` names every reflection (walls by index).
+    """
+
+    position: np.ndarray
+    order: int
+    walls: tuple[int, ...]
+    floor: int
+    ceiling: int
+    visible: np.ndarray
+
+    @property
+    def surfaces(self) -> tuple[str, ...]:
+        return (*(f"wall {w}" for w in self.walls), *("floor",) * self.floor, *("ceiling",) * self.ceiling)
+
+    @property
+    def kind(self) -> str:
+        """``direct``, ``wall`` (in plane), ``floor``, ``ceiling``, ``vertical`` (floor and ceiling only) or
+        ``mixed`` (walls seen through the floor or the ceiling)."""
+        if not self.walls:
+            if self.floor == self.ceiling == 0:
+                return "direct"
+            if self.ceiling == 0 and self.floor == 1:
+                return "floor"
+            if self.floor == 0 and self.ceiling == 1:
+                return "ceiling"
+            return "vertical"
+        return "wall" if self.floor == self.ceiling == 0 else "mixed"
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "position": self.position.tolist(),
+            "order": self.order,
+            "surfaces": list(self.surfaces),
+            "kind": self.kind,
+            "visible": self.visible.tolist(),
+        }
+
+
+def vertical_images(height: float, z_src: float, max_order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The floor-ceiling mirror series of a source ``z_src`` above the floor of a room ``height`` high.
+
+    Returns (dz, floors, ceilings): each image's height above the source and how often it
+    reflects on the floor and on the ceiling, up to ``max_order`` reflections in all.
+    Images ``2kH + h`` reflect ``|k|`` times on each; images ``2kH - h`` reflect ``|k|`` times
+    on the ceiling and ``|k - 1|`` times on the floor.
+    """
+    dz, fl, ce = [], [], []
+    for k in range(-(max_order // 2) - 1, max_order // 2 + 2):
+        dz.append(2 * k * height)  # z = 2kH + h
+        fl.append(abs(k))
+        ce.append(abs(k))
+        dz.append(2 * k * height - 2 * z_src)  # z = 2kH - h
+        fl.append(k - 1 if k >= 1 else -k + 1)
+        ce.append(k if k >= 1 else -k)
+    d, f, c = np.array(dz), np.array(fl), np.array(ce)
+    keep = f + c <= max_order
+    return d[keep], f[keep], c[keep]
+
+
+def image_sources_3d(
+    room: Room, source: np.ndarray, mics: np.ndarray, z_src: float, max_order: int
+) -> list[ImageSource3D]:
+    """Every image of the prism up to ``max_order`` reflections in all, plan images times the vertical series."""
+    assert room.height is not None
+    plan = image_sources(room, source, mics, max_order)
+    dz, fl, ce = vertical_images(room.height, z_src, max_order)
+    out = []
+    for im in plan:
+        for z, f, c in zip(dz, fl, ce, strict=True):
+            if im.order + f + c > max_order:
+                continue
+            out.append(
+                ImageSource3D(np.array([*im.position, z]), im.order + int(f + c), im.walls, int(f), int(c), im.visible)
+            )
+    return out

@@ -1,12 +1,23 @@
-"""Room geometry: a validated 2D polygon with acoustic properties."""
+"""Room geometry: a validated floor polygon, extruded to a height for a 3D room, with its acoustics.
+
+Without a height the room is the paper's flat world (2D images, no floor or
+ceiling). With one it is a prism: the polygon is the floor, the ceiling is
+``height`` above it. Surfaces absorb either uniformly, at the absorption that
+gives ``rt60`` by Sabine's formula (2D or 3D), or per surface from
+``materials``: each a pyroomacoustics material name (its octave-band energy
+absorption averaged over the bands: a broadband model) or a coefficient.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
+from typing import Any
 
 import numpy as np
+
+SURFACES = ("walls", "floor", "ceiling")
 
 
 class RoomError(ValueError):
@@ -51,6 +62,7 @@ class Room:
     rt60: float = 0.8
     c: float = 343.0
     height: float | None = None
+    materials: dict[str, Any] | None = None
     walls: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -71,6 +83,8 @@ class Room:
             isinstance(self.height, (int, float)) and math.isfinite(self.height) and 1.0 <= self.height <= 20.0
         ):
             raise RoomError(f"height: must be a number in [1.0, 20.0] metres, got {self.height!r}")
+        if self.materials is not None:
+            object.__setattr__(self, "materials", _check_materials(self.materials, self.height))
         n = pts.shape[0]
         for i in range(n):
             if np.linalg.norm(pts[(i + 1) % n] - pts[i]) < 1e-6:
@@ -100,6 +114,40 @@ class Room:
     @property
     def n_walls(self) -> int:
         return int(self.corners.shape[0])
+
+    @property
+    def is_3d(self) -> bool:
+        return self.height is not None
+
+    @cached_property
+    def volume(self) -> float:
+        assert self.height is not None
+        return self.area * self.height
+
+    def absorptions(self) -> dict[str, float]:
+        """Energy absorption of the walls, the floor and the ceiling (floor and ceiling: 3D only).
+
+        From ``materials`` when given; otherwise uniform, the Sabine absorption for ``rt60``
+        (``pyroomacoustics.inverse_sabine``'s formula, in 2D or 3D).
+        """
+        if self.materials is not None:
+            return {k: _absorption_of(v) for k, v in self.materials.items()}
+        if self.height is None:
+            alpha = 12.0 * math.log(10.0) * self.area / (self.c * self.perimeter * self.rt60)
+        else:
+            surface = self.perimeter * self.height + 2 * self.area
+            alpha = 24.0 * math.log(10.0) * self.volume / (self.c * surface * self.rt60)
+        if alpha > 1.0:
+            raise RoomError(f"rt60: {self.rt60} s is too short for this room (absorption would exceed 1)")
+        return dict.fromkeys(SURFACES if self.height is not None else ("walls",), alpha)
+
+    def sabine_rt60(self) -> float:
+        """The reverberation time Sabine's formula gives for the surfaces' absorptions."""
+        a = self.absorptions()
+        if self.height is None:
+            return 12.0 * math.log(10.0) * self.area / (self.c * self.perimeter * a["walls"])
+        absorbing = self.perimeter * self.height * a["walls"] + self.area * (a["floor"] + a["ceiling"])
+        return 24.0 * math.log(10.0) * self.volume / (self.c * absorbing)
 
     @cached_property
     def area(self) -> float:
@@ -169,15 +217,50 @@ class Room:
         d: dict[str, object] = {"corners": self.corners.tolist(), "rt60": self.rt60, "c": self.c}
         if self.height is not None:
             d["height"] = self.height
+        if self.materials is not None:
+            d["materials"] = dict(self.materials)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, object]) -> Room:
-        """Build from the room-file JSON: ``{"corners": [[x, y], ...], "rt60"?, "height"?, "c"?}``."""
+        """Build from the room-file JSON: ``{"corners": [[x, y], ...], "rt60"?, "height"?, "materials"?, "c"?}``."""
         if not isinstance(d, dict) or "corners" not in d:
             raise RoomError('corners: missing; a room file is {"corners": [[x, y], ...]}')
-        unknown = set(d) - {"corners", "rt60", "c", "height"}
+        unknown = set(d) - {"corners", "rt60", "c", "height", "materials"}
         if unknown:
-            raise RoomError(f"{sorted(unknown)[0]}: unknown field (allowed: corners, rt60, c, height)")
-        kw = {k: d[k] for k in ("rt60", "c", "height") if k in d}
+            raise RoomError(f"{sorted(unknown)[0]}: unknown field (allowed: corners, rt60, c, height, materials)")
+        if "materials" in d and "rt60" in d:
+            raise RoomError("materials: give materials or rt60 (uniform absorption), not both")
+        kw = {k: d[k] for k in ("rt60", "c", "height", "materials") if k in d}
         return cls(d["corners"], **kw)  # type: ignore[arg-type]
+
+
+@lru_cache(maxsize=256)
+def _named_absorption(name: str) -> float:
+    import pyroomacoustics as pra
+
+    try:
+        coeffs = pra.Material(name).energy_absorption["coeffs"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RoomError(f"materials: no pyroomacoustics material named {name!r}") from exc
+    return float(np.mean(coeffs))
+
+
+def _absorption_of(v: Any) -> float:
+    return _named_absorption(v) if isinstance(v, str) else float(v)
+
+
+def _check_materials(m: Any, height: float | None) -> dict[str, Any]:
+    if height is None:
+        raise RoomError("materials: a room with materials needs a height (floor and ceiling are surfaces too)")
+    if not isinstance(m, dict) or set(m) != set(SURFACES):
+        raise RoomError(f"materials: must name exactly {', '.join(SURFACES)}, got {m!r}")
+    for k in SURFACES:
+        v = m[k]
+        if isinstance(v, str):
+            _named_absorption(v)
+        elif not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0.001 <= v <= 1.0):
+            raise RoomError(
+                f"materials.{k}: an energy absorption coefficient in [0.001, 1] or a material name, got {v!r}"
+            )
+    return {k: m[k] for k in SURFACES}

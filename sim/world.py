@@ -11,13 +11,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from sim.acoustics import Engine, direct_peak, render_rirs
-from sim.images import ImageSource, image_sources
-from sim.room import Room
+from sim.images import ImageSource, ImageSource3D, image_sources, image_sources_3d
+from sim.room import Room, RoomError
 
 N_MICS = 4
 EXT_MIN_M, EXT_MAX_M = 0.1, 0.5
@@ -53,6 +53,8 @@ class WorldConfig:
     odometry_heading_error_rad_per_m: float = 0.0  # 1-sigma heading drift per metre
     mic_position_error_m: float = 0.0  # uniform per axis (along, across its arm), fixed per microphone
     c_true_m_s: float | None = None  # the air's real speed of sound; default room.c
+    mic_height_m: float = 0.5  # the acoustic plane (loudspeaker, microphones) above the floor: 3D rooms only
+    air_absorption: bool = True  # pyroomacoustics' air absorption in 3D (engine pra)
 
 
 @dataclass
@@ -90,11 +92,15 @@ class World:
 
     def __post_init__(self) -> None:
         cfg = self.config
-        self.room = (
-            cfg.room
-            if cfg.c_true_m_s is None
-            else Room(cfg.room.corners, cfg.room.rt60, cfg.c_true_m_s, cfg.room.height)
-        )
+        self.room = cfg.room if cfg.c_true_m_s is None else replace(cfg.room, c=cfg.c_true_m_s)
+        h = cfg.mic_height_m
+        if not (isinstance(h, (int, float)) and math.isfinite(h)):
+            raise RoomError(f"mic_height_m: must be a number of metres, got {h!r}")
+        if self.room.height is not None and not (0.05 <= h <= self.room.height - 0.05):
+            raise RoomError(
+                f"mic_height_m: the microphone plane must lie inside the room's height, in [0.05, "
+                f"{self.room.height - 0.05:.2f}] m, got {h}"
+            )
         self.extensions_m = np.full(N_MICS, EXT_MIN_M)
         rng = self.stream("start")
         reach = self.config.footprint_radius_m + EXT_MAX_M + self.config.mic_clearance_m
@@ -229,6 +235,8 @@ class World:
                 duration_s,
                 self.config.engine,
                 rng=self.stream("tail", counter),
+                mic_height_m=self.config.mic_height_m if self.room.is_3d else None,
+                air_absorption=self.config.air_absorption,
             )
             rirs.setflags(write=False)
             peak = direct_peak(self.room, src, mics)
@@ -279,11 +287,18 @@ class World:
             "corners_start_frame": self.room_in_start_frame().tolist(),
             "start_pose": self.start_pose.tolist(),
             "pose": self.pose.tolist(),
+            "height_m": self.room.height,
+            "mic_height_m": self.config.mic_height_m if self.room.is_3d else None,
         }
 
     # --- truth ---------------------------------------------------------------------
     def image_sources(self, max_order: int = 2) -> list[ImageSource]:
+        """The plan's images (in a 3D room: their (x, y), as ``image_sources_3d`` combines them)."""
         return image_sources(self.room, self.pose[:2], self.mic_positions(), max_order)
+
+    def image_sources_3d(self, max_order: int = 2) -> list[ImageSource3D]:
+        """Every image of the prism, z relative to the acoustic plane, with the surfaces it reflects on."""
+        return image_sources_3d(self.room, self.pose[:2], self.mic_positions(), self.config.mic_height_m, max_order)
 
     def room_in_start_frame(self) -> np.ndarray:
         """The true corners in the robot's start frame (where the estimator maps)."""

@@ -167,7 +167,7 @@ def test_the_map_survives_a_restart_of_the_planner_service(tmp_path):
     db = tmp_path / "map.sqlite"
     store = MapStore(db)
     snap = {
-        "schema": "roomhear.map/1",
+        "schema": "roomhear.map/2",
         "mission_id": "m1",
         "status": "success",
         "stops": 3,
@@ -178,7 +178,7 @@ def test_the_map_survives_a_restart_of_the_planner_service(tmp_path):
         "trajectory": [[0, 0, 0]],
     }
     store.begin("m1", {"seed": 1}, {**snap, "status": "running"})
-    store.save("m1", snap, {"schema": "roomhear.mission/1", "success": True})
+    store.save("m1", snap, {"schema": "roomhear.mission/2", "success": True})
     store.close()
     ep = f"tcp/127.0.0.1:{free_port()}"
     with (

@@ -7,6 +7,12 @@ candidate predicts), then the other triples of the four ranges must agree, and
 a Gauss-Newton fit on all four ranges gives the final position. Everything is
 vectorised over TOA combinations: 20 peaks per RIR is 8000 triples, pruned
 first by the triangle inequality between microphone pairs.
+
+In a 3D room (``three_d``) an image at (x, y, z) relative to the array's plane is
+seen through |z| only: subtracting two microphones' range equations cancels z^2,
+so the same linear system gives (x, y) exactly for any image, and z^2 follows from
+the ranges. The fit is then over (x, y, z^2), never a 2D fit of an out-of-plane
+echo (it would pull the echo onto a false in-plane point).
 """
 
 from __future__ import annotations
@@ -32,15 +38,21 @@ class TrilaterationParams:
 
 @dataclass(frozen=True)
 class Candidates:
-    """Image-source candidates of one configuration: positions (N, 2) and fit residual RMS (m)."""
+    """Image-source candidates of one configuration: plan positions (N, 2), fit residual RMS (m) and,
+    in 3D, each one's height |z| above or below the array's plane (zeros in the flat world)."""
 
     positions: np.ndarray
     residual_m: np.ndarray
     ranges_m: np.ndarray  # (N, 4) the picked path lengths used
+    heights_m: np.ndarray | None = None
+
+    @property
+    def z_m(self) -> np.ndarray:
+        return self.heights_m if self.heights_m is not None else np.zeros(self.positions.shape[0])
 
     @staticmethod
     def empty() -> Candidates:
-        return Candidates(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 4)))
+        return Candidates(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 4)), np.zeros(0))
 
 
 def solve_triple(mics: np.ndarray, ranges: np.ndarray) -> np.ndarray:
@@ -74,8 +86,37 @@ def gauss_newton(mics: np.ndarray, ranges: np.ndarray, start: np.ndarray, iterat
     return p
 
 
-def common_images(ranges: list[np.ndarray], mics: np.ndarray, params: TrilaterationParams | None = None) -> Candidates:
+def gauss_newton_3d(mics: np.ndarray, ranges: np.ndarray, start: np.ndarray, iterations: int = 5) -> np.ndarray:
+    """Least-squares (x, y, w = z^2) for range rows (N, K) from planar microphones (K, 2): ``r = sqrt(|p - m|^2 + w)``.
+
+    ``w`` rather than |z|: the range's derivative in |z| vanishes in the plane, its derivative
+    in ``w`` (``1 / 2r``) does not. ``w`` is kept >= 0.
+    """
+    q = start.copy()
+    for _ in range(iterations):
+        diff = q[:, None, :2] - mics[None, :, :]
+        dist = np.sqrt(np.maximum(np.sum(diff**2, axis=2) + q[:, None, 2], 1e-18))
+        jac = np.concatenate([diff / dist[..., None], (0.5 / dist)[..., None]], axis=2)  # (N, K, 3)
+        res = dist - ranges
+        jtj = np.einsum("nki,nkj->nij", jac, jac)
+        jtr = np.einsum("nki,nk->ni", jac, res)
+        ok = np.abs(np.linalg.det(jtj)) > 1e-18
+        step = np.zeros_like(q)
+        step[ok] = np.linalg.solve(jtj[ok], jtr[ok][..., None])[..., 0]
+        q = q - step
+        q[:, 2] = np.maximum(q[:, 2], 0.0)
+    return q
+
+
+VERTICAL_XY_M = 0.05  # a candidate this near the source in plan is the floor's or the ceiling's family
+
+
+def common_images(
+    ranges: list[np.ndarray], mics: np.ndarray, params: TrilaterationParams | None = None, three_d: bool = False
+) -> Candidates:
     """Candidates from the path lengths ``c * TOA`` (direct path removed) picked at four microphones."""
+    if three_d:
+        return _common_images_3d(ranges, mics, params or TrilaterationParams())
     prm = params or TrilaterationParams()
     mics = np.asarray(mics, dtype=float)
     r = [np.sort(np.asarray(x, dtype=float)) for x in ranges]
@@ -122,3 +163,63 @@ def common_images(ranges: list[np.ndarray], mics: np.ndarray, params: Trilaterat
     reach = np.max(np.linalg.norm(mics, axis=1))
     ok = (res <= prm.range_tol_m) & (np.linalg.norm(fit, axis=1) / 2 > reach + prm.min_wall_margin_m)
     return Candidates(fit[ok], res[ok], quad[ok])
+
+
+def _pairs(r: list[np.ndarray], mics: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Triples of picked ranges (one per microphone 1-3) allowed by the triangle inequality, and their rows."""
+    sep = np.linalg.norm(mics[:, None] - mics[None, :], axis=2) + tol
+    i0, i1 = np.nonzero(np.abs(r[0][:, None] - r[1][None, :]) <= sep[0, 1])
+    if i0.size == 0:
+        return None
+    ok2 = (np.abs(r[1][i1][:, None] - r[2][None, :]) <= sep[1, 2]) & (
+        np.abs(r[0][i0][:, None] - r[2][None, :]) <= sep[0, 2]
+    )
+    p, i2 = np.nonzero(ok2)
+    if p.size == 0:
+        return None
+    tri = np.stack([r[0][i0[p]], r[1][i1[p]], r[2][i2]], axis=1)
+    return tri, solve_triple(mics[:3], tri)
+
+
+def _common_images_3d(ranges: list[np.ndarray], mics: np.ndarray, prm: TrilaterationParams) -> Candidates:
+    mics = np.asarray(mics, dtype=float)
+    r = [np.sort(np.asarray(x, dtype=float)) for x in ranges]
+    if any(x.size == 0 for x in r):
+        return Candidates.empty()
+    got = _pairs(r, mics, prm.range_tol_m)
+    if got is None:
+        return Candidates.empty()
+    tri, pts = got
+    pre = prm.range_tol_m if prm.prefilter_tol_m is None else prm.prefilter_tol_m
+    # z^2 from the first microphone; the plan distance may exceed the range only by the tolerance
+    w = tri[:, 0] ** 2 - np.sum((pts - mics[0]) ** 2, axis=1)
+    ok = w >= -2.0 * tri[:, 0] * pre
+    pts, tri, w = pts[ok], tri[ok], np.maximum(w[ok], 0.0)
+    if pts.shape[0] == 0:
+        return Candidates.empty()
+    pred = np.sqrt(np.sum((pts - mics[3]) ** 2, axis=1) + w)
+    j = np.clip(np.searchsorted(r[3], pred), 1, r[3].size - 1) if r[3].size > 1 else np.zeros(pred.size, int)
+    near = np.where(np.abs(r[3][j] - pred) < np.abs(r[3][np.maximum(j - 1, 0)] - pred), j, np.maximum(j - 1, 0))
+    r4 = r[3][near]
+    ok = np.abs(r4 - pred) <= pre
+    pts, w, quad = pts[ok], w[ok], np.column_stack([tri[ok], r4[ok]])
+    if pts.shape[0] == 0:
+        return Candidates.empty()
+    sols = [pts]
+    for idx in combinations(range(4), 3):
+        if idx != (0, 1, 2):
+            sols.append(solve_triple(mics[list(idx)], quad[:, list(idx)]))
+    reach3 = np.sqrt(np.sum(pts**2, axis=1) + w)
+    spread = np.max(np.linalg.norm(np.stack(sols) - pts[None], axis=2), axis=0)
+    ok = spread <= prm.triple_tol_m + 0.01 * reach3
+    pts, w, quad = pts[ok], w[ok], quad[ok]
+    fit = gauss_newton_3d(mics, quad, np.column_stack([pts, w]))
+    d = np.sqrt(np.sum((fit[:, None, :2] - mics[None]) ** 2, axis=2) + fit[:, None, 2])
+    res = np.sqrt(np.mean((d - quad) ** 2, axis=1))
+    reach = np.max(np.linalg.norm(mics, axis=1))
+    plan = np.linalg.norm(fit[:, :2], axis=1)
+    z = np.sqrt(fit[:, 2])
+    # a wall lies beyond the microphones in plan; the floor's and the ceiling's family sits over the source
+    beyond = (plan / 2 > reach + prm.min_wall_margin_m) | ((plan < VERTICAL_XY_M) & (z / 2 > prm.min_wall_margin_m))
+    ok = (res <= prm.range_tol_m) & beyond
+    return Candidates(fit[ok, :2], res[ok], quad[ok], z[ok])

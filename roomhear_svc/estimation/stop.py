@@ -1,4 +1,14 @@
-"""One stop: TOAs of every configuration -> pooled image candidates -> clusters -> wall candidates."""
+"""One stop: TOAs of every configuration -> pooled image candidates -> clusters -> wall candidates.
+
+In a 3D room (``StopParams.space == "3d"``) every candidate carries its |z|. The
+candidates over the source in plan are the floor's and the ceiling's family:
+their |z| levels give the floor and ceiling distances (``Vertical``; which is
+the floor, the rig's nominal microphone height decides). The others are
+clustered in (x, y) alone, a wall's image heard in plane and through the floor
+or the ceiling falling in one cluster; a member whose |z| is not in the family
+the floor and ceiling allow (0, 2 floor, 2 ceiling, 2 H, ...) is dropped, and
+a cluster left with none is no wall.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from roomhear_svc.estimation.clusters import Cluster, cluster
-from roomhear_svc.estimation.images import Candidates, TrilaterationParams, common_images
+from roomhear_svc.estimation.images import VERTICAL_XY_M, Candidates, TrilaterationParams, common_images
 from roomhear_svc.estimation.toa import pick
 from roomhear_svc.estimation.walls import Wall, reflective_point_ok, wall_from_image
 
@@ -21,6 +31,8 @@ class StopParams:
     cluster_radius_m: float = 0.02
     min_support: int = 3  # configurations a cluster needs to count at all
     support_frac: float = 0.5  # ... and this fraction of the best-supported cluster's
+    space: str = "plane"  # "plane": the flat world; "3d": a room with a floor and a ceiling
+    mic_height_m: float = 0.5  # the rig's nominal height of the array above the floor (3d): tells floor from ceiling
 
 
 @dataclass(frozen=True)
@@ -46,7 +58,80 @@ def configuration(
     rirs: np.ndarray, mics: np.ndarray, fs: float, prm: StopParams, t0_s: float = 0.0
 ) -> ConfigCandidates:
     ranges = echo_ranges(rirs, mics, fs, t0_s, prm)
-    return ConfigCandidates(np.asarray(mics, dtype=float), common_images(ranges, mics, prm.trilateration))
+    cands = common_images(ranges, mics, prm.trilateration, three_d=prm.space == "3d")
+    return ConfigCandidates(np.asarray(mics, dtype=float), cands)
+
+
+@dataclass(frozen=True)
+class Vertical:
+    """The floor and the ceiling as one stop hears them: distances below and above the array's plane."""
+
+    floor_m: float
+    ceiling_m: float
+    spread_m: float  # RMS scatter of the two levels' candidates about their centres (|z| / 2)
+    support: int  # configurations that heard both
+
+    @property
+    def height_m(self) -> float:
+        return self.floor_m + self.ceiling_m
+
+    def family(self, orders: int = 4) -> np.ndarray:
+        """The |z| an image may have in this room: 2kH and |2kH +- 2 floor| (k = 0 .. orders)."""
+        h, f = self.height_m, self.floor_m
+        k = np.arange(orders + 1)
+        return np.unique(np.abs(np.concatenate([2 * k * h, 2 * k * h - 2 * f, 2 * k * h + 2 * f])))
+
+
+LEVEL_RADIUS_M = 0.01  # candidates' |z| this close are one level
+
+
+def _levels(z: np.ndarray, ids: np.ndarray) -> list[tuple[float, float, int]]:
+    """1-D clusters of |z|: (centre, RMS spread, configurations), lowest first."""
+    if z.size == 0:
+        return []
+    order = np.argsort(z)
+    zs, cs = z[order], ids[order]
+    cuts = np.flatnonzero(np.diff(zs) > LEVEL_RADIUS_M) + 1
+    out = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, zs.size], strict=True):
+        c = float(np.median(zs[a:b]))
+        out.append((c, float(np.sqrt(np.mean((zs[a:b] - c) ** 2))), int(np.unique(cs[a:b]).size)))
+    return out
+
+
+def vertical_of(z: np.ndarray, ids: np.ndarray, prm: StopParams) -> Vertical | None:
+    """Floor and ceiling from the |z| of the candidates over the source, None unless both are heard.
+
+    The floor's level (2 floor) is the well-heard one nearest twice the rig's nominal height (the
+    robot stands on the floor); the ceiling's is the one whose family (2 floor, 2 ceiling, 2 H, 2 H +
+    2 floor, 2 H + 2 ceiling) the candidates support best, so a missed first-order level cannot
+    make 2 H pass for the ceiling.
+    """
+    lv = _levels(z, ids)
+    if not lv:
+        return None
+    best = max(n for _, _, n in lv)
+    strong = [v for v in lv if v[2] >= max(prm.min_support, prm.support_frac * best)]
+    if not strong:
+        return None
+    f2, fs, nf = min(strong, key=lambda v: abs(v[0] - 2 * prm.mic_height_m))
+    centres = np.array([c for c, _, _ in lv])
+    counts = np.array([n for _, _, n in lv])
+
+    def score(c2: float) -> int:
+        fam = np.array([f2, c2, f2 + c2, 2 * f2 + c2, f2 + 2 * c2])
+        near = np.min(np.abs(centres[:, None] - fam[None, :]), axis=1) <= 0.01 + 0.002 * centres
+        return int(counts[near].sum())
+
+    others = [v for v in strong if v[0] > 2 * VERTICAL_XY_M and abs(v[0] - f2) > 0.02] or [(f2, fs, nf)]
+    c2, cs, nc = max(others, key=lambda v: (score(v[0]), -v[0]))
+    if abs(c2 - f2) <= 0.02 and score(c2) <= nf:  # one level alone: no ceiling heard
+        return None
+    return Vertical(f2 / 2, c2 / 2, float(np.hypot(fs, cs)) / 2, min(nf, nc))
+
+
+def _in_family(z: np.ndarray, family: np.ndarray) -> np.ndarray:
+    return np.min(np.abs(z[:, None] - family[None, :]), axis=1) <= 0.03 + 0.01 * z
 
 
 @dataclass(frozen=True)
@@ -57,6 +142,8 @@ class StopAnalysis:
     points: np.ndarray  # pooled candidates (N, 2)
     config_ids: np.ndarray  # which configuration each came from
     clusters: list[Cluster]  # largest support first
+    heights: np.ndarray | None = None  # pooled |z| (3d)
+    vertical: Vertical | None = None  # the floor and the ceiling (3d, when heard)
 
     def strong(self, prm: StopParams) -> list[Cluster]:
         """Clusters with enough support, nearest first: "the biggest clusters closest to the source"."""
@@ -75,7 +162,18 @@ def analyse(configs: list[ConfigCandidates], prm: StopParams) -> StopAnalysis:
     ids = [np.full(p.shape[0], k) for k, p in enumerate(pts)]
     points = np.concatenate(pts) if pts else np.zeros((0, 2))
     config_ids = np.concatenate(ids) if ids else np.zeros(0, int)
-    return StopAnalysis(configs, points, config_ids, cluster(points, config_ids, prm.cluster_radius_m))
+    if prm.space != "3d":
+        return StopAnalysis(configs, points, config_ids, cluster(points, config_ids, prm.cluster_radius_m))
+    z = np.concatenate([c.candidates.z_m for c in configs]) if configs else np.zeros(0)
+    over = np.linalg.norm(points, axis=1) < VERTICAL_XY_M
+    vert = vertical_of(z[over], config_ids[over], prm)
+    family = vert.family() if vert is not None else np.zeros(1)
+    keep = np.flatnonzero(~over & _in_family(z, family))  # an echo the floor and ceiling cannot explain: no wall
+    clusters = [
+        Cluster(c.position, c.spread_m, c.support, keep[c.members])
+        for c in cluster(points[keep], config_ids[keep], prm.cluster_radius_m)
+    ]
+    return StopAnalysis(configs, points, config_ids, clusters, z, vert)
 
 
 def first_order_candidates(
@@ -93,3 +191,19 @@ def first_order_candidates(
         out.append((c, w))
         walls.append(w)
     return out
+
+
+def pooled_vertical(stops: list[StopAnalysis], prm: StopParams) -> Vertical | None:
+    """``vertical_of`` over the floor-and-ceiling candidates of many scans: the floor is flat and the
+    array level, so every stop hears the same two distances, and pooling them outvotes one scan's miss."""
+    zs, ids, base = [], [], 0
+    for st in stops:
+        if st.heights is None:
+            continue
+        over = np.linalg.norm(st.points, axis=1) < VERTICAL_XY_M
+        zs.append(st.heights[over])
+        ids.append(st.config_ids[over] + base)
+        base += len(st.configs)
+    if not zs:
+        return None
+    return vertical_of(np.concatenate(zs), np.concatenate(ids), prm)

@@ -113,8 +113,8 @@ class FastPlanner:
         self.cfg = cfg
         self.map = MapState()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed & 0xFFFFFFFF, 0x6661]))
-        self.prm = StopParams(c_m_s=cfg.c_m_s)
-        self.noisy_prm = StopParams(c_m_s=cfg.c_m_s, support_frac=NOISY_SUPPORT_FRAC)
+        self.prm = StopParams(c_m_s=cfg.c_m_s, **cfg.stop_params)
+        self.noisy_prm = StopParams(c_m_s=cfg.c_m_s, support_frac=NOISY_SUPPORT_FRAC, **cfg.stop_params)
         self.pose = np.zeros(3)  # in the map frame: the odometry corrected by ``fix``
         self.fix = np.zeros(3)  # rigid map-from-odometry transform (dx, dy, dtheta): the drift the walls showed
         self.driven_m = 0.0  # path length so far (odometry)

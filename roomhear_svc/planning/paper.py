@@ -55,7 +55,7 @@ class PaperPlanner:
         self.cfg = cfg
         self.map = MapState()
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed & 0xFFFFFFFF, 0x7061]))
-        self.prm = StopParams(c_m_s=cfg.c_m_s)
+        self.prm = StopParams(c_m_s=cfg.c_m_s, **cfg.stop_params)
         self.pose = np.zeros(3)
         self.ext_idx = 0
         self.tries_here = 0
