@@ -106,7 +106,9 @@ def test_the_fast_renderers_arrivals_are_rir_generators_to_5_hundredths_of_a_sam
 
 
 def test_both_engines_render_the_same_3d_early_part():
-    room = Room.rectangle(6, 5, height=3.0, materials={"walls": "hard_surface", "floor": "carpet_cotton", "ceiling": 0.3})
+    room = Room.rectangle(
+        6, 5, height=3.0, materials={"walls": "hard_surface", "floor": "carpet_cotton", "ceiling": 0.3}
+    )
     src, mics = layout(room, np.random.default_rng(8))
     hf = render_rirs(room, src, mics, FS, 0.03, "fast", exact_order=3, mic_height_m=0.5)
     hp = render_rirs(room, src, mics, FS, 0.03, "pra", exact_order=3, mic_height_m=0.5)
