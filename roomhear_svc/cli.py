@@ -466,7 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     de.set_defaults(func=cmd_demo)
 
     ev = sub.add_parser("eval", help="Monte-Carlo evaluation of planners over a scenario")
-    ev.add_argument("--scenario", required=True, help="fixed, random, polygon or noisy")
+    ev.add_argument(
+        "--scenario", required=True, help="fixed, random, polygon, noisy (the flat world) or the same with 3d"
+    )
     ev.add_argument("--trials", type=int, default=100)
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
     ev.add_argument("--seed", type=int, default=0)

@@ -74,12 +74,19 @@ class MissionConfig(BaseModel):
     )
     max_repeats: int = Field(16, ge=1, le=256, description="sweeps averaged at most per arm configuration")
     max_peaks: int | None = Field(
-        None, ge=4, le=200, description="echo peaks picked per RIR (default: 20 for paper as in the paper, 40 for fast)"
+        None,
+        ge=4,
+        le=200,
+        description="echo peaks picked per RIR (default: 20 for paper as in the paper, 40 for fast; twice that in 3d)",
     )
 
     @property
     def peaks(self) -> int:
-        return self.max_peaks if self.max_peaks is not None else (40 if self.planner == "fast" else 20)
+        """In 3D the floor, the ceiling and every wall seen through them arrive among the walls' echoes:
+        twice the peaks keep the far walls' and the corners' echoes among those picked."""
+        if self.max_peaks is not None:
+            return self.max_peaks
+        return (40 if self.planner == "fast" else 20) * (2 if self.space == "3d" else 1)
 
     @property
     def measures_c(self) -> bool:

@@ -21,7 +21,23 @@ from typing import Any
 import numpy as np
 
 SCHEMA = "roomhear.eval/1"
-SCENARIOS = ("fixed", "random", "polygon", "noisy")
+SCENARIOS = ("fixed", "random", "polygon", "noisy", "fixed3d", "random3d", "polygon3d", "noisy3d")
+# Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
+# until Sabine's RT60 lies in RT60_3D_S: rooms from bare to furnished.
+MATERIALS_3D = {
+    "walls": ("plasterboard", "brickwork", "wood_16mm", "wooden_lining", "glass_window", "curtains_cotton_0.5"),
+    "floor": (
+        "concrete_floor",
+        "linoleum_on_concrete",
+        "stage_floor",
+        "carpet_thin",
+        "carpet_soft_10mm",
+        "carpet_cotton",
+    ),
+    "ceiling": ("plasterboard", "hard_surface", "wood_16mm", "felt_5mm"),
+}
+RT60_3D_S = (0.3, 1.2)
+MIC_HEIGHT_3D_M = (0.3, 1.2)
 FS = 96_000
 
 
@@ -44,22 +60,47 @@ def random_convex(rng: np.random.Generator, n: int, area: float) -> list[list[fl
     return np.round(pts, 6).tolist()
 
 
+def materials_3d(rng: np.random.Generator, corners: list[list[float]], height: float) -> dict[str, str]:
+    """Surfaces drawn from ``MATERIALS_3D`` until the room's Sabine RT60 lies in ``RT60_3D_S`` (after
+    1000 draws, the one nearest to it)."""
+    from sim.room import Room
+
+    best: tuple[float, dict[str, str]] | None = None
+    for _ in range(1000):
+        m = {k: str(v[int(rng.integers(len(v)))]) for k, v in MATERIALS_3D.items()}
+        rt = Room(np.asarray(corners, dtype=float), height=height, materials=m).sabine_rt60()
+        miss = max(RT60_3D_S[0] - rt, rt - RT60_3D_S[1], 0.0)
+        if miss == 0.0:
+            return m
+        if best is None or miss < best[0]:
+            best = (miss, m)
+    assert best is not None
+    return best[1]
+
+
 def scenario_trial(scenario: str, seed: int) -> dict[str, Any]:
     """The world and audio options of one trial (everything ``roomhear mission`` needs to rerun it)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x726F6F6D]))
     world: dict[str, Any] = {"seed": seed, "engine": "fast"}
     audio: dict[str, Any] = {"fidelity": "rir", "snr_db": None}
-    if scenario == "fixed":
+    base = scenario.removesuffix("3d")
+    if scenario not in SCENARIOS:
+        raise ValueError(f"--scenario: one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    if base == "fixed":
         corners = [[0, 0], [6, 0], [6, 5], [0, 5]]
-    elif scenario in ("random", "noisy"):
+    elif base in ("random", "noisy"):
         w, h = (float(round(v, 4)) for v in rng.uniform(3.0, 10.0, 2))
         corners = [[0, 0], [w, 0], [w, h], [0, h]]
-    elif scenario == "polygon":
-        corners = random_convex(rng, 5 + seed % 2, float(rng.uniform(15.0, 60.0)))
     else:
-        raise ValueError(f"--scenario: one of {', '.join(SCENARIOS)}, got {scenario!r}")
+        corners = random_convex(rng, 5 + seed % 2, float(rng.uniform(15.0, 60.0)))
     world["room"] = {"corners": corners}
-    if scenario == "noisy":
+    if scenario.endswith("3d"):
+        height = 3.0 if base == "fixed" else float(round(rng.uniform(2.4, 4.0), 4))
+        world["room"]["height"] = height
+        if base != "fixed":  # the fixed room keeps the paper's uniform RT60 of 0.8 s
+            world["room"]["materials"] = materials_3d(rng, corners, height)
+        world["mic_height_m"] = float(round(rng.uniform(*MIC_HEIGHT_3D_M), 4))
+    if base == "noisy":
         audio["snr_db"] = 30.0
         world.update(
             odometry_error_frac=0.01,
@@ -79,6 +120,8 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
         f"--planner {planner}",
         f"--fidelity {a['fidelity']}",
     ]
+    if "mic_height_m" in w:
+        parts.append(f"--mic-height {w['mic_height_m']}")
     if a.get("snr_db") is not None:
         parts.append(f"--snr {a['snr_db']}")
     for opt, key in (
@@ -118,7 +161,7 @@ def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str)
 
 
 def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
-    from roomhear_svc.config import MissionConfig, odometry_spec
+    from roomhear_svc.config import MissionConfig, world_spec
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission
 
@@ -126,10 +169,12 @@ def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str
     spec["audio"]["fidelity"] = fidelity
     rig = sim_rig(spec["world"], spec["audio"])
     t = time.process_time()
-    cfg = MissionConfig(seed=seed, planner=planner, **odometry_spec(spec["world"]))
+    cfg = MissionConfig(seed=seed, planner=planner, **world_spec(spec["world"]))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     err = res.get("errors", {})
-    ok = bool(res["success"] and err.get("shape_correct"))
+    three_d = cfg.space == "3d"
+    # in a 3D room a success maps the height too
+    ok = bool(res["success"] and err.get("shape_correct") and (not three_d or res["height_m"] is not None))
     return {
         "scenario": scenario,
         "planner": planner,
@@ -143,6 +188,7 @@ def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str
         "compute_time_s": time.process_time() - t,
         "side_error_cm": [e * 100 for e in err.get("side_error_m", [])] if ok else [],
         "corner_error_cm": [e * 100 for e in err.get("corner_error_m", [])] if ok else [],
+        "height_error_cm": err.get("height_cm") if ok else None,
         "room": spec["world"]["room"]["corners"],
         "spec": spec,
     }
@@ -170,6 +216,7 @@ def summarise(rows: list[dict[str, Any]], planners: list[str]) -> dict[str, Any]
             "success_rate": len(ok) / len(r) if r else None,
             "dimension_error_cm": _stats([e for x in ok for e in x["side_error_cm"]]),
             "corner_error_cm": _stats([e for x in ok for e in x["corner_error_cm"]]),
+            "height_error_cm": _stats([x["height_error_cm"] for x in ok if x.get("height_error_cm") is not None]),
             "stops": _stats([x["stops"] for x in r]),
             "sweeps": _stats([x["measurements"] for x in r]),
             "rig_time_s": _stats([x["rig_time_s"] for x in r]),
@@ -250,7 +297,7 @@ def evaluate(
     rows.sort(key=lambda r: (planners.index(r["planner"]), r["index"]))
     for r in rows:
         room_file = out / "rooms" / f"{scenario}-{r['index']}.json"
-        room_file.write_text(json.dumps({"corners": r["room"]}))
+        room_file.write_text(json.dumps(r["spec"]["world"]["room"] if "spec" in r else {"corners": r["room"]}))
         r["command"] = command_for(r["spec"], r["planner"], str(room_file))
     summary = {
         "schema": SCHEMA,
@@ -274,7 +321,7 @@ def histograms(rows: list[dict[str, Any]], planners: list[str], out: Path, scena
     from roomhear_svc.plots import plt
 
     for name, key, xlabel in (
-        ("errors.png", "side_error_cm" if scenario != "polygon" else "corner_error_cm", "absolute error (cm)"),
+        ("errors.png", "corner_error_cm" if scenario.startswith("polygon") else "side_error_cm", "absolute error (cm)"),
         ("steps.png", "stops", "robot steps (stops) to finish"),
     ):
         fig, ax = plt.subplots(figsize=(7, 4))

@@ -103,9 +103,11 @@ def vertical_of(z: np.ndarray, ids: np.ndarray, prm: StopParams) -> Vertical | N
     """Floor and ceiling from the |z| of the candidates over the source, None unless both are heard.
 
     The floor's level (2 floor) is the well-heard one nearest twice the rig's nominal height (the
-    robot stands on the floor); the ceiling's is the one whose family (2 floor, 2 ceiling, 2 H, 2 H +
-    2 floor, 2 H + 2 ceiling) the candidates support best, so a missed first-order level cannot
-    make 2 H pass for the ceiling.
+    robot stands on the floor); the ceiling's is the level, among all heard by ``min_support``
+    configurations, whose family (2 floor, 2 ceiling, 2 H, 2 H + 2 floor, 2 H + 2 ceiling) the
+    candidates support best. 2 H is two images at one |z| (floor-ceiling and ceiling-floor), so it
+    is often heard more than the ceiling itself: picked by support alone it would pass for the
+    ceiling, and the room would come out one array height too high.
     """
     lv = _levels(z, ids)
     if not lv:
@@ -123,7 +125,8 @@ def vertical_of(z: np.ndarray, ids: np.ndarray, prm: StopParams) -> Vertical | N
         near = np.min(np.abs(centres[:, None] - fam[None, :]), axis=1) <= 0.01 + 0.002 * centres
         return int(counts[near].sum())
 
-    others = [v for v in strong if v[0] > 2 * VERTICAL_XY_M and abs(v[0] - f2) > 0.02] or [(f2, fs, nf)]
+    heard = [v for v in lv if v[2] >= prm.min_support]
+    others = [v for v in heard if v[0] > 2 * VERTICAL_XY_M and abs(v[0] - f2) > 0.02] or [(f2, fs, nf)]
     c2, cs, nc = max(others, key=lambda v: (score(v[0]), -v[0]))
     if abs(c2 - f2) <= 0.02 and score(c2) <= nf:  # one level alone: no ceiling heard
         return None
