@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/roomhear demo --room 6x5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 --out out
+	$(BIN)/roomhear demo --room 6x5x3 --mic-height 0.5 --start 2.0,1.5 --heading 20 --seed 1 --snr 40 --out out
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -69,6 +69,7 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--room-file", help='JSON {"corners": [[x, y], ...], "rt60"?, "height"?, "materials"?}')
     g.add_argument("--mic-height", type=float, default=None, help="microphone plane above the floor, m (default 0.5)")
+    g.add_argument("--fs", type=float, default=None, help="sample rate, Hz: 48000 or 96000 (default 96000)")
     g.add_argument("--rt60", type=float, default=None, help="reverberation time, s (default 0.8)")
     g.add_argument("--start", help="start X,Y in the room frame, m (default: random)")
     g.add_argument("--heading", type=float, default=None, help="start heading, degrees (default: random)")
@@ -91,6 +92,11 @@ def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, A
         if "height" not in world["room"]:
             raise CliError("--mic-height: only a room with a height has a floor (give --room WxDxH or a height)")
         world["mic_height_m"] = mh
+    fs = getattr(args, "fs", None)
+    if fs is not None:
+        if fs not in (44_100.0, 48_000.0, 88_200.0, 96_000.0, 192_000.0):
+            raise CliError(f"--fs: one of 44100, 48000, 88200, 96000, 192000 Hz, got {fs:g}")
+        world["fs_hz"] = fs
     if args.start is not None:
         world["start"] = _parse_xy(args.start, "--start")
     if args.heading is not None:
@@ -343,7 +349,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(_summary(res))
     print(
         "map (roomhear/rh1/map): "
-        + json.dumps({k: the_map[k] for k in ("mission_id", "status", "corners", "dimensions")})
+        + json.dumps({k: the_map[k] for k in ("mission_id", "status", "corners", "dimensions", "height_m")})
     )
     (out / "mission.json").write_text(json.dumps(res, indent=1))
     (out / "map.json").write_text(json.dumps(the_map, indent=1))
@@ -373,18 +379,30 @@ def cmd_eval(args: argparse.Namespace) -> int:
         client = Client(args.scheduler)
         executor = client.get_executor()
     try:
+        if args.fs not in (48_000.0, 96_000.0):
+            raise CliError(f"--fs: 48000 or 96000 Hz, got {args.fs:g}")
         summary = evaluate(
-            args.scenario, args.trials, planners, args.seed, args.out, args.jobs, args.fidelity, args.resume, executor
+            args.scenario,
+            args.trials,
+            planners,
+            args.seed,
+            args.out,
+            args.jobs,
+            args.fidelity,
+            args.resume,
+            executor,
+            fs=args.fs,
         )
     finally:
         if client is not None:
             client.close()
     for p, st in summary["planners"].items():
-        de, sp = st["dimension_error_cm"], st["stops"]
+        de, sp, he = st["dimension_error_cm"], st["stops"], st["height_error_cm"]
         p95 = de["p95"] if de["p95"] is not None else float("nan")
+        height = f"; height error p95 {he['p95']:.4f} cm" if he["p95"] is not None else ""
         print(
-            f"{p}: success {st['success_rate'] * 100:.1f} % of {st['trials']}; dimension error p95 {p95:.4f} cm; "
-            f"stops median {sp['median']}, p95 {sp['p95']}"
+            f"{p}: success {st['success_rate'] * 100:.1f} % of {st['trials']}; dimension error p95 {p95:.4f} cm"
+            f"{height}; stops median {sp['median']}, p95 {sp['p95']}"
         )
     print(f"wrote {Path(args.out) / 'summary.json'}, errors.png, steps.png")
     return 0
@@ -476,6 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="directory for summary.json, trials.jsonl, errors.png, steps.png")
     ev.add_argument("--fidelity", choices=["rir", "sweep"], default="rir")
     ev.add_argument("--resume", action="store_true", help="keep the finished trials of an interrupted run")
+    ev.add_argument("--fs", type=float, default=96_000.0, help="sample rate, Hz: 96000 (the paper's) or 48000")
     ev.add_argument("--scheduler", help="run the trials on a Dask cluster (dask.distributed scheduler address)")
     ev.set_defaults(func=cmd_eval)
 

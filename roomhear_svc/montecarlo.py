@@ -78,10 +78,12 @@ def materials_3d(rng: np.random.Generator, corners: list[list[float]], height: f
     return best[1]
 
 
-def scenario_trial(scenario: str, seed: int) -> dict[str, Any]:
+def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
     """The world and audio options of one trial (everything ``roomhear mission`` needs to rerun it)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x726F6F6D]))
     world: dict[str, Any] = {"seed": seed, "engine": "fast"}
+    if fs != FS:
+        world["fs_hz"] = float(fs)
     audio: dict[str, Any] = {"fidelity": "rir", "snr_db": None}
     base = scenario.removesuffix("3d")
     if scenario not in SCENARIOS:
@@ -122,6 +124,8 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
     ]
     if "mic_height_m" in w:
         parts.append(f"--mic-height {w['mic_height_m']}")
+    if "fs_hz" in w:
+        parts.append(f"--fs {w['fs_hz']:g}")
     if a.get("snr_db") is not None:
         parts.append(f"--snr {a['snr_db']}")
     for opt, key in (
@@ -136,12 +140,12 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
     return " ".join(parts)
 
 
-def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
+def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float = FS) -> dict[str, Any]:
     """One trial, in whatever process runs it; an exception is a failed trial with its reason, not a lost run."""
     try:
-        return _run_trial(scenario, planner, index, seed, fidelity)
+        return _run_trial(scenario, planner, index, seed, fidelity, fs)
     except Exception as exc:  # noqa: BLE001  (recorded, and visible in the summary)
-        spec = scenario_trial(scenario, seed)
+        spec = scenario_trial(scenario, seed, fs)
         return {
             "scenario": scenario,
             "planner": planner,
@@ -160,12 +164,12 @@ def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str)
         }
 
 
-def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str) -> dict[str, Any]:
+def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float) -> dict[str, Any]:
     from roomhear_svc.config import MissionConfig, world_spec
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission
 
-    spec = scenario_trial(scenario, seed)
+    spec = scenario_trial(scenario, seed, fs)
     spec["audio"]["fidelity"] = fidelity
     rig = sim_rig(spec["world"], spec["audio"])
     t = time.process_time()
@@ -262,6 +266,7 @@ def evaluate(
     resume: bool = False,
     executor: Executor | None = None,
     log: Callable[[str], None] = print,
+    fs: float = FS,
 ) -> dict[str, Any]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -283,7 +288,7 @@ def evaluate(
     own = executor is None
     ex = executor or ProcessPoolExecutor(max_workers=jobs)
     try:
-        futs = [ex.submit(run_trial, scenario, p, i, trial_seed(seed, scenario, i), fidelity) for p, i in todo]
+        futs = [ex.submit(run_trial, scenario, p, i, trial_seed(seed, scenario, i), fidelity, fs) for p, i in todo]
         with jsonl.open("a") as f:
             for fut in _completed(futs):
                 row = fut.result()
@@ -305,6 +310,7 @@ def evaluate(
         "trials": trials,
         "seed": seed,
         "fidelity": fidelity,
+        "fs_hz": fs,
         "planners": summarise(rows, planners),
         "rows": [{k: v for k, v in r.items() if k != "spec"} for r in rows],
     }

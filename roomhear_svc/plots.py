@@ -87,6 +87,10 @@ def plot_map(path: str, result: dict, title: str = "") -> None:
     ax.set_xlabel("x (m), robot start frame")
     ax.set_ylabel("y (m)")
     ax.legend(loc="upper right", fontsize=8)
+    if result.get("height_m") is not None:
+        true_h = (truth or {}).get("height_m")
+        title += f"\nheight {result['height_m']:.3f} m" + (f" (true {true_h:.3f} m)" if true_h is not None else "")
+        title += f", microphone plane {result['mic_height_m']:.3f} m above the floor"
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -44,7 +44,9 @@ class SimAudioOptions(BaseModel):
     distortion_db: float | None = Field(
         None, ge=-120, le=0, description="loudspeaker nonlinearity k in dB: y = x + k (x^2/A + x^3/A^2); None: linear"
     )
-    sweep: SweepConfig = SweepConfig()
+    sweep: SweepConfig | None = Field(
+        None, description="the sweep played; default: the default sweep at the world's rate"
+    )
     faults: dict[int, Literal["clipped", "silent", "xrun"]] = Field(
         {}, description="attempt number (1 = the first measure call) -> the fault its recording suffers"
     )
@@ -115,8 +117,8 @@ class SimAudio:
     def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
         w = self.world
         opts = self.options
-        cfg = req.sweep or opts.sweep
         fs = w.fs_hz
+        cfg = req.sweep or opts.sweep or SweepConfig(fs_hz=fs)
         if cfg.fs_hz != fs:
             raise ValueError(f"sweep.fs_hz: the simulated device runs at {fs} Hz, got {cfg.fs_hz}")
         n = int(round(req.rir_length_s * fs))
