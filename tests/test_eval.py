@@ -9,6 +9,8 @@ from roomhear_svc.cli import main
 from roomhear_svc.montecarlo import evaluate, scenario_trial, trial_seed
 from sim.room import Room
 
+pytestmark = pytest.mark.slow
+
 
 def strip(summary: dict) -> dict:
     """Everything but CPU times, which depend on the load, not on the trials."""

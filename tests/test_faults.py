@@ -33,6 +33,8 @@ from roomhear_svc.mission import run_mission
 from roomhear_svc.watch import DriverWatch
 from tests.services import free_port, services
 
+pytestmark = pytest.mark.services
+
 ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "engine": "fast"}
 AUDIO = {"fidelity": "rir", "snr_db": None}

@@ -27,6 +27,7 @@ def assert_inside(res: dict, world) -> None:
         assert room.contains(xy[None], margin=world.config.footprint_radius_m)[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))  # the rate over 1000 starts is the README's `fixed` row
 def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
     res, world = mission(RECT, seed)
@@ -38,6 +39,7 @@ def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
     assert_inside(res, world)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "corners",
     [
@@ -65,6 +67,7 @@ def test_same_seed_same_mission():
     assert c["truth"]["start"] != a["truth"]["start"]
 
 
+@pytest.mark.slow
 def test_sweep_fidelity_on_pyroomacoustics_reaches_the_same_map():
     res, _ = mission(RECT, 2, fidelity="sweep", engine="pra", rotations=12, rotation_step_deg=10)
     assert res["success"], res["reason"]

@@ -102,6 +102,7 @@ def test_noisy_scans_average_sweeps_and_clean_ones_do_not():
     assert 1 + 3 * 12 <= run_mission(noisy.base, noisy.arms, noisy.audio, cfg)["measurements"] <= 1 + 3 * 16
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 4])
 def test_fast_corrects_odometry_drift_on_the_walls_it_hears_again(seed):
     """2 % of distance and 2 degrees per metre: uncorrected, these seeds never close (views of a wall
@@ -164,6 +165,7 @@ def test_a_microphones_mounting_error_turns_with_its_arm():
             assert err @ np.array([-u[1], u[0]]) == pytest.approx(w.mic_error[m, 1], abs=1e-12)  # across it
 
 
+@pytest.mark.slow
 def test_a_noisy_room_is_mapped_through_noise_drift_offsets_and_a_wrong_speed_of_sound():
     """The noisy scenario's errors in the 6 x 5 m room, seeds 0-4 (the rates over 200 random rooms
     are the README's benchmark): every mission closes with the true shape, every side within 2 cm

@@ -16,6 +16,8 @@ from roomhear_svc.contracts.rig import parse_rig
 from roomhear_svc.mapstore import MapStore
 from tests.services import ROOT, free_port
 
+pytestmark = pytest.mark.services
+
 WRITER = """
 import sys
 from roomhear_svc.mapstore import MapStore

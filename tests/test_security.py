@@ -23,7 +23,10 @@ import zenoh
 from roomhear_svc import transport
 from tests.services import ROOT, free_port
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates")
+pytestmark = [
+    pytest.mark.services,
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed for the certificates"),
+]
 
 
 def certs(where: Path) -> Path:

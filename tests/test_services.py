@@ -4,6 +4,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from roomhear_svc import cli, transport
@@ -13,6 +14,8 @@ from roomhear_svc.contracts.rig import load_rig
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from tests.services import ROOT, services
+
+pytestmark = pytest.mark.services
 
 ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "engine": "fast"}
