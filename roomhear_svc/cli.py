@@ -291,7 +291,7 @@ def cmd_mission(args: argparse.Namespace) -> int:
 
 
 def cmd_locate(args: argparse.Namespace) -> int:
-    """Single-stop estimation from recorded RIRs (roomhear.locate/1)."""
+    """Single-stop estimation from recorded RIRs (roomhear.locate/2)."""
     from roomhear_svc.locate import load_npz, locate
 
     data = load_npz(args.rirs)
@@ -299,7 +299,11 @@ def cmd_locate(args: argparse.Namespace) -> int:
     text = json.dumps(out, indent=1)
     if args.out:
         Path(args.out).write_text(text)
-        print(f"wrote {args.out}: {len(out['walls'])} walls, {len(out['image_sources'])} image sources")
+        if "planes" in out:
+            resolved = sum(p["resolved"] for p in out["planes"])
+            print(f"wrote {args.out}: {len(out['planes'])} planes ({resolved} resolved)")
+        else:
+            print(f"wrote {args.out}: {len(out['walls'])} walls, {len(out['image_sources'])} image sources")
     else:
         print(text)
     return 0

@@ -1,10 +1,17 @@
 """``roomhear locate``: the walls one stop can hear, from RIRs recorded by anyone.
 
-Input (npz): ``rirs`` (configurations x 4 x samples), ``mics`` (configurations x 4 x 2,
-metres, source at the origin), ``fs`` (Hz), optionally ``c`` (m/s, default 343) and
-``t0`` (seconds of sample 0 after the emission, default 0). Output
-``roomhear.locate/1``: image sources and wall lines in the source-centred frame,
-ordered by support.
+Two inputs (npz; docs/locate.md):
+
+- the robot's layout: ``rirs`` (configurations x 4 x samples), ``mics``
+  (configurations x 4 x 2, metres, in the source's horizontal plane, source at the
+  origin). Walls, and the floor and the ceiling from the echoes' |z| (3D analysis).
+- any geometry: ``mics`` [M, 3] or [configurations, M, 3] (M >= 4) and ``source``
+  [3] in a frame of the user's choice (z up), ``rirs`` [M, samples] or
+  [configurations, M, samples]. Reflecting planes (``estimation.planes``), and the
+  source as the direct paths place it.
+
+Both take ``fs`` (Hz), optionally ``c`` (m/s, default 343) and ``t0`` (seconds of
+sample 0 after the emission, default 0). Output ``roomhear.locate/2``.
 """
 
 from __future__ import annotations
@@ -16,9 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from roomhear_svc.estimation.planes import GeometryError, check_geometry, locate_planes
 from roomhear_svc.estimation.stop import StopParams, analyse, configuration, first_order_candidates
 
-SCHEMA = "roomhear.locate/1"
+SCHEMA = "roomhear.locate/2"
 
 
 class LocateInputError(ValueError):
@@ -37,11 +45,18 @@ def load_npz(path: str | Path) -> dict[str, Any]:
             raise LocateInputError(f"{key}: missing from {path} (needs rirs, mics, fs; optional c, t0)")
     rirs = np.asarray(data["rirs"], dtype=float)
     mics = np.asarray(data["mics"], dtype=float)
-    if rirs.ndim != 3 or rirs.shape[1] != 4 or rirs.shape[2] < 16:
-        raise LocateInputError(f"rirs: must be configurations x 4 x samples, got shape {rirs.shape}")
-    if mics.shape != (rirs.shape[0], 4, 2):
-        raise LocateInputError(f"mics: must be {rirs.shape[0]} x 4 x 2 (metres, source at origin), got {mics.shape}")
-    out: dict[str, Any] = {"rirs": rirs, "mics": mics}
+    out: dict[str, Any] = {}
+    if mics.shape[-1] == 3 or "source" in data:
+        rirs, mics, source = _general(rirs, mics, data.get("source"))
+        out["source"] = source
+    else:
+        if rirs.ndim != 3 or rirs.shape[1] != 4 or rirs.shape[2] < 16:
+            raise LocateInputError(f"rirs: must be configurations x 4 x samples, got shape {rirs.shape}")
+        if mics.shape != (rirs.shape[0], 4, 2):
+            raise LocateInputError(
+                f"mics: must be {rirs.shape[0]} x 4 x 2 (metres, source at origin), got {mics.shape}"
+            )
+    out |= {"rirs": rirs, "mics": mics}
     for key, default, lo, hi in (("fs", None, 1_000.0, 1e6), ("c", 343.0, 200.0, 450.0), ("t0", 0.0, -1.0, 1.0)):
         val = data.get(key, default)
         try:
@@ -56,11 +71,44 @@ def load_npz(path: str | Path) -> dict[str, Any]:
     return out
 
 
+def _general(
+    rirs: np.ndarray, mics: np.ndarray, source: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Any geometry: configurations flattened into one array of channels (they share the source)."""
+    if source is None:
+        raise LocateInputError("source: missing; with mics of shape [M, 3] the source's [x, y, z] is needed")
+    src = np.asarray(source, dtype=float)
+    if src.shape != (3,) or not np.all(np.isfinite(src)):
+        raise LocateInputError(f"source: must be [x, y, z] in metres, got shape {src.shape}")
+    if mics.ndim not in (2, 3) or mics.shape[-1] != 3:
+        raise LocateInputError(f"mics: must be M x 3 or configurations x M x 3, got {mics.shape}")
+    want = mics.shape[:-1]
+    if rirs.shape[:-1] != want or rirs.shape[-1] < 64:
+        raise LocateInputError(
+            f"rirs: must be {' x '.join(map(str, want))} x samples to match mics {mics.shape}, got {rirs.shape}"
+        )
+    m, r = mics.reshape(-1, 3), rirs.reshape(-1, rirs.shape[-1])
+    try:
+        check_geometry(m, src)
+    except GeometryError as exc:
+        raise LocateInputError(str(exc)) from exc
+    return r, m, src
+
+
 def locate(
-    rirs: np.ndarray, mics: np.ndarray, fs: float, c: float = 343.0, t0: float = 0.0, params: StopParams | None = None
+    rirs: np.ndarray,
+    mics: np.ndarray,
+    fs: float,
+    c: float = 343.0,
+    t0: float = 0.0,
+    params: StopParams | None = None,
+    source: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    # recorded (3D) RIRs hold floor and ceiling echoes between the wall echoes: pick more peaks
-    prm = replace(params or StopParams(max_peaks=60), c_m_s=c)
+    if source is not None:
+        return locate_general(rirs, mics, np.asarray(source, dtype=float), fs, c, t0)
+    # recorded (3D) RIRs hold floor and ceiling echoes between the wall echoes: pick more peaks,
+    # and analyse in (x, y, |z|): a planar array hears the floor and the ceiling over the source
+    prm = replace(params or StopParams(max_peaks=60, space="3d"), c_m_s=c)
     prm = replace(prm, min_support=min(prm.min_support, rirs.shape[0]))
     configs = [configuration(rirs[k], mics[k], fs, prm, t0) for k in range(rirs.shape[0])]
     stop = analyse(configs, prm)
@@ -81,6 +129,7 @@ def locate(
         ({**w.to_dict(), "image": cl.position.tolist()} for cl, w in walls),
         key=lambda d: (-d["support"], d["offset_m"]),
     )
+    v = stop.vertical
     return {
         "schema": SCHEMA,
         "configurations": int(rirs.shape[0]),
@@ -88,4 +137,27 @@ def locate(
         "c_m_s": c,
         "image_sources": images,
         "walls": wall_list,
+        "floor_m": v.floor_m if v else None,
+        "ceiling_m": v.ceiling_m if v else None,
+        "height_m": v.height_m if v else None,
+    }
+
+
+def locate_general(
+    rirs: np.ndarray, mics: np.ndarray, source: np.ndarray, fs: float, c: float = 343.0, t0: float = 0.0
+) -> dict[str, Any]:
+    """Any geometry: the reflecting planes and the source's fit, in the input's frame (z up)."""
+    src, planes = locate_planes(rirs, mics, source, fs, c, t0)
+    return {
+        "schema": SCHEMA,
+        "channels": int(mics.shape[0]),
+        "fs_hz": fs,
+        "c_m_s": c,
+        "source_fit": {
+            "position": src.position.tolist(),
+            "given": source.tolist(),
+            "residual_m": src.residual_m,
+            "channels_used": int(src.used.sum()),
+        },
+        "planes": [p.to_dict() for p in planes],
     }

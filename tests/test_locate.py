@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,7 +43,7 @@ def test_locate_finds_the_walls_of_a_habets_room_and_nothing_else(tmp_path):
     out_path = tmp_path / "walls.json"
     assert main(["locate", "--rirs", str(path), "--out", str(out_path)]) == 0
     out = json.loads(out_path.read_text())
-    assert out["schema"] == "roomhear.locate/1"
+    assert out["schema"] == "roomhear.locate/2"
     found = {}
     for w in out["walls"]:
         found[true_angle(w)] = w["offset_m"]
@@ -66,7 +67,7 @@ def test_locate_reads_c_and_t0():
     ("patch", "field"),
     [
         ({"rirs": np.zeros((2, 3, 100))}, "rirs"),
-        ({"mics": np.zeros((2, 4, 3))}, "mics"),
+        ({"mics": np.zeros((2, 4, 5))}, "mics"),
         ({"fs": np.array(-5.0)}, "fs"),
         ({"c": np.array(1000.0)}, "c"),
         ({"t0": np.array([1.0, 2.0])}, "t0"),
@@ -82,3 +83,109 @@ def test_bad_locate_input_names_the_field(tmp_path, patch, field):
     np.savez(missing, rirs=np.zeros((1, 4, 100)))
     with pytest.raises(LocateInputError, match="^mics: missing"):
         load_npz(missing)
+
+
+def test_locate_hears_the_floor_and_the_ceiling_of_a_habets_room():
+    src = np.array([2.0, 1.4, 1.1])  # 1.1 m above the floor, 1.9 m below the 3 m ceiling
+    rirs, mics = [], []
+    for k in range(12):
+        ang = np.radians(10 * k) + np.arange(4) * np.pi / 2
+        m2 = np.stack([0.4 * np.cos(ang), 0.4 * np.sin(ang)], axis=1)
+        rec = np.column_stack([src[:2] + m2, np.full(4, src[2])])
+        rirs.append(rir_generator.generate(c=343, fs=FS, r=rec, s=src, L=ROOM, reverberation_time=0.8, nsample=5760).T)
+        mics.append(m2)
+    out = locate(np.array(rirs), np.array(mics), FS)
+    assert out["floor_m"] == pytest.approx(1.1, abs=0.01)
+    assert out["ceiling_m"] == pytest.approx(1.9, abs=0.01)
+    assert out["height_m"] == pytest.approx(3.0, abs=0.01)
+
+
+# --- any geometry ----------------------------------------------------------------------------
+BOX = np.array([5.7, 6.0, 2.4])
+TRUE_PLANES = {  # kind, outward normal, offset along it (the frame's origin at a corner, z up)
+    "west": ("wall", [-1, 0, 0], 0.0),
+    "east": ("wall", [1, 0, 0], BOX[0]),
+    "south": ("wall", [0, -1, 0], 0.0),
+    "north": ("wall", [0, 1, 0], BOX[1]),
+    "floor": ("floor", [0, 0, -1], 0.0),
+    "ceiling": ("ceiling", [0, 0, 1], BOX[2]),
+}
+
+
+def scattered(seed: int, fs: float = 48_000.0) -> dict:
+    """Twelve microphones anywhere in the room around a loudspeaker, as a measurement campaign has them."""
+    rng = np.random.default_rng(seed)
+    src = rng.uniform([1.5, 1.5, 1.0], BOX - [1.5, 1.5, 1.0])
+    mics = rng.uniform([0.5, 0.5, 0.6], BOX - [0.5, 0.5, 0.6], (12, 3))
+    h = rir_generator.generate(c=343, fs=fs, r=mics, s=src, L=BOX, reverberation_time=0.5, nsample=int(0.06 * fs))
+    return {"rirs": h.T, "mics": mics, "source": src, "fs": fs}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_any_geometry_finds_four_walls_the_floor_and_the_ceiling_within_a_centimetre_and_nothing_else(seed):
+    d = scattered(seed)
+    given = d["source"] + [0.03, -0.02, 0.02]  # the source as a tape measure has it
+    out = locate(d["rirs"], d["mics"], d["fs"], c=343.0, source=given)
+    assert np.linalg.norm(np.array(out["source_fit"]["position"]) - d["source"]) < 0.01
+    resolved = [p for p in out["planes"] if p["resolved"]]
+    matched = set()
+    for p in resolved:
+        n = np.array(p["normal"])
+        name, (kind, tn, off) = max(TRUE_PLANES.items(), key=lambda kv: float(n @ np.array(kv[1][1])))
+        assert np.degrees(np.arccos(min(1.0, float(n @ np.array(tn))))) < 1.0, (name, p)
+        assert abs(float(np.array(tn) @ np.array(p["point"])) - off) < 0.01, (name, p)
+        assert p["kind"] == kind
+        matched.add(name)
+    assert matched == set(TRUE_PLANES) and len(resolved) == 6
+
+
+def test_any_geometry_refuses_bad_layouts_with_the_field_named(tmp_path):
+    d = scattered(1)
+    line = np.column_stack([np.linspace(1, 4, 12), np.full(12, 2.0), np.full(12, 1.2)])
+    cases = [
+        ({**d, "mics": line}, "mics: the microphones are collinear"),
+        ({**d, "rirs": d["rirs"][:8]}, "rirs: must be 12 x samples"),
+        ({k: v for k, v in d.items() if k != "source"}, "source: missing"),
+        ({**d, "source": [1.0, 2.0]}, "source: must be"),
+        ({**d, "mics": np.column_stack([d["mics"][:, :2], np.full(12, d["source"][2])])}, "in one plane"),
+    ]
+    for i, (data, msg) in enumerate(cases):
+        path = tmp_path / f"bad{i}.npz"
+        np.savez(path, **data)
+        with pytest.raises(LocateInputError, match=msg):
+            load_npz(path)
+
+
+DECHORATE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dechorate"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DECHORATE.exists(), reason=f"the measured RIRs are not beside this checkout ({DECHORATE})")
+@pytest.mark.xfail(
+    strict=True, reason="not met yet (docs/locate.md, bench/real_rirs.py): planes off by > 5 cm resolved"
+)
+def test_dechorate_the_source_within_a_centimetre_floor_and_ceiling_within_2_cm_and_nothing_wrong_resolved():
+    z = np.load(DECHORATE / "dechorate_rooge.npz")
+    out = locate(z["rirs"].astype(float), z["mics"], float(z["fs"]), float(z["c"]), source=z["source_nominal"])
+    assert np.linalg.norm(np.array(out["source_fit"]["position"]) - z["source"]) < 0.01
+    room = z["room"]
+    truth = {
+        "floor": ([0, 0, -1], 0.0),
+        "ceiling": ([0, 0, 1], room[2]),
+        "west": ([-1, 0, 0], 0.0),
+        "east": ([1, 0, 0], room[0]),
+        "south": ([0, -1, 0], 0.0),
+        "north": ([0, 1, 0], room[1]),
+    }
+    found = {}
+    for p in out["planes"]:
+        if not p["resolved"]:
+            continue
+        n = np.array(p["normal"])
+        name, (tn, off) = max(truth.items(), key=lambda kv: float(n @ np.array(kv[1][0])))
+        err = abs(float(np.array(tn) @ np.array(p["point"])) - off)
+        assert err <= 0.05, (name, p)  # no confident wrong plane
+        found[name] = (err, np.degrees(np.arccos(min(1.0, float(n @ np.array(tn))))))
+    for name in ("floor", "ceiling"):
+        assert name in found and found[name][0] <= 0.02 and found[name][1] <= 3.0
