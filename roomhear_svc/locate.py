@@ -160,4 +160,11 @@ def locate_general(
             "channels_used": int(src.used.sum()),
         },
         "planes": [p.to_dict() for p in planes],
+        "caveat": CAVEAT,
     }
+
+
+CAVEAT = (
+    "resolved planes are verified on simulated RIRs (every surface within 1 cm, nothing else resolved); on "
+    "measured RIRs (dEchorate, bench/real_rirs.py) some planes marked resolved were off by more than 5 cm"
+)
