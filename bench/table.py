@@ -1,6 +1,7 @@
-"""Print the README's Monte-Carlo table from the summaries `bench/montecarlo.sh` wrote.
+"""Print the Monte-Carlo tables from the summaries `bench/montecarlo.sh` (flat) or `bench/montecarlo3d.sh` wrote.
 
-Run: python bench/table.py [OUT_DIR [IMG_DIR]]   (with IMG_DIR: also the overlaid histograms)
+Run: python bench/table.py [OUT_DIR [IMG_DIR]]   (with IMG_DIR: also the overlaid histograms of the flat world)
+     python bench/table.py --3d [OUT_DIR] [--record]
 """
 
 from __future__ import annotations
@@ -79,7 +80,50 @@ def overlays(out: Path, img: Path) -> None:
         plt.close(fig)
 
 
+RUNS_3D = (
+    ("fixed3d", "fast", "fixed3d-fast"),
+    ("random3d", "fast", "random3d-fast"),
+    ("random3d", "fast", "random3d-48k-fast"),
+    ("polygon3d", "fast", "polygon3d-fast"),
+    ("noisy3d", "fast", "noisy3d-fast"),
+    ("fixed3d", "paper", "fixed3d-paper"),
+    ("random3d", "paper", "random3d-paper"),
+)
+
+
+def table_3d(out: Path) -> str:
+    rows = [
+        "| scenario | planner | fs kHz | trials | success | dimension error cm p95 / max | corner error cm p95 "
+        "| height error cm p95 / max | stops median / p95 | rig time median | compute s/trial |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for scen, planner, name in RUNS_3D:
+        f = out / name / "summary.json"
+        if not f.exists():
+            continue
+        summary = json.loads(f.read_text())
+        st = summary["planners"][planner]
+        de, ce, he, sp = st["dimension_error_cm"], st["corner_error_cm"], st["height_error_cm"], st["stops"]
+        rt, ct = st["rig_time_s"], st["compute_time_s"]
+        rows.append(
+            f"| {scen} | {planner} | {summary.get('fs_hz', 96_000) / 1000:g} | {st['trials']} | "
+            f"{st['success_rate'] * 100:.1f} % | {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
+            f"{fmt(he['p95'])} / {fmt(he['max'])} | {fmt(sp['median'], '.0f')} / {fmt(sp['p95'], '.1f')} | "
+            f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} min | {fmt(ct['mean'], '.2f')} |"
+        )
+    return "\n".join(rows)
+
+
 if __name__ == "__main__":
-    main()
-    if len(sys.argv) > 2:
-        overlays(Path(sys.argv[1]), Path(sys.argv[2]))
+    if "--3d" in sys.argv:
+        args = [a for a in sys.argv[1:] if not a.startswith("--")]
+        text = table_3d(Path(args[0] if args else "out/eval3d"))
+        print(text)
+        if "--record" in sys.argv:
+            from record import record  # bench/record.py, beside this script
+
+            record("montecarlo3d", text, "bash bench/montecarlo3d.sh OUT && python bench/table.py --3d OUT --record")
+    else:
+        main()
+        if len(sys.argv) > 2:
+            overlays(Path(sys.argv[1]), Path(sys.argv[2]))

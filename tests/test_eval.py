@@ -25,16 +25,36 @@ def strip(summary: dict) -> dict:
 
 @pytest.mark.parametrize(
     ("scenario", "trials", "max_err_cm", "max_stops"),
-    [("fixed", 4, 0.1, 8), ("random", 4, 0.1, 8), ("polygon", 3, 0.5, 120)],
+    [
+        ("fixed", 4, 0.1, 8),
+        ("random", 4, 0.1, 8),
+        ("polygon", 3, 0.5, 120),
+        ("fixed3d", 3, 0.1, 8),
+        ("random3d", 3, 0.1, 8),
+        ("polygon3d", 2, 0.5, 120),
+    ],
 )
 def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm, max_stops):
     s = evaluate(scenario, trials, ["fast"], 3, tmp_path, jobs=1)
     st = s["planners"]["fast"]
     assert st["success_rate"] == 1.0
-    key = "corner_error_cm" if scenario == "polygon" else "dimension_error_cm"
+    key = "corner_error_cm" if scenario.startswith("polygon") else "dimension_error_cm"
     assert st[key]["max"] <= max_err_cm
+    if scenario.endswith("3d"):  # the true height, from the room file the trial's command reruns
+        assert st["height_error_cm"]["max"] <= 0.2
+        assert all("--mic-height" in r["command"] for r in s["rows"])
     assert st["stops"]["max"] <= max_stops  # polygons: every obtuse corner is visited (planning.corners)
     assert (tmp_path / "errors.png").stat().st_size > 5000 and (tmp_path / "steps.png").stat().st_size > 5000
+
+
+def test_a_3d_trial_at_48_khz_and_in_noise_runs_and_says_how_to_rerun_it(tmp_path):
+    s = evaluate("noisy3d", 1, ["fast"], 2, tmp_path, jobs=1, fs=48_000.0)
+    row = s["rows"][0]
+    assert "--fs 48000" in row["command"] and "--snr 30.0" in row["command"] and s["fs_hz"] == 48_000.0
+    room = json.loads((tmp_path / "rooms" / "noisy3d-0.json").read_text())
+    assert 2.4 <= room["height"] <= 4.0 and set(room["materials"]) == {"walls", "floor", "ceiling"}
+    rt60 = Room.from_dict(room).sabine_rt60()
+    assert 0.3 <= rt60 <= 1.2
 
 
 def test_the_paper_planner_runs_in_the_same_evaluation(tmp_path):
