@@ -89,8 +89,13 @@ def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, A
     if mh is not None:
         if not (math.isfinite(mh) and 0.05 <= mh <= 19.95):
             raise CliError(f"--mic-height: must be in [0.05, 19.95] m above the floor, got {mh}")
-        if "height" not in world["room"]:
+        height = world["room"].get("height")
+        if height is None:
             raise CliError("--mic-height: only a room with a height has a floor (give --room WxDxH or a height)")
+        if isinstance(height, (int, float)) and not 0.05 <= mh <= height - 0.05:
+            raise CliError(
+                f"--mic-height: must lie inside the room's height, in [0.05, {height - 0.05:g}] m, got {mh:g}"
+            )
         world["mic_height_m"] = mh
     fs = getattr(args, "fs", None)
     if fs is not None:

@@ -193,7 +193,7 @@ def test_a_flat_world_mission_leaves_the_height_null():
         (["--room", "6x5x0.5"], "--room"),
         (["--room", "6x5x3", "--mic-height", "-1"], "--mic-height"),
         (["--room", "6x5x3", "--mic-height", "1e9"], "--mic-height"),
-        (["--room", "6x5x3", "--mic-height", "3.5"], "mic_height_m"),  # above the ceiling
+        (["--room", "6x5x3", "--mic-height", "3.5"], "--mic-height: must lie inside the room's height"),
         (["--room", "6x5", "--mic-height", "0.5"], "--mic-height"),  # the flat world has no floor
     ],
 )
