@@ -153,7 +153,7 @@ def test_one_stop_hears_four_walls_the_floor_and_the_ceiling_in_plane_and_throug
         assert near, f"wall image {rel} not found"
         zs = stop.heights[near[0].members]
         off = np.min(np.abs(zs[:, None] - family[None, :]), axis=1)
-        assert np.all(off < 0.03 + 0.01 * zs), (rel, zs[np.argmax(off)], np.max(off))
+        assert np.all(off < 0.01 + 0.002 * zs), (rel, zs[np.argmax(off)], np.max(off))
     true_plan = [im.position - src for im in rig.world.image_sources(3)]
     for c in strong:  # nothing else: every strong cluster is a true plan image
         assert min(np.linalg.norm(c.position - p) for p in true_plan) < 0.01

@@ -134,7 +134,10 @@ def vertical_of(z: np.ndarray, ids: np.ndarray, prm: StopParams) -> Vertical | N
 
 
 def _in_family(z: np.ndarray, family: np.ndarray) -> np.ndarray:
-    return np.min(np.abs(z[:, None] - family[None, :]), axis=1) <= 0.03 + 0.01 * z
+    """Within 1 cm + 0.2 % of a family level. |z| comes from z^2, whose error shrinks as 1 / |z|: a
+    millimetre of range at 5 m is about a millimetre of |z|. Wider, chance coincidences pass for walls
+    seen through the floor in noisy rooms, and the planner chases them."""
+    return np.min(np.abs(z[:, None] - family[None, :]), axis=1) <= 0.01 + 0.002 * z
 
 
 @dataclass(frozen=True)
