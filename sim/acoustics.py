@@ -275,7 +275,6 @@ def _render_pra_3d(
     import pyroomacoustics as pra
 
     assert room.height is not None
-    delay = pra.constants.get("frac_delay_length") // 2
     dims = room.shoebox_dims
     mat = {k: pra.Material(a[k]) for k in ("walls", "floor", "ceiling")}
     if dims is not None:
@@ -297,23 +296,35 @@ def _render_pra_3d(
     pr.set_sound_speed(room.c)
     pr.add_source([*source, z])
     pr.add_microphone_array(np.vstack([mics.T, np.full(mics.shape[0], z)]))
-    hpf = pra.constants.get("rir_hpf_enable")
-    pra.constants.set("rir_hpf_enable", False)
-    try:
-        pr.compute_rir()
-    finally:
-        pra.constants.set("rir_hpf_enable", hpf)
-    out = np.zeros((mics.shape[0], n))
-    for m in range(mics.shape[0]):
-        h = np.asarray(pr.rir[m][0])[delay:]
-        k = min(n, h.shape[0])
-        out[m, :k] = h[:k]
+    out = _pra_rirs(pr, mics.shape[0], n)
     if dims is None and rng is not None:
         src3 = np.array([*source, z])
         tpos, tgain = tail_images_3d(room, src3, pr.sources[0].images.T, room.c * n / fs + 1.0, a, rng)
         m3 = np.column_stack([mics, np.full(mics.shape[0], z)])
         dist = np.linalg.norm(tpos[None, :, :] - m3[:, None, :], axis=2)
         out += _pulses(mics.shape[0], n, dist / room.c * fs, tgain[None, :] / np.maximum(dist, 1e-3))
+    return out
+
+
+def _pra_rirs(pr: object, n_mics: int, n: int) -> np.ndarray:
+    """pyroomacoustics' RIRs, ``n`` samples each, sample 0 the emission (its fixed delay of
+    ``frac_delay_length // 2`` samples removed). Its 10 Hz high-pass (zero-phase) is switched off:
+    it reshapes the pulses by ~3 %, and the sweep's own band edge already removes DC.
+    """
+    import pyroomacoustics as pra
+
+    delay = pra.constants.get("frac_delay_length") // 2
+    hpf = pra.constants.get("rir_hpf_enable")
+    pra.constants.set("rir_hpf_enable", False)
+    try:
+        pr.compute_rir()  # type: ignore[attr-defined]
+    finally:
+        pra.constants.set("rir_hpf_enable", hpf)
+    out = np.zeros((n_mics, n))
+    for m in range(n_mics):
+        h = np.asarray(pr.rir[m][0])[delay:]  # type: ignore[attr-defined]
+        k = min(n, h.shape[0])
+        out[m, :k] = h[:k]
     return out
 
 
@@ -330,7 +341,6 @@ def _render_pra(
 ) -> np.ndarray:
     import pyroomacoustics as pra
 
-    delay = pra.constants.get("frac_delay_length") // 2
     if dims is not None:
         _, order = pra.inverse_sabine(room.rt60, list(dims), c=room.c)
         pr = pra.ShoeBox(
@@ -344,19 +354,7 @@ def _render_pra(
     pr.set_sound_speed(room.c)
     pr.add_source(source)
     pr.add_microphone_array(mics.T)
-    # pyroomacoustics high-passes every RIR at 10 Hz (zero-phase); that reshapes
-    # the pulses by ~3 % and the sweep's own band edge already removes DC.
-    hpf = pra.constants.get("rir_hpf_enable")
-    pra.constants.set("rir_hpf_enable", False)
-    try:
-        pr.compute_rir()
-    finally:
-        pra.constants.set("rir_hpf_enable", hpf)
-    out = np.zeros((mics.shape[0], n))
-    for m in range(mics.shape[0]):
-        h = np.asarray(pr.rir[m][0])[delay:]
-        k = min(n, h.shape[0])
-        out[m, :k] = h[:k]
+    out = _pra_rirs(pr, mics.shape[0], n)
     if dims is None and rng is not None:
         tpos, tgain = tail_images(room, source, pr.sources[0].images.T, room.c * n / fs + 1.0, alpha, rng)
         dist = np.linalg.norm(tpos[None, :, :] - mics[:, None, :], axis=2)

@@ -122,19 +122,10 @@ def common_images(
     r = [np.sort(np.asarray(x, dtype=float)) for x in ranges]
     if any(x.size == 0 for x in r):
         return Candidates.empty()
-    sep = np.linalg.norm(mics[:, None] - mics[None, :], axis=2) + prm.range_tol_m
-    # triangle inequality: |r_i - r_j| <= |M_i - M_j| for any point
-    i0, i1 = np.nonzero(np.abs(r[0][:, None] - r[1][None, :]) <= sep[0, 1])
-    if i0.size == 0:
+    got = _pairs(r, mics, prm.range_tol_m)
+    if got is None:
         return Candidates.empty()
-    ok2 = (np.abs(r[1][i1][:, None] - r[2][None, :]) <= sep[1, 2]) & (
-        np.abs(r[0][i0][:, None] - r[2][None, :]) <= sep[0, 2]
-    )
-    p, i2 = np.nonzero(ok2)
-    if p.size == 0:
-        return Candidates.empty()
-    tri = np.stack([r[0][i0[p]], r[1][i1[p]], r[2][i2]], axis=1)
-    pts = solve_triple(mics[:3], tri)
+    tri, pts = got
     # the linear system only uses range differences: the absolute range must hold too
     pre = prm.range_tol_m if prm.prefilter_tol_m is None else prm.prefilter_tol_m
     ok = np.abs(np.linalg.norm(pts - mics[0], axis=1) - tri[:, 0]) <= pre
@@ -166,7 +157,8 @@ def common_images(
 
 
 def _pairs(r: list[np.ndarray], mics: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Triples of picked ranges (one per microphone 1-3) allowed by the triangle inequality, and their rows."""
+    """Triples of picked ranges (one per microphone 1-3) that the triangle inequality allows
+    (``|r_i - r_j| <= |M_i - M_j|`` for any point, in the plane or out of it), and their (x, y)."""
     sep = np.linalg.norm(mics[:, None] - mics[None, :], axis=2) + tol
     i0, i1 = np.nonzero(np.abs(r[0][:, None] - r[1][None, :]) <= sep[0, 1])
     if i0.size == 0:
