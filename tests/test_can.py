@@ -8,7 +8,6 @@ nothing beside it shows those as skipped, with the reason.
 """
 
 import math
-import threading
 import time
 from pathlib import Path
 
@@ -204,4 +203,3 @@ def test_heartbeat_layout_round_trips():
     assert cs.frame_id(3, cs.SET_INPUT_POS) == 0x6C
     with pytest.raises(ValueError, match="node_id"):
         cs.frame_id(64, 1)
-    assert threading.active_count() >= 1

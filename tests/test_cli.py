@@ -32,7 +32,7 @@ def test_mission_writes_the_documented_result_and_a_picture(tmp_path, capsys):
     ]:
         assert key in res
     assert res["schema"] == "roomhear.mission/2"
-    assert res["measurements"] == sum(1 for _ in range(res["measurements"]))  # an int count
+    assert isinstance(res["measurements"], int)
     assert res["measurements"] >= 36 * res["stops"]
     assert all("confirmations" in w and len(w["confirmations"]) == 3 for w in res["walls"])
     assert png.stat().st_size > 10_000
