@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -82,7 +82,7 @@ class Safety:
                 detail = ""
             except Exception as exc:  # a backend that cannot halt is the worst news: say it loudly
                 detail = f"halt failed: {type(exc).__name__}: {exc}"
-                print(f"roomhear driver {self.kind}: estop: {detail}", file=sys.stderr, flush=True)
+                logging.getLogger(f"roomhear.driver.{self.kind}").error("estop: %s", detail)
             self._announce(detail)
 
     def _announce(self, detail: str = "") -> None:
@@ -92,7 +92,7 @@ class Safety:
 
     def latch(self, detail: str) -> None:
         """Come up latched: the robot's stop was latched when this driver (re)started."""
-        print(f"roomhear driver {self.kind}: starting latched: {detail}", file=sys.stderr, flush=True)
+        logging.getLogger(f"roomhear.driver.{self.kind}").warning("starting latched: %s", detail)
         self.on_estop()
 
     def state(self, p: bytes) -> bytes:
@@ -162,7 +162,7 @@ def handlers(
             try:
                 return transport.Answer(*MeasurementWire.encode(backend.measure(req)))
             except RecordingFault as exc:
-                print(f"roomhear driver audio: attempt {attempt}/{max_attempts}: {exc}", file=sys.stderr, flush=True)
+                logging.getLogger("roomhear.driver.audio").warning("attempt %d/%d: %s", attempt, max_attempts, exc)
                 last = exc
         raise transport.RemoteError("recording_fault", f"{last} ({max_attempts} attempts)", "recording")
 
@@ -226,7 +226,7 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
         world = WorldClient(s, rig.robot)
         if section.backend == "sim" and transport.wait_alive(s, rig.robot, ["sim"], WORLD_WAIT_S):
             # ``up`` starts the world beside the drivers: a sim backend asks it for state at once
-            print(f"roomhear driver {kind}: no simulated world after {WORLD_WAIT_S} s", file=sys.stderr, flush=True)
+            logging.getLogger(f"roomhear.driver.{kind}").warning("no simulated world after %s s", WORLD_WAIT_S)
         backend = registry.create(kind, section.backend, {**section.options, **options}, world)
         lock = threading.Lock()
         svc = transport.Service(s, rig.robot, kind)
@@ -252,7 +252,7 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
                 if st is not None:
                     pub.put(st)
             except Exception as exc:  # a backend that cannot report its state is reported, not fatal
-                print(f"roomhear driver {kind}: state: {exc}", file=sys.stderr, flush=True)
+                logging.getLogger(f"roomhear.driver.{kind}").warning("state: %s", exc)
         estop_sub.undeclare()
         svc.close()
         safety.close()
@@ -269,6 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--options", default="{}", help="JSON merged over the rig file's backend options")
     ap.add_argument("--can-log", help="log every CAN frame to this file (.log or .asc)")
     args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     rig = load_rig(args.rig)
     opts = json.loads(args.options)
     if args.can_log:

@@ -28,9 +28,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import sys
+import logging
 import threading
-import traceback
 import uuid
 from dataclasses import asdict
 from typing import Any
@@ -43,6 +42,8 @@ from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner, make_planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
 from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
+
+log = logging.getLogger("roomhear.planner")
 
 IDLE_MAP: dict[str, Any] = {
     "schema": "roomhear.map/2",
@@ -94,7 +95,7 @@ class PlannerService:
         self.progress = self.svc.publisher("progress")
         self.svc.alive()
         if latched:  # drivers that started before this planner may not know: tell them again
-            print("roomhear planner: the emergency stop is latched (from before this start)", file=sys.stderr)
+            log.warning("the emergency stop is latched (from before this start)")
             session.put(f"roomhear/{robot}/estop", b"latched")
         if resume:
             self._resume_unfinished()
@@ -162,7 +163,7 @@ class PlannerService:
 
     # --- pausing: a driver lost, an emergency stop -----------------------------------
     def _on_pause(self, why: str) -> None:
-        print(f"roomhear planner: paused: {why}", file=sys.stderr, flush=True)
+        log.warning("paused: %s", why)
         alive = self.watch.alive()
         for d in ("base", "arms"):  # stop all motion that can still be stopped
             if d in alive:
@@ -175,7 +176,7 @@ class PlannerService:
             self._publish(snap)
 
     def _on_resume(self) -> None:
-        print("roomhear planner: resumed", file=sys.stderr, flush=True)
+        log.info("resumed")
         with self._lock:
             self._paused = None
             snap = self._snapshot
@@ -193,20 +194,20 @@ class PlannerService:
             self._abandon(mid, why)
             return
         cfg = MissionConfig.model_validate(cfg_json)
-        log = MissionLog()
+        past = MissionLog()
         if state is not None:
             n = int(state["observations"])
-            log = MissionLog(
+            past = MissionLog(
                 observations=observations[:n],
                 trajectory=state["trajectory"],
                 counters=Counters(**state["counters"]),
                 c_seen=state["c_seen"],
                 move_from=state["move_from"],
             )
-        print(f"roomhear planner: resuming mission {mid} after {len(log.observations)} observations", flush=True)
+        log.info("resuming mission %s after %d observations", mid, len(past.observations))
         with self._lock:
             self._mission_id = mid
-            self._thread = threading.Thread(target=self._run, args=(mid, cfg, log), name=f"mission-{mid}", daemon=True)
+            self._thread = threading.Thread(target=self._run, args=(mid, cfg, past), name=f"mission-{mid}", daemon=True)
             self._thread.start()
 
     def _not_the_same(self, mid: str, cfg_json: dict[str, Any]) -> str | None:
@@ -228,18 +229,18 @@ class PlannerService:
         got = self.store.get(mid)
         snap = {**(got[0] if got else {}), "status": ABANDONED, "error": f"abandoned: {why}"}
         self.store.save(mid, snap)
-        print(f"roomhear planner: mission {mid} abandoned, not resumed: {why}", file=sys.stderr, flush=True)
+        log.warning("mission %s abandoned, not resumed: %s", mid, why)
         self._publish(snap)
 
-    def _run(self, mid: str, cfg: MissionConfig, log: MissionLog | None = None) -> None:
+    def _run(self, mid: str, cfg: MissionConfig, past: MissionLog | None = None) -> None:
         with self._lock:
             self._paused = None
         planner = make_planner(cfg)
         base = BaseProxy(self.s, self.robot, self.timeout_s, self.watch)
         arms = ArmsProxy(self.s, self.robot, self.timeout_s, self.watch)
         audio = AudioProxy(self.s, self.robot, self.timeout_s, self.watch)
-        resumed = log is not None
-        if log is None:
+        resumed = past is not None
+        if past is None:
             first = map_snapshot(planner, [], Counters(), mid)
             self.store.begin(mid, cfg.model_dump(mode="json"), first, {"rig": self.rig_id, "frame": None})
             self._publish(first)
@@ -262,7 +263,7 @@ class PlannerService:
             self.store.save(mid, snap, state=state_of(lg), observation=new)
             self._publish(snap)
 
-        log = log or MissionLog()
+        journey = past or MissionLog()
         try:
             frame = base.odometry_frame()  # the frame the map is in: a resumed mission must find it again
             if not resumed:
@@ -270,7 +271,9 @@ class PlannerService:
             elif (self.store.identity(mid) or {}).get("frame") != frame:
                 self._abandon(mid, "the base's odometry restarted (another frame: a new world or a new base driver)")
                 return
-            result = run_mission(base, arms, audio, cfg, planner=planner, observer=observe, log=log, journal=journal)
+            result = run_mission(
+                base, arms, audio, cfg, planner=planner, observer=observe, log=journey, journal=journal
+            )
             result["mission_id"] = mid
             snap = map_snapshot(planner, result["trajectory"], Counters(measurements=result["measurements"]), mid)
             snap["height_m"] = result["height_m"]
@@ -281,9 +284,9 @@ class PlannerService:
                 return
             snap = {**(self._snapshot or {}), "status": "interrupted"}  # resumed when the planner starts again
             self.store.save(mid, snap)
-            print(f"roomhear planner: mission {mid} interrupted; it resumes when the planner starts", flush=True)
+            log.info("mission %s interrupted; it resumes when the planner starts", mid)
         except Exception as exc:  # a driver fault ends the mission; the map so far is kept
-            traceback.print_exc()
+            log.exception("mission %s failed", mid)
             self._fail(mid, planner, exc)
             return
         self._publish(snap)
@@ -358,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     z = rig.zenoh
     cfg = transport.config(z.mode, args.connect or z.connect, z.listen, z.config_file, wait=True)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     with transport.session(cfg) as s:
         p = rig.planner
         svc = PlannerService(s, rig.robot, db, p.driver_timeout_s, p.pause_timeout_s, p.resume, rig_id(rig))

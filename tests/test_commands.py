@@ -239,7 +239,7 @@ def test_a_new_world_abandons_the_old_mission_and_the_same_world_resumes_it(tmp_
         got = wait_result(s, again)
     assert got["status"] == "success" and got["result"]["mission_id"] == again
     assert sorted(np.round(got["result"]["dimensions"], 2)) == [5.0, 5.0, 6.0, 6.0]
-    assert f"resuming mission {again}" in p.out_text
+    assert f"resuming mission {again}" in p.err_text  # the planner logs to stderr
 
 
 def test_the_database_lives_in_the_robots_state_folder(tmp_path, monkeypatch):
