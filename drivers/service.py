@@ -32,6 +32,7 @@ from typing import Any
 from drivers.audio.quality import RecordingFault
 from drivers.world.client import WorldClient
 from roomhear_svc import registry, transport
+from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import (
     Ack,
     ArmsSet,
@@ -207,12 +208,12 @@ LATCH_ASK_S = 2.0
 
 def latch_holder(s: Any, robot: str, timeout_s: float = LATCH_ASK_S) -> str | None:
     """The first service of ``robot`` that answers its ``safety`` read as estopped (None: none does)."""
-    for reply in s.get(f"roomhear/{robot}/*/safety", payload=b"{}", timeout=timeout_s):
+    for reply in s.get(keys.every(robot, "safety"), payload=b"{}", timeout=timeout_s):
         if reply.ok is None:
             continue
         try:
             if SafetyState.model_validate_json(reply.ok.payload.to_bytes()).estopped:
-                return str(reply.ok.key_expr).split("/")[2]
+                return keys.service_of(str(reply.ok.key_expr))
         except ValueError:
             continue
     return None
@@ -232,7 +233,7 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
         svc = transport.Service(s, rig.robot, kind)
         safety_pub = svc.publisher("safety")
         safety = Safety(kind, rig.robot, backend, safety_pub.put)
-        estop_sub = s.declare_subscriber(f"roomhear/{rig.robot}/estop", safety.on_estop)
+        estop_sub = s.declare_subscriber(keys.estop(rig.robot), safety.on_estop)
         holder = latch_holder(s, rig.robot)  # before serving anything: no command runs unlatched
         if holder is not None:
             safety.latch(f"{holder} holds the emergency-stop latch")

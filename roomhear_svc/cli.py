@@ -419,18 +419,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_map(args: argparse.Namespace) -> int:
     from roomhear_svc import transport
+    from roomhear_svc.contracts import keys
 
     with transport.session(transport.config("client", [args.connect])) as s:
-        print(transport.call(s, f"roomhear/{args.robot}/map", b"", args.timeout).decode())
+        print(transport.call(s, keys.map_(args.robot), b"", args.timeout).decode())
     return 0
 
 
 def cmd_estop(args: argparse.Namespace) -> int:
     """Publish on the estop key: every driver halts and stays halted until ``roomhear rearm``."""
     from roomhear_svc import transport
+    from roomhear_svc.contracts import keys
 
     with transport.session(transport.config("client", [args.connect])) as s:
-        s.put(f"roomhear/{args.robot}/estop", b"estop")
+        s.put(keys.estop(args.robot), b"estop")
         time.sleep(0.2)  # let the sample leave before the session closes
     print(f"roomhear: emergency stop sent to {args.robot}")
     return 0
@@ -439,9 +441,10 @@ def cmd_estop(args: argparse.Namespace) -> int:
 def cmd_rearm(args: argparse.Namespace) -> int:
     """Re-arm every driver through the planner (which then resumes a paused mission)."""
     from roomhear_svc import transport
+    from roomhear_svc.contracts import keys
 
     with transport.session(transport.config("client", [args.connect])) as s:
-        transport.call(s, f"roomhear/{args.robot}/rearm", b"{}", args.timeout)
+        transport.call(s, keys.rearm(args.robot), b"{}", args.timeout)
     print(f"roomhear: {args.robot} re-armed")
     return 0
 

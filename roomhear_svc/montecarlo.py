@@ -63,12 +63,13 @@ def random_convex(rng: np.random.Generator, n: int, area: float) -> list[list[fl
 def materials_3d(rng: np.random.Generator, corners: list[list[float]], height: float) -> dict[str, str]:
     """Surfaces drawn from ``MATERIALS_3D`` until the room's Sabine RT60 lies in ``RT60_3D_S`` (after
     1000 draws, the one nearest to it)."""
-    from sim.room import Room
+    from roomhear_svc import registry  # the simulator's room, by entry point (roomhear_svc never imports sim)
 
     best: tuple[float, dict[str, str]] | None = None
     for _ in range(1000):
         m = {k: str(v[int(rng.integers(len(v)))]) for k, v in MATERIALS_3D.items()}
-        rt = Room(np.asarray(corners, dtype=float), height=height, materials=m).sabine_rt60()
+        world = registry.create("world", "sim", {"room": {"corners": corners, "height": height, "materials": m}})
+        rt = world.room.sabine_rt60()
         miss = max(RT60_3D_S[0] - rt, rt - RT60_3D_S[1], 0.0)
         if miss == 0.0:
             return m

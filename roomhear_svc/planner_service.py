@@ -36,6 +36,7 @@ from typing import Any
 
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
+from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
 from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
@@ -90,13 +91,13 @@ class PlannerService:
         self.svc.serve("safety", self._safety)
         self.svc.serve("start", self._start, command=True)
         self.svc.serve("result", self._result)
-        self.svc.serve("map", self._map, key_expr=f"roomhear/{robot}/map")
-        self.svc.serve("rearm", self._rearm, key_expr=f"roomhear/{robot}/rearm", command=True)
+        self.svc.serve("map", self._map, key_expr=keys.map_(robot))
+        self.svc.serve("rearm", self._rearm, key_expr=keys.rearm(robot), command=True)
         self.progress = self.svc.publisher("progress")
         self.svc.alive()
         if latched:  # drivers that started before this planner may not know: tell them again
             log.warning("the emergency stop is latched (from before this start)")
-            session.put(f"roomhear/{robot}/estop", b"latched")
+            session.put(keys.estop(robot), b"latched")
         if resume:
             self._resume_unfinished()
 

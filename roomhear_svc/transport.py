@@ -42,6 +42,8 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 from zenoh.shm import GarbageCollect, ShmProvider
 
+from roomhear_svc.contracts import keys
+
 DEFAULT_TIMEOUT_S = 10.0
 LEASE_MS = 1500
 SHM_POOL_BYTES = 4 << 20  # a service's shared memory for replies: ~13 sets of RIRs in flight
@@ -72,12 +74,8 @@ def trace(event: str, key_expr: Any) -> None:
         f.write(f"{t} {event} {key_expr} {threading.current_thread().name}\n")
 
 
-def key(robot: str, service: str, verb: str) -> str:
-    return f"roomhear/{robot}/{service}/{verb}"
-
-
-def alive_key(robot: str, service: str) -> str:
-    return f"roomhear/{robot}/alive/{service}"
+key = keys.verb
+alive_key = keys.alive
 
 
 def config(
@@ -324,11 +322,7 @@ def wait_alive(s: Any, robot: str, names: list[str], timeout_s: float) -> list[s
     deadline = time.monotonic() + timeout_s
     missing = list(names)
     while missing and time.monotonic() < deadline:
-        seen = {
-            str(r.ok.key_expr).rsplit("/", 1)[-1]
-            for r in s.liveliness().get(f"roomhear/{robot}/alive/*", timeout=1.0)
-            if r.ok
-        }
+        seen = {keys.service_of(str(r.ok.key_expr)) for r in s.liveliness().get(keys.alive(robot), timeout=1.0) if r.ok}
         missing = [n for n in names if n not in seen]
         if missing:
             time.sleep(0.1)

@@ -22,6 +22,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
+from roomhear_svc.contracts import keys
 from roomhear_svc.transport import NoReply, RemoteError
 
 T = TypeVar("T")
@@ -57,12 +58,12 @@ class DriverWatch:
         self.estopped = estopped
         self.closed = False
         self.events: list[tuple[float, str]] = []  # (monotonic time, what happened): for logs and tests
-        self._live = session.liveliness().declare_subscriber(f"roomhear/{robot}/alive/*", self._on_alive, history=True)
-        self._estop = session.declare_subscriber(f"roomhear/{robot}/estop", self._on_estop)
+        self._live = session.liveliness().declare_subscriber(keys.alive(robot), self._on_alive, history=True)
+        self._estop = session.declare_subscriber(keys.estop(robot), self._on_estop)
 
     # --- Zenoh callbacks: flags only -----------------------------------------------------
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        name = keys.service_of(str(sample.key_expr))
         cancel: list[zenoh.CancellationToken] = []
         with self._cond:
             if sample.kind == zenoh.SampleKind.PUT:

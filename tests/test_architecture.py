@@ -44,3 +44,22 @@ def test_drivers_use_only_the_contracts_side_of_roomhear_svc():
         if m.startswith("roomhear_svc") and not any(m == p or m.startswith(p + ".") for p in DRIVERS_MAY_USE)
     ]
     assert bad == []
+
+
+def test_keys_are_built_and_parsed_in_one_module():
+    from roomhear_svc.contracts import keys
+
+    assert keys.verb("rh1", "arms", "set") == "roomhear/rh1/arms/set"
+    assert keys.service_of(keys.verb("rh1", "arms", "set")) == "arms"
+    assert keys.service_of(keys.alive("rh1", "audio")) == "audio"
+    assert keys.every("rh1", "safety") == "roomhear/rh1/*/safety"
+    import pytest
+
+    with pytest.raises(ValueError, match="key_expr"):
+        keys.service_of("elsewhere/rh1/arms/set")
+    inline = []
+    for base in ("roomhear_svc", "drivers", "sim"):
+        for f in (ROOT / base).rglob("*.py"):
+            if f.name != "keys.py" and 'f"roomhear/' in f.read_text():
+                inline.append(str(f.relative_to(ROOT)))
+    assert not inline, f"key expressions built inline: {inline}"
