@@ -561,9 +561,38 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return int(args.func(args))
-    except (CliError, ValidationError, ValueError) as exc:
+    except ValidationError as exc:
+        print(f"roomhear: error: {option_error(exc)}", file=sys.stderr)
+        return 2
+    except (CliError, ValueError) as exc:
         print(f"roomhear: error: {exc}", file=sys.stderr)
         return 2
+
+
+# Model fields that a command-line option of another name sets (the rest: --field-name).
+OPTION_OF = {
+    "snr_db": "--snr",
+    "odometry_error_frac": "--odometry-error",
+    "heading_drift_deg_per_m": "--heading-drift",
+    "odometry_heading_error_rad_per_m": "--heading-drift",
+    "mic_position_error_m": "--mic-error",
+    "c_true_m_s": "--c-true",
+    "mic_height_m": "--mic-height",
+    "fs_hz": "--fs",
+    "extensions_m": "--extension",
+}
+
+
+def option_error(exc: Any) -> str:
+    """A pydantic error as the option that set the field would say it: ``--snr: must be >= -20, got -100``."""
+    e = exc.errors()[0]
+    loc = [str(p) for p in e.get("loc", ()) if not isinstance(p, int)]
+    field = loc[-1] if loc else ""
+    option = OPTION_OF.get(field, "--" + field.replace("_", "-") if field else "")
+    msg = str(e.get("msg", exc)).removeprefix("Value error, ")
+    got = e.get("input")
+    shown = f", got {got!r}" if got is not None and not isinstance(got, dict) else ""
+    return f"{option}: {msg[0].lower() + msg[1:] if msg else msg}{shown}"
 
 
 if __name__ == "__main__":

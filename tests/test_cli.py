@@ -53,4 +53,8 @@ def test_bad_options_are_refused_with_the_option_named(capsys):
     assert main(["measure", "--start", "9,1"]) == 2
     assert "start" in capsys.readouterr().err
     assert main(["measure", "--extension", "0.7"]) == 2
-    assert "extensions_m" in capsys.readouterr().err
+    assert "--extension: " in capsys.readouterr().err
+    for argv, option in ((["--snr", "-100"], "--snr: "), (["--max-stops", "0"], "--max-stops: ")):
+        assert main(["mission", *argv]) == 2
+        err = capsys.readouterr().err
+        assert option in err and "pydantic" not in err and "validation error" not in err, err
