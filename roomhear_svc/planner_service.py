@@ -31,6 +31,7 @@ import json
 import logging
 import threading
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
@@ -84,6 +85,7 @@ class PlannerService:
         self._snapshot: dict[str, Any] | None = self.store.latest()  # survives a restart
         self._map_json = json.dumps(self._snapshot or IDLE_MAP).encode()
         latched = self.store.latched(robot)
+        self._latch_writer = ThreadPoolExecutor(1, thread_name_prefix="latch")
         self.watch = DriverWatch(
             session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s, latched, self._keep_latch
         )
@@ -151,7 +153,8 @@ class PlannerService:
         return SafetyState(estopped=self.watch.estopped).model_dump_json().encode()
 
     def _keep_latch(self, estopped: bool) -> None:
-        self.store.set_latched(self.robot, estopped)
+        """Persist the latch off Zenoh's callback thread (an fsync'd write), in the order of the changes."""
+        self._latch_writer.submit(self.store.set_latched, self.robot, estopped)
 
     def _rearm(self, payload: bytes) -> bytes:
         """Re-arm every driver after an emergency stop, then let a paused mission go on."""
@@ -329,6 +332,7 @@ class PlannerService:
         self.watch.close()
         self.wait(10.0)
         self.svc.close()
+        self._latch_writer.shutdown(wait=True)
         self.store.close()
 
 
