@@ -86,6 +86,8 @@ class PlannerService:
         self._map_json = json.dumps(self._snapshot or IDLE_MAP).encode()
         latched = self.store.latched(robot)
         self._latch_writer = ThreadPoolExecutor(1, thread_name_prefix="latch")
+        self._identity_checked = threading.Event()
+        self._identity_checked.set()  # cleared while a resumed mission's identity is being checked
         self.watch = DriverWatch(
             session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s, latched, self._keep_latch
         )
@@ -107,6 +109,9 @@ class PlannerService:
     def _start(self, payload: bytes) -> bytes:
         cfg = MissionConfig.model_validate_json(payload)
         make_planner(cfg)  # refuse an unknown planner now, not in the mission thread
+        # A mission being resumed is checked first (its frame asked of the base): a start that comes
+        # meanwhile waits for the verdict rather than being told "busy" by a mission about to be abandoned.
+        self._identity_checked.wait(self.timeout_s)
         with self._lock:
             if self._thread is not None and self._thread.is_alive():
                 raise transport.RemoteError("busy", f"mission {self._mission_id} is still running")
@@ -209,6 +214,7 @@ class PlannerService:
                 move_from=state["move_from"],
             )
         log.info("resuming mission %s after %d observations", mid, len(past.observations))
+        self._identity_checked.clear()
         with self._lock:
             self._mission_id = mid
             self._thread = threading.Thread(target=self._run, args=(mid, cfg, past), name=f"mission-{mid}", daemon=True)
@@ -269,12 +275,18 @@ class PlannerService:
 
         journey = past or MissionLog()
         try:
-            frame = base.odometry_frame()  # the frame the map is in: a resumed mission must find it again
-            if not resumed:
-                self.store.set_identity(mid, {"rig": self.rig_id, "frame": frame})
-            elif (self.store.identity(mid) or {}).get("frame") != frame:
-                self._abandon(mid, "the base's odometry restarted (another frame: a new world or a new base driver)")
-                return
+            try:
+                frame = base.odometry_frame()  # the frame the map is in: a resumed mission must find it again
+                if not resumed:
+                    self.store.set_identity(mid, {"rig": self.rig_id, "frame": frame})
+                elif (self.store.identity(mid) or {}).get("frame") != frame:
+                    why = "the base's odometry restarted (another frame: a new world or a new base driver)"
+                    self._abandon(mid, why)
+                    with self._lock:
+                        self._thread = None  # over: a start may come now
+                    return
+            finally:
+                self._identity_checked.set()
             result = run_mission(
                 base, arms, audio, cfg, planner=planner, observer=observe, log=journey, journal=journal
             )
