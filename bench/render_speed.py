@@ -45,6 +45,17 @@ def main() -> None:
         record("render_speed", "\n".join(lines))
 
 
+def _layout(room: Room, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A random stop in the 10 x 8 m plan: the source, and four microphones at random extensions."""
+    while True:
+        src = rng.uniform([0.7, 0.7], [9.3, 7.3])
+        ang = rng.uniform(0, 2 * np.pi) + np.arange(4) * np.pi / 2
+        ext = rng.uniform(0.1, 0.5, 4)
+        mics = src + np.stack([ext * np.cos(ang), ext * np.sin(ang)], axis=1)
+        if np.all(room.contains(mics, margin=0.05)):
+            return src, mics
+
+
 def _peak(h: np.ndarray, t: float) -> float:
     k = int(round(t))
     return float(refine(h, np.array([k - 2 + int(np.argmax(h[k - 2 : k + 3]))]))[0][0])
@@ -79,13 +90,7 @@ def three_d(args: argparse.Namespace) -> list[str]:
     order = inverse_sabine_order(room)
 
     def layout() -> tuple[np.ndarray, np.ndarray]:
-        while True:
-            src = rng.uniform([0.7, 0.7], [9.3, 7.3])
-            ang = rng.uniform(0, 2 * np.pi) + np.arange(4) * np.pi / 2
-            ext = rng.uniform(0.1, 0.5, 4)
-            mics = src + np.stack([ext * np.cos(ang), ext * np.sin(ang)], axis=1)
-            if np.all(room.contains(mics, margin=0.05)):
-                return src, mics
+        return _layout(room, rng)
 
     src, mics = layout()
     reps = max(3, args.repeats // 8)  # a 3D ShoeBox render takes seconds
@@ -141,13 +146,7 @@ def flat(args: argparse.Namespace) -> list[str]:
     _, order = pra.inverse_sabine(room.rt60, [10.0, 8.0], c=room.c)
 
     def layout() -> tuple[np.ndarray, np.ndarray]:
-        while True:
-            src = rng.uniform([0.7, 0.7], [9.3, 7.3])
-            ang = rng.uniform(0, 2 * np.pi) + np.arange(4) * np.pi / 2
-            ext = rng.uniform(0.1, 0.5, 4)
-            mics = src + np.stack([ext * np.cos(ang), ext * np.sin(ang)], axis=1)
-            if np.all(room.contains(mics, margin=0.05)):
-                return src, mics
+        return _layout(room, rng)
 
     src, mics = layout()
     timings = _timed(room, src, mics, fs, dur, args.repeats)

@@ -119,13 +119,10 @@ def common_images(
         return _common_images_3d(ranges, mics, params or TrilaterationParams())
     prm = params or TrilaterationParams()
     mics = np.asarray(mics, dtype=float)
-    r = [np.sort(np.asarray(x, dtype=float)) for x in ranges]
-    if any(x.size == 0 for x in r):
-        return Candidates.empty()
-    got = _pairs(r, mics, prm.range_tol_m)
+    got = _triples(ranges, mics, prm.range_tol_m)
     if got is None:
         return Candidates.empty()
-    tri, pts = got
+    r, tri, pts = got
     # the linear system only uses range differences: the absolute range must hold too
     pre = prm.range_tol_m if prm.prefilter_tol_m is None else prm.prefilter_tol_m
     ok = np.abs(np.linalg.norm(pts - mics[0], axis=1) - tri[:, 0]) <= pre
@@ -156,9 +153,15 @@ def common_images(
     return Candidates(fit[ok], res[ok], quad[ok])
 
 
-def _pairs(r: list[np.ndarray], mics: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Triples of picked ranges (one per microphone 1-3) that the triangle inequality allows
-    (``|r_i - r_j| <= |M_i - M_j|`` for any point, in the plane or out of it), and their (x, y)."""
+def _triples(
+    ranges: list[np.ndarray], mics: np.ndarray, tol: float
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray] | None:
+    """Each microphone's ranges sorted; the triples of them (one per microphone 1-3) that the triangle
+    inequality allows (``|r_i - r_j| <= |M_i - M_j|`` for any point, in the plane or out of it); and
+    the (x, y) the linear system gives each. None where none is left."""
+    r = [np.sort(np.asarray(x, dtype=float)) for x in ranges]
+    if any(x.size == 0 for x in r):
+        return None
     sep = np.linalg.norm(mics[:, None] - mics[None, :], axis=2) + tol
     i0, i1 = np.nonzero(np.abs(r[0][:, None] - r[1][None, :]) <= sep[0, 1])
     if i0.size == 0:
@@ -170,18 +173,15 @@ def _pairs(r: list[np.ndarray], mics: np.ndarray, tol: float) -> tuple[np.ndarra
     if p.size == 0:
         return None
     tri = np.stack([r[0][i0[p]], r[1][i1[p]], r[2][i2]], axis=1)
-    return tri, solve_triple(mics[:3], tri)
+    return r, tri, solve_triple(mics[:3], tri)
 
 
 def _common_images_3d(ranges: list[np.ndarray], mics: np.ndarray, prm: TrilaterationParams) -> Candidates:
     mics = np.asarray(mics, dtype=float)
-    r = [np.sort(np.asarray(x, dtype=float)) for x in ranges]
-    if any(x.size == 0 for x in r):
-        return Candidates.empty()
-    got = _pairs(r, mics, prm.range_tol_m)
+    got = _triples(ranges, mics, prm.range_tol_m)
     if got is None:
         return Candidates.empty()
-    tri, pts = got
+    r, tri, pts = got
     pre = prm.range_tol_m if prm.prefilter_tol_m is None else prm.prefilter_tol_m
     # z^2 from the first microphone; the plan distance may exceed the range only by the tolerance
     w = tri[:, 0] ** 2 - np.sum((pts - mics[0]) ** 2, axis=1)
