@@ -130,6 +130,12 @@ def vertical_of(z: np.ndarray, ids: np.ndarray, prm: StopParams) -> Vertical | N
     c2, cs, nc = max(others, key=lambda v: (score(v[0]), -v[0]))
     if abs(c2 - f2) <= 0.02 and score(c2) <= nf:  # one level alone: no ceiling heard
         return None
+    # 2 H = 2 floor + 2 ceiling is two images at one |z|, as loud as the ceiling's own: unheard, the level
+    # taken for the ceiling may be 2 H itself (the ceiling's echo lost among the walls'), and the height
+    # is not resolved rather than one array height too high.
+    near_2h = np.abs(centres - (f2 + c2)) <= 0.01 + 0.002 * (f2 + c2)
+    if int(counts[near_2h].sum()) < 0.5 * nc:
+        return None
     return Vertical(f2 / 2, c2 / 2, float(np.hypot(fs, cs)) / 2, min(nf, nc))
 
 
