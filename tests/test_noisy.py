@@ -238,3 +238,42 @@ def test_an_open_room_without_progress_goes_back_to_the_young_wall_it_heard():
     p.stop_no = 8
     p.tracks[0] = Track([(s, far) for s in (4, 5, 6)], [np.array([x, 0.0]) for x in (-1.5, -2.0, -2.5)], [0, 1, 2])
     assert p._follow_young() is None
+
+
+def test_a_candidate_not_heard_again_from_beside_where_it_was_heard_is_a_stray_and_closes_nothing():
+    """An echo heard once that cuts a closed room open (in noise, a higher order's image can pass as a
+    wall's): the robot listens beside where it was heard, alternately either way along it and farther;
+    after four stops that did not hear it, it no longer holds the room open. Heard again, it would."""
+    from roomhear_svc.estimation.walls import Wall
+    from roomhear_svc.planning.base import Heard
+    from roomhear_svc.planning.fast import FOLLOW_TRIES, FastPlanner, Track
+
+    p = FastPlanner(MissionConfig(planner="fast"))
+    box = [Wall(0.0, 3.0), Wall(math.pi / 2, 2.0), Wall(math.pi, 3.0), Wall(-math.pi / 2, 2.0)]
+    places = [np.array([x, y]) for x, y in ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5))]
+    p.tracks = [Track([(s, w) for s in (1, 2, 3)], places, [0.0, 0.5, 1.0]) for w in box]
+    cut = Wall(math.pi / 4, 2.5, support=3)  # cuts the corner (3, 2) off, heard from the origin at stop 3
+    p.tracks.append(Track([(3, cut)], [np.zeros(2)], [1.0]))
+    mics = 0.3 * np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    p.map.examined.append(Heard(3, 5.0 * cut.normal, np.zeros(2), mics, cut, 3))
+    p.stop_no = 3
+    p._confirm()
+    assert p.map.polygon is not None and len(p.map.open_candidates(*p._tols())) == 1
+
+    tangent = np.array([-cut.normal[1], cut.normal[0]])
+    goals = []
+    for _ in range(FOLLOW_TRIES):
+        goal = p._follow_candidate()
+        assert goal is not None
+        goals.append(float(goal @ tangent))
+        assert float(goal @ cut.normal) == pytest.approx(0.0)  # beside the place it was heard from
+        p.stop_no += 1  # the stop there: the candidate not heard
+        p._count_miss()
+    assert np.sign(goals) == pytest.approx([1, -1, 1, -1]) and np.abs(goals) == pytest.approx([0.3, 0.6, 0.9, 1.2])
+    assert p._follow_candidate() is None and p.map.open_candidates(*p._tols()) == []
+
+    p.stop_no += 1  # heard again (from elsewhere): a candidate again, the room open again
+    p.pose = np.array([0.5, -0.5, 0.0])
+    p._add_view(Wall(math.pi / 4, 2.5, support=3))
+    p._count_miss()
+    assert p.map.open_candidates(*p._tols()) != [] and p._follow_candidate() is not None

@@ -87,6 +87,7 @@ class MapState:
     polygon: Polygon | None = None
     stops: list[np.ndarray] = field(default_factory=list)  # pose of each stop
     clusters: list[tuple[int, np.ndarray, int]] = field(default_factory=list)  # (stop, image in start frame, support)
+    strays: list[Wall] = field(default_factory=list)  # candidates listened for again and not heard: not walls
     status: str = "running"
 
     def walls(self) -> list[Wall]:
@@ -105,7 +106,7 @@ class MapState:
         known = self.walls()
         out = []
         for h in self.examined:
-            if any(approx_equal(h.wall, w, angle_tol_rad, offset_tol_m) for w in known):
+            if any(approx_equal(h.wall, w, angle_tol_rad, offset_tol_m) for w in known + self.strays):
                 continue
             if not reflective_point_ok(h.image, h.mics, h.source, known):
                 continue

@@ -50,6 +50,7 @@ from roomhear_svc.planning.corners import listening_point, possible_chamfers
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
+FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
 # in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
 # counts from a quarter of the best one's support (still three configurations, StopParams.min_support);
 # in clean rooms half, the engine's default (a quarter cost polygon rooms: 7 of 200 made no progress)
@@ -80,6 +81,7 @@ class Track:
     views: list[tuple[int, Wall]] = field(default_factory=list)
     places: list[np.ndarray] = field(default_factory=list)  # where each view was heard from
     driven_m: list[float] = field(default_factory=list)  # the path length at each view
+    misses: int = 0  # stops sent to hear it again that did not (reset by a new view)
 
     @property
     def wall(self) -> Wall:
@@ -94,8 +96,19 @@ class Track:
         alternately either way and farther each time (a short wall is heard only from in front of it)."""
         w = self.wall
         tangent = np.array([-w.normal[1], w.normal[0]])
-        sign = 1.0 if len(self.places) % 2 else -1.0
-        return self.places[-1] + nearer_m * w.normal + sign * 0.3 * len(self.places) * tangent
+        k = len(self.places) + self.misses
+        sign = 1.0 if k % 2 else -1.0
+        return self.places[-1] + nearer_m * w.normal + sign * 0.3 * k * tangent
+
+    @property
+    def stray(self) -> bool:
+        """Listened for at ``FOLLOW_TRIES`` stops sent beside where it was heard, and never heard again.
+
+        A wall reflects the robot's sound at the point halfway to its image; a step of 0.3 m along
+        the wall moves that point by 0.15 m, so a real wall heard once is heard again from beside
+        that place. An echo that is not is of a higher order or of the noise: not a wall.
+        """
+        return self.misses >= FOLLOW_TRIES
 
     def independent(self, apart_m: float = 0.2) -> int:
         """Views from places at least ``apart_m`` apart (a revisited place adds nothing)."""
@@ -133,6 +146,7 @@ class FastPlanner:
         self.corner_tries: dict[tuple[int, int], int] = {}
         self.corner_goal: tuple[tuple[int, int], np.ndarray, float] | None = None
         self.unchecked: list[tuple[int, int]] = []
+        self.following: Track | None = None  # the candidate the last move went to hear again
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -193,6 +207,7 @@ class FastPlanner:
             self._add_view(w)
         before = len(self.map.confirmed)
         self._confirm()
+        self._count_miss()
         if len(self.map.confirmed) > before:
             self.since_progress = 0
         self.goal = None
@@ -201,6 +216,12 @@ class FastPlanner:
             if corner is None:
                 self.map.status = "success"
                 note = f"; corners not shown free of a short wall: {self.unchecked}" if self.unchecked else ""
+                strays = [t for t in self.tracks if t.stray]
+                if strays:
+                    note += (
+                        f"; apart from {len(strays)} echo(es) heard from one place and not from"
+                        f" {FOLLOW_TRIES} stops beside it (not walls)"
+                    )
                 return Finish(
                     True, "room closed: every wall meets two others (Theorem 1), nothing heard inside it" + note
                 )
@@ -294,6 +315,7 @@ class FastPlanner:
             if approx_equal(t.wall, w, *self._tols()):
                 if self.stop_no not in t.stops:
                     t.views.append((self.stop_no, w))
+                    t.misses = 0
                     t.places.append(here)
                     t.driven_m.append(self.driven_m)
                 return
@@ -350,13 +372,21 @@ class FastPlanner:
         self.corner_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
 
+    def _count_miss(self) -> None:
+        """The stop the last move went to for a candidate: if it did not hear it, one miss more."""
+        t, self.following = self.following, None
+        if t is not None and self.stop_no not in t.stops:
+            t.misses += 1
+        self.map.strays = [t.wall for t in self.tracks if t.stray]
+
     def _follow_candidate(self) -> np.ndarray | None:
         """A candidate that cuts the room, heard from too few places: step along its strip to hear it again."""
         poly = self.map.polygon
         assert poly is not None
         for t in self._unconfirmed():
-            if np.all(t.wall.signed_distance(poly.corners) <= 1e-3):
-                continue  # it cuts nothing off the room
+            if t.stray or np.all(t.wall.signed_distance(poly.corners) <= 1e-3):
+                continue  # not a wall, or it cuts nothing off the room
+            self.following = t
             return t.strip_step()
         return None
 
