@@ -20,7 +20,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=15
 
 # the fast tier, for the inner loop: no whole missions, no services (markers in pyproject.toml)
 check: $(STAMP)

@@ -154,14 +154,17 @@ def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float) -> np.
     dist = float(np.linalg.norm(axis))
     axis /= dist
     side = np.array([-axis[1], axis[0]])
-    best, best_n = inside, -1
+    best, best_score = inside, (-1, -np.inf)
     for r in np.linspace(0.2, 0.9, 8) * dist:
         for off in (-0.6, -0.3, 0.0, 0.3, 0.6):
             p = ch.apex + r * axis + off * side
             d = np.sum((p - ch.p1) * inward, axis=1)
             t = np.sum((p - ch.p1) * seg, axis=1) / length**2
             m = STRIP_MARGIN_M / length
-            heard = int(np.sum((d >= clearance_m) & (t >= m) & (t <= 1 - m)))
-            if heard > best_n:
-                best, best_n = p, heard
+            inside_strip = (d >= clearance_m) & (t >= m) & (t <= 1 - m)
+            # among points hearing as many, the one deepest in their strips: a stop a few cm off still hears them
+            depth = np.minimum(t - m, 1 - m - t) * length
+            score = (int(np.sum(inside_strip)), float(np.min(depth[inside_strip])) if inside_strip.any() else 0.0)
+            if score > best_score:
+                best, best_score = p, score
     return best

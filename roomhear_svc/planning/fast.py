@@ -50,6 +50,8 @@ from roomhear_svc.planning.corners import listening_point, possible_chamfers
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
+CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
+ARRIVED_M = 0.1  # a goal this near is reached
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
 # in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
 # counts from a quarter of the best one's support (still three configurations, StopParams.min_support);
@@ -147,6 +149,7 @@ class FastPlanner:
         self.corner_goal: tuple[tuple[int, int], np.ndarray, float] | None = None
         self.unchecked: list[tuple[int, int]] = []
         self.following: Track | None = None  # the candidate the last move went to hear again
+        self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -163,6 +166,8 @@ class FastPlanner:
             self.driven_m += obs.travelled_m
             self.pose = self._corrected(obs.pose)
             self.visited.append(self.pose[:2].copy())
+            if obs.contact:
+                self.contacts.append(self.pose[:2].copy())
             self.new_stop = True
             return self._scan()
         assert isinstance(obs, ScanResult)
@@ -214,8 +219,12 @@ class FastPlanner:
         if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
             corner = self._corner_to_check()
             if corner is None:
+                unresolved = self._unresolved()
+                if unresolved:
+                    self.map.status = "failed"
+                    return Finish(False, f"room not closed: {unresolved}; {len(self.map.confirmed)} walls confirmed")
                 self.map.status = "success"
-                note = f"; corners not shown free of a short wall: {self.unchecked}" if self.unchecked else ""
+                note = ""
                 strays = [t for t in self.tracks if t.stray]
                 if strays:
                     note += (
@@ -356,7 +365,7 @@ class FastPlanner:
         if self.corner_goal is not None:
             key, point, dist_before = self.corner_goal
             dist = float(np.linalg.norm(point - here))
-            if key in todo and dist > 0.25 and dist < dist_before - 0.05:
+            if key in todo and dist > ARRIVED_M and dist < dist_before - 0.05:
                 self.corner_goal = (key, point, dist)
                 return point
             self.corner_tries[key] = self.corner_tries.get(key, 0) + 1  # arrived, or no nearer: a try
@@ -371,6 +380,27 @@ class FastPlanner:
         point = listening_point(ch, inside, clearance(self.cfg))
         self.corner_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
+
+    def _unresolved(self) -> str:
+        """What the evidence leaves open in a closed polygon whose every corner was visited: corners not
+        shown free of a short wall, and contacts no wall of the polygon explains (an L-shaped room's
+        reflex corner, bumped into on the way to a corner the polygon has and the room has not)."""
+        poly = self.map.polygon
+        assert poly is not None
+        why = []
+        if self.unchecked:
+            where = ", ".join(f"({x / 20:.2f}, {y / 20:.2f})" for x, y in self.unchecked)
+            why.append(f"corners at {where} m (start frame) not shown free of a wall of {MIN_WALL_M} m or more")
+        reach_m = clearance(self.cfg) + CONTACT_SLACK_M
+        odd = {
+            (round(float(c[0]), 2), round(float(c[1]), 2))
+            for c in self.contacts
+            if min(abs(float(w.signed_distance(c)[0])) for w in poly.walls) > reach_m
+        }
+        if odd:
+            where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in sorted(odd))
+            why.append(f"contact at {where} m (start frame) more than {reach_m:.2f} m from every wall of the map")
+        return "; ".join(why)
 
     def _count_miss(self) -> None:
         """The stop the last move went to for a candidate: if it did not hear it, one miss more."""
@@ -433,6 +463,13 @@ class FastPlanner:
             goal = here + push / max(float(np.linalg.norm(push)), 1e-9)
         else:
             goal = here + self.rng.normal(size=2)
+        a0 = self.rng.uniform(0, 2 * math.pi)
+        if self.corner_goal is not None and self.goal is self.corner_goal[1]:  # a corner's listening point
+            d = self.goal - here
+            dist = float(np.linalg.norm(d))
+            s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
+            if dist > ARRIVED_M / 2 and s >= min(0.2, dist):
+                return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
         for p in self.map.stops[:-1]:  # and away from where it has already listened
             gap = here - p[:2]
             dist_p = float(np.linalg.norm(gap))
@@ -443,7 +480,6 @@ class FastPlanner:
         candidates = []
         if dist > 0.2:
             candidates.append(d / dist)
-        a0 = self.rng.uniform(0, 2 * math.pi)
         candidates += [np.array([math.cos(a0 + k * math.pi / 4), math.sin(a0 + k * math.pi / 4)]) for k in range(8)]
         for u in candidates:
             s = reach(self.pose, u, obstacles, self.cfg)
