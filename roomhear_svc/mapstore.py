@@ -5,9 +5,10 @@ the previous row readable), WAL mode lets map queries read while the mission
 writes, and the file survives a restart of the planner service. Beside the
 map, each mission keeps what a restarted planner needs to resume it: its
 state (trajectory, counters, the move in progress: JSON) and its observations,
-one row each, appended (pickled: they are the planner's own numpy-laden
-dataclasses, written and read only by this code). A map, its state and the
-observation that produced them are written in one transaction.
+one row each, appended (versioned JSON, ``roomhear_svc.journal``: a newer
+planner reads them exactly or refuses them, and never runs what a row holds).
+A map, its state and the observation that produced them are written in one
+transaction.
 
 Each mission also keeps its identity (the rig file's hash and the base's
 odometry frame), so that a planner resumes it only on the robot and in the
@@ -18,7 +19,6 @@ that a restarted planner is as latched as the one that stopped.
 from __future__ import annotations
 
 import json
-import pickle
 import sqlite3
 import threading
 import time
@@ -26,6 +26,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from roomhear_svc import journal
 
 SCHEMA_SQL = """
 CREATE TABLE IF NOT EXISTS missions (
@@ -54,6 +56,12 @@ CREATE TABLE IF NOT EXISTS observations (
 
 RESUMABLE = ("running", "paused", "interrupted")  # a mission whose planner stopped before it ended
 ABANDONED = "abandoned"  # unfinished, and not resumable here: another world, rig or odometry frame
+
+
+class UnreadableJournal(Exception):
+    def __init__(self, mission_id: str, why: str) -> None:
+        super().__init__(f"mission {mission_id}: {why}")
+        self.mission_id, self.why = mission_id, why
 
 
 class MapStore:
@@ -146,11 +154,15 @@ class MapStore:
             if observation is not None:
                 self._db.execute(
                     "INSERT OR REPLACE INTO observations (mission_id, seq, data) VALUES (?, ?, ?)",
-                    (mission_id, observation[0], pickle.dumps(observation[1])),
+                    (mission_id, observation[0], journal.dumps(observation[1])),
                 )
 
     def unfinished(self) -> tuple[str, dict[str, Any], dict[str, Any] | None, list[Any]] | None:
-        """The latest mission if it never ended (its planner died): id, config, state, observations."""
+        """The latest mission if it never ended (its planner died): id, config, state, observations.
+
+        Raises ``UnreadableJournal`` (with the mission's id) if an observation is one this version
+        does not read: such a mission is not resumed.
+        """
         with self._lock:
             row = self._db.execute(
                 "SELECT id, status, config, state FROM missions ORDER BY started DESC LIMIT 1"
@@ -160,7 +172,11 @@ class MapStore:
             obs = self._db.execute(
                 "SELECT data FROM observations WHERE mission_id = ? ORDER BY seq", (row[0],)
             ).fetchall()
-        return row[0], json.loads(row[2]), json.loads(row[3]) if row[3] else None, [pickle.loads(o[0]) for o in obs]
+        try:
+            observations = [journal.loads(o[0]) for o in obs]
+        except journal.UnreadableObservation as exc:
+            raise UnreadableJournal(row[0], f"its observations are not readable here: {exc}") from None
+        return row[0], json.loads(row[2]), json.loads(row[3]) if row[3] else None, observations
 
     def latest(self) -> dict[str, Any] | None:
         with self._lock:

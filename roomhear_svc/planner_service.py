@@ -39,7 +39,7 @@ from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
-from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore
+from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore, UnreadableJournal
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner, make_planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
@@ -194,7 +194,11 @@ class PlannerService:
 
     # --- the mission thread ---------------------------------------------------------
     def _resume_unfinished(self) -> None:
-        got = self.store.unfinished()
+        try:
+            got = self.store.unfinished()
+        except UnreadableJournal as exc:
+            self._abandon(exc.mission_id, exc.why)
+            return
         if got is None:
             return
         mid, cfg_json, state, observations = got
