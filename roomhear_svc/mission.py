@@ -33,7 +33,8 @@ from roomhear_svc.estimation.images import TrilaterationParams
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration, pooled_vertical
 from roomhear_svc.estimation.toa import direct_index, pick
 from roomhear_svc.evaluation import errors
-from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult, make_planner
+from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult
+from roomhear_svc.registry import make_planner
 from roomhear_svc.runtime import background_executor
 
 SCHEMA = "roomhear.mission/2"

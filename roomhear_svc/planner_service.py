@@ -41,8 +41,9 @@ from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
 from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore, UnreadableJournal
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
-from roomhear_svc.planning.base import Planner, make_planner
+from roomhear_svc.planning.base import Planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
+from roomhear_svc.registry import make_planner
 from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
 
 log = logging.getLogger("roomhear.planner")

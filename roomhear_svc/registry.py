@@ -1,16 +1,24 @@
-"""Backends by name, through the ``roomhear.backends`` entry-point group.
+"""Backends and planners by name, through entry-point groups.
 
-As python-can finds its interfaces: ``<kind>.<name>`` (``audio.sim``,
-``arms.odrive_can``, ``world.sim``) maps to a factory ``f(options, world)``.
-roomhear_svc never imports a backend module, so a third party can ship one.
+As python-can finds its interfaces: in ``roomhear.backends``, ``<kind>.<name>``
+(``audio.sim``, ``arms.odrive_can``, ``world.sim``) maps to a factory
+``f(options, world)``; in ``roomhear.planners``, a name to a class built from
+the mission config. roomhear_svc never imports a backend or planner module
+here, so a third party can ship one (and the planners' shared base need not
+know its implementations).
 """
 
 from __future__ import annotations
 
 from importlib.metadata import entry_points
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.planning.base import Planner
 
 GROUP = "roomhear.backends"
+PLANNERS = "roomhear.planners"
 
 
 class BackendNotFound(LookupError):
@@ -31,3 +39,15 @@ def load(kind: str, name: str) -> Any:
 
 def create(kind: str, name: str, options: dict[str, Any] | None = None, world: Any = None) -> Any:
     return load(kind, name)(dict(options or {}), world)
+
+
+def planners() -> list[str]:
+    return sorted(ep.name for ep in entry_points(group=PLANNERS))
+
+
+def make_planner(cfg: MissionConfig) -> Planner:
+    """The planner ``cfg.planner`` names, built from ``cfg`` (a ``MissionConfig``)."""
+    for ep in entry_points(group=PLANNERS, name=cfg.planner):
+        planner: Planner = ep.load()(cfg)
+        return planner
+    raise ValueError(f"planner: unknown planner {cfg.planner!r} (available: {', '.join(planners())})")

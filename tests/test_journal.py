@@ -14,7 +14,7 @@ from roomhear_svc.config import MissionConfig, world_spec
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mapstore import MapStore, UnreadableJournal
 from roomhear_svc.mission import MissionLog, run_mission
-from roomhear_svc.planning.base import make_planner
+from roomhear_svc.registry import make_planner
 
 
 def same(a: object, b: object) -> bool:

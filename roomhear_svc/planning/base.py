@@ -153,13 +153,3 @@ def reach(pose: np.ndarray, d: np.ndarray, walls: list[Wall], cfg: MissionConfig
         if nd > 1e-9:
             s = min(s, (w.offset_m - clearance(cfg) - float(w.normal @ p)) / nd)
     return max(s, 0.0)
-
-
-def make_planner(cfg: MissionConfig) -> Planner:
-    from roomhear_svc.planning.fast import FastPlanner
-    from roomhear_svc.planning.paper import PaperPlanner
-
-    planners = {"paper": PaperPlanner, "fast": FastPlanner}
-    if cfg.planner not in planners:
-        raise ValueError(f"planner: unknown planner {cfg.planner!r} (available: {', '.join(sorted(planners))})")
-    return planners[cfg.planner](cfg)
