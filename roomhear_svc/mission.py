@@ -76,6 +76,164 @@ class MissionLog:
     move_from: list[float] | None = None
 
 
+class Acquirer:
+    """One arm setting at a time: set the arms, measure, and average while the noise asks for it.
+
+    It keeps what carries from one setting to the next: where the arms are (the rig time of the
+    next move), the noise level last heard (how many sweeps the next one needs) and the extension
+    the scan under way uses (shortened where the arms would touch a wall).
+    """
+
+    def __init__(self, arms: Arms, audio: Audio, cfg: MissionConfig, k: Counters) -> None:
+        self.arms, self.audio, self.cfg, self.k = arms, audio, cfg, k
+        st = arms.state()
+        self.rot, self.ext = st.rotation_rad, max(st.extensions_m)
+        self.level: float | None = None  # the noise level last measured (dB re the source at 1 m)
+        self.used = 0.0  # the extension of the scan under way
+
+    def acquire(
+        self, r: float, c_m_s: float, started: Callable[[], None], extension_m: float | None = None
+    ) -> Acquired | None:
+        """The arms at rotation ``r`` (and ``extension_m``, else the scan's), measured; None if they cannot go."""
+        arms, cfg, k, rig = self.arms, self.cfg, self.k, self.cfg.rig_time
+        state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[self.used if extension_m is None else extension_m] * 4))
+        while extension_m is None and not state.ok and self.used > EXTENSION_MIN_M + 1e-9:  # too close to a wall
+            self.used = max(EXTENSION_MIN_M, round(self.used - 0.1, 3))
+            state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[self.used] * 4))
+        if not state.ok:
+            return None
+        k.rig_time_s += rig.arms(state.rotation_rad - self.rot, max(state.extensions_m) - self.ext)
+        self.rot, self.ext = state.rotation_rad, max(state.extensions_m)
+        req = MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions())
+        meas = self.audio.measure(req, started)
+        k.measurements += 1
+        k.rig_time_s += rig.measurement()
+        rirs = meas.rirs
+        heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, c_m_s)
+        self.level = heard if heard is not None else self.level
+        want = noise.repeats(self.level, cfg.min_level_db, cfg.max_repeats)
+        if want > 1:  # the rest in one request: the device plays them in place and averages
+            more = self.audio.measure(req.model_copy(update={"averages": want - 1}))
+            rirs = (rirs + more.averages * more.rirs) / (1 + more.averages)  # the noise falls as 1/sqrt(n)
+            k.measurements += more.averages
+            for _ in range(more.averages):  # added one sweep at a time, as the rest of the rig time is
+                k.rig_time_s += rig.measurement()
+        return Acquired(rirs, meas, want)
+
+
+class ScanPipeline:
+    """Scans, the next arm setting acquired while the last one's echoes are analysed.
+
+    On a rig the arms turn and the sweep plays meanwhile; over services the audio driver computes
+    in its own process. The next acquisition starts after the direct paths have updated c, so every
+    step sees what the one-at-a-time order would have shown it. The analysis runs below normal
+    priority (``background_executor``): nothing waits for it until the stop ends, and the
+    acquisition's hops must not wait behind it. The two executors live as long as the mission.
+    ``prm`` carries the stop parameters as the direct paths refine them (c, the prefilter).
+    """
+
+    def __init__(self, acq: Acquirer, cfg: MissionConfig, c_seen: list[list[float]]) -> None:
+        self.acq, self.cfg, self.c_seen = acq, cfg, c_seen
+        self.prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks, **cfg.stop_params)
+
+    def __enter__(self) -> ScanPipeline:
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="acquire")
+        self.ana = background_executor("analyse")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.pool.shutdown()
+        self.ana.shutdown()
+
+    def _start(self, r: float, c_m_s: float) -> Future[Acquired | None]:
+        """Acquire at ``r`` in the worker; return once its sweep is under way (or it failed).
+
+        The analysis must not start earlier: numpy releases and retakes the GIL every few
+        microseconds, and each release restarts a waiting thread's timed wait, so a command sent
+        or answered while the analysis runs would get the GIL only after it. Started once the
+        request is out, the analysis overlaps the sweep alone.
+        """
+        going = threading.Event()
+        fut = self.pool.submit(self.acq.acquire, r, c_m_s, going.set)
+        fut.add_done_callback(lambda _: going.set())
+        going.wait()
+        return fut
+
+    def _calibrate(self, r: float) -> None:
+        """Direct paths at the shortest extension: with the arms at one length, c and the microphones'
+        offsets along their arms are the same unknown (a mean 0.3 mm is 0.06 % of c)."""
+        cal = self.acq.acquire(r, self.prm.c_m_s, lambda: None, EXTENSION_MIN_M)
+        if cal is not None:
+            m0 = cal.first
+            self.c_seen.extend(direct_paths(cal.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, self.cfg.c_m_s))
+
+    def scan(self, action: Scan, base: Base) -> ScanResult:
+        cfg = self.cfg
+        self.acq.used = action.extension_m
+        todo = list(action.rotations_rad)
+        if cfg.measures_c and not self.c_seen and todo:
+            self._calibrate(todo[0])
+        analysed: list[Future[ConfigCandidates]] = []
+        averaged = False
+        pending = self._start(todo[0], self.prm.c_m_s) if todo else None
+        for i in range(len(todo)):
+            assert pending is not None
+            got = pending.result()
+            if got is not None:
+                averaged = averaged or got.want > 1
+                pre = NOISY_PREFILTER_M if got.want > 1 else None
+                self.prm = replace(self.prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
+                m0 = got.first
+                mics = m0.mics_m
+                if cfg.measures_c:
+                    self.c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
+                    fit = array_fit(self.c_seen)
+                    if fit is not None:
+                        self.prm = replace(self.prm, c_m_s=fit.c_m_s)
+                        mics = fit.corrected(mics)
+            pending = self._start(todo[i + 1], self.prm.c_m_s) if i + 1 < len(todo) else None
+            if got is not None:
+                analysed.append(self.ana.submit(configuration, got.rirs, mics, m0.fs_hz, self.prm, m0.t0_s))
+        configs = [f.result() for f in analysed]
+        return ScanResult(base.pose().as_array(), self.acq.used, analyse(configs, self.prm), averaged)
+
+
+def drive(
+    base: Base, action: Move, log: MissionLog, cfg: MissionConfig, journal: Callable[[MissionLog], None] | None
+) -> MoveResult:
+    """The move, in the robot frame, journaled before it starts; a move a restart cut is finished, not repeated."""
+    k = log.counters
+    now = base.pose()
+    resumed = log.move_from is not None
+    pose = np.asarray(log.move_from) if resumed else now.as_array()
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = c * action.dx_m + s * action.dy_m, -s * action.dx_m + c * action.dy_m  # into the robot frame
+    shrink = min(1.0, (MAX_STEP_M - 1e-9) / max(math.hypot(dx, dy), 1e-12))  # rounding must not refuse it
+    dx, dy = dx * shrink, dy * shrink
+    cmd = BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0)
+    log.move_from = pose.tolist()
+    if journal:
+        journal(log)
+    res = base.move(cmd) if not resumed else finish_move(base.move, Pose2D.of(pose), cmd, now)
+    k.path_length_m += res.travelled_m
+    k.contacts += int(res.contact)
+    turn = abs(math.atan2(dy, dx)) if res.travelled_m > 0 else 0.0
+    k.rig_time_s += cfg.rig_time.base(res.travelled_m, 2 * turn)
+    new_pose = res.odometry.as_array()
+    log.trajectory.append(new_pose.tolist())
+    log.move_from = None
+    return MoveResult(new_pose, res.travelled_m, res.contact)
+
+
+def stop_line(planner: Planner, obs: ScanResult, k: Counters) -> str:
+    m, pose = planner.map, obs.pose
+    number = len(m.stops) + (0 if m.stops and np.allclose(m.stops[-1], pose) else 1)
+    return (
+        f"stop {number:4d}  pose ({pose[0]:+.2f}, {pose[1]:+.2f}) m  ext {obs.extension_m:.2f} m  "
+        f"clusters {len(obs.analysis.clusters):3d}  walls {len(m.confirmed)}  sweeps {k.measurements}"
+    )
+
+
 def run_mission(
     base: Base,
     arms: Arms,
@@ -100,145 +258,28 @@ def run_mission(
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
     log = log or MissionLog()
-    rig = cfg.rig_time
-    k = log.counters
-    c_seen = log.c_seen
-    prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks, **cfg.stop_params)
-    level: float | None = None  # the noise level last measured (dB re the source at 1 m)
-    st = arms.state()
-    rot, ext = st.rotation_rad, max(st.extensions_m)
+    acquirer = Acquirer(arms, audio, cfg, log.counters)
     if not log.trajectory:
         log.trajectory.append(base.pose().as_array().tolist())
-    trajectory = log.trajectory
     action = planner.start()
     for past in log.observations:  # a resumed mission: the planner as it was
         action = planner.observe(past)
-    while not isinstance(action, Finish):
-        if isinstance(action, Scan):
-            configs: list[ConfigCandidates] = []
-            averaged = False
-            used = action.extension_m
-
-            def acquire(
-                r: float, c_m_s: float, started: Callable[[], None], extension_m: float | None = None
-            ) -> Acquired | None:
-                """Set the arms, measure, and average while the noise asks for it (rig time counted)."""
-                nonlocal used, rot, ext, level
-                state = arms.set(
-                    ArmsSet(rotation_rad=r, extensions_m=[used if extension_m is None else extension_m] * 4)
-                )
-                while extension_m is None and not state.ok and used > EXTENSION_MIN_M + 1e-9:  # too close to a wall
-                    used = max(EXTENSION_MIN_M, round(used - 0.1, 3))
-                    state = arms.set(ArmsSet(rotation_rad=r, extensions_m=[used] * 4))
-                if not state.ok:
-                    return None
-                k.rig_time_s += rig.arms(state.rotation_rad - rot, max(state.extensions_m) - ext)
-                rot, ext = state.rotation_rad, max(state.extensions_m)
-                req = MeasureRequest(rir_length_s=cfg.rir_length_s, mics_m=state.mic_positions())
-                meas = audio.measure(req, started)
-                k.measurements += 1
-                k.rig_time_s += rig.measurement()
-                rirs = meas.rirs
-                heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, c_m_s)
-                level = heard if heard is not None else level
-                want = noise.repeats(level, cfg.min_level_db, cfg.max_repeats)
-                if want > 1:  # the rest in one request: the device plays them in place and averages
-                    more = audio.measure(req.model_copy(update={"averages": want - 1}))
-                    rirs = (rirs + more.averages * more.rirs) / (1 + more.averages)  # the noise falls as 1/sqrt(n)
-                    k.measurements += more.averages
-                    for _ in range(more.averages):  # added one sweep at a time, as the rest of the rig time is
-                        k.rig_time_s += rig.measurement()
-                return Acquired(rirs, meas, want)
-
-            # The next arm setting is acquired while this one's echoes are analysed: on a rig
-            # the arms turn and the sweep plays meanwhile, over services the audio driver
-            # computes in its own process. It starts after the direct paths have updated
-            # c, so every step sees what the one-at-a-time order would have shown it. The
-            # analysis runs below normal priority (``background_executor``): nothing waits
-            # for it until the stop ends, and the acquisition's hops must not wait behind it.
-            def start(r: float, c_m_s: float) -> Future[Acquired | None]:
-                """Acquire at ``r`` in the worker; return once its sweep is under way (or it failed).
-
-                The analysis must not start earlier: numpy releases and retakes the GIL every
-                few microseconds, and each release restarts a waiting thread's timed wait, so
-                a command sent or answered while the analysis runs gets the GIL only after it
-                (over services an arm move took 8 ms instead of 2.5, a measure request waited
-                3.5 ms to go out). Started once the request is out, the analysis overlaps the
-                sweep alone, and its reply comes after the analysis is done.
-                """
-                going = threading.Event()
-                fut = pool.submit(acquire, r, c_m_s, going.set)
-                fut.add_done_callback(lambda _: going.set())
-                going.wait()
-                return fut
-
-            todo = list(action.rotations_rad)
-            if cfg.measures_c and not c_seen and todo:
-                # Direct paths at two extensions: with the arms at one length, c and the microphones'
-                # offsets along their arms are the same unknown (a mean 0.3 mm is 0.06 % of c).
-                cal = acquire(todo[0], prm.c_m_s, lambda: None, EXTENSION_MIN_M)
-                if cal is not None:
-                    m0 = cal.first
-                    c_seen.extend(direct_paths(cal.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
-            analysed: list[Future[ConfigCandidates]] = []
-            with ThreadPoolExecutor(1, thread_name_prefix="acquire") as pool, background_executor("analyse") as ana:
-                pending = start(todo[0], prm.c_m_s) if todo else None
-                for i in range(len(todo)):
-                    assert pending is not None
-                    got = pending.result()
-                    if got is not None:
-                        averaged = averaged or got.want > 1
-                        pre = NOISY_PREFILTER_M if got.want > 1 else None
-                        prm = replace(prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
-                        m0 = got.first
-                        mics = m0.mics_m
-                        if cfg.measures_c:
-                            c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
-                            fit = array_fit(c_seen)
-                            if fit is not None:
-                                prm = replace(prm, c_m_s=fit.c_m_s)
-                                mics = fit.corrected(mics)
-                    pending = start(todo[i + 1], prm.c_m_s) if i + 1 < len(todo) else None
-                    if got is not None:
-                        analysed.append(ana.submit(configuration, got.rirs, mics, m0.fs_hz, prm, m0.t0_s))
-            configs.extend(f.result() for f in analysed)
-            pose = base.pose().as_array()
-            obs = ScanResult(pose, used, analyse(configs, prm), averaged)
-            if progress:
-                m = planner.map
-                progress(
-                    f"stop {len(m.stops) + (0 if m.stops and np.allclose(m.stops[-1], pose) else 1):4d}  "
-                    f"pose ({pose[0]:+.2f}, {pose[1]:+.2f}) m  ext {used:.2f} m  "
-                    f"clusters {len(obs.analysis.clusters):3d}  walls {len(m.confirmed)}  sweeps {k.measurements}"
-                )
-        else:
-            assert isinstance(action, Move)
-            now = base.pose()
-            resumed = log.move_from is not None
-            pose = np.asarray(log.move_from) if resumed else now.as_array()
-            c, s = math.cos(pose[2]), math.sin(pose[2])
-            dx, dy = c * action.dx_m + s * action.dy_m, -s * action.dx_m + c * action.dy_m  # into the robot frame
-            shrink = min(1.0, (MAX_STEP_M - 1e-9) / max(math.hypot(dx, dy), 1e-12))  # rounding must not refuse it
-            dx, dy = dx * shrink, dy * shrink
-            cmd = BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0)
-            log.move_from = pose.tolist()
-            if journal:
-                journal(log)
-            res = base.move(cmd) if not resumed else finish_move(base.move, Pose2D.of(pose), cmd, now)
-            k.path_length_m += res.travelled_m
-            k.contacts += int(res.contact)
-            turn = abs(math.atan2(dy, dx)) if res.travelled_m > 0 else 0.0
-            k.rig_time_s += rig.base(res.travelled_m, 2 * turn)
-            new_pose = res.odometry.as_array()
-            trajectory.append(new_pose.tolist())
-            obs = MoveResult(new_pose, res.travelled_m, res.contact)
-            log.move_from = None
-        action = planner.observe(obs)
-        log.observations.append(obs)
-        if observer:
-            observer(planner, log)
-    out = build_result(planner, cfg, action, k, trajectory, time.process_time() - t_start, truth, log.observations)
-    out["c_m_s"] = prm.c_m_s
+    with ScanPipeline(acquirer, cfg, log.c_seen) as scans:
+        while not isinstance(action, Finish):  # ask the planner, command the drivers, feed back
+            if isinstance(action, Scan):
+                obs: ScanResult | MoveResult = scans.scan(action, base)
+                if progress:
+                    progress(stop_line(planner, obs, log.counters))
+            else:
+                assert isinstance(action, Move)
+                obs = drive(base, action, log, cfg, journal)
+            action = planner.observe(obs)
+            log.observations.append(obs)
+            if observer:
+                observer(planner, log)
+    elapsed = time.process_time() - t_start
+    out = build_result(planner, cfg, action, log.counters, log.trajectory, elapsed, truth, log.observations)
+    out["c_m_s"] = scans.prm.c_m_s
     return out
 
 

@@ -112,3 +112,16 @@ def test_no_import_cycle_among_our_modules():
         if m not in state:
             visit(m, [m])
     assert cycles == []
+
+
+def test_no_function_of_ours_is_longer_than_a_screen():
+    """80 lines: a function longer than that holds several ideas, and reads as none of them."""
+    long = []
+    for package in OURS:
+        for path in (ROOT / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    n = (node.end_lineno or node.lineno) - node.lineno + 1
+                    if n > 80:
+                        long.append((str(path.relative_to(ROOT)), node.name, n))
+    assert long == []
