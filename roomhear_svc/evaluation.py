@@ -13,6 +13,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from roomhear_svc.estimation.walls import Wall, angle_diff, canonical
+from roomhear_svc.geometry import polygon_area
 
 
 def true_walls(corners: np.ndarray) -> list[Wall]:
@@ -69,9 +70,5 @@ def errors(est_corners: np.ndarray | None, truth_corners: np.ndarray) -> dict[st
         "corner_error_m": corner_err,
         "max_side_error_m": max(side_err) if side_err else None,
         "max_corner_error_m": max(corner_err) if corner_err else None,
-        "area_error_m2": abs(_area(est) - _area(truth_corners)),
+        "area_error_m2": abs(polygon_area(est) - polygon_area(truth_corners)),
     }
-
-
-def _area(p: np.ndarray) -> float:
-    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))

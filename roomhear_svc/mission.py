@@ -33,6 +33,7 @@ from roomhear_svc.estimation.images import TrilaterationParams
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration, pooled_vertical
 from roomhear_svc.estimation.toa import direct_index, pick
 from roomhear_svc.evaluation import errors
+from roomhear_svc.geometry import unrotate
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult
 from roomhear_svc.registry import make_planner
 from roomhear_svc.runtime import background_executor
@@ -206,8 +207,7 @@ def drive(
     now = base.pose()
     resumed = log.move_from is not None
     pose = np.asarray(log.move_from) if resumed else now.as_array()
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    dx, dy = c * action.dx_m + s * action.dy_m, -s * action.dx_m + c * action.dy_m  # into the robot frame
+    dx, dy = unrotate(action.dx_m, action.dy_m, pose[2])  # into the robot frame
     shrink = min(1.0, (MAX_STEP_M - 1e-9) / max(math.hypot(dx, dy), 1e-12))  # rounding must not refuse it
     dx, dy = dx * shrink, dy * shrink
     cmd = BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0)

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from roomhear_svc.geometry import polygon_area
+
 SCHEMA = "roomhear.eval/1"
 SCENARIOS = ("fixed", "random", "polygon", "noisy", "fixed3d", "random3d", "polygon3d", "noisy3d")
 # Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
@@ -54,7 +56,7 @@ def random_convex(rng: np.random.Generator, n: int, area: float) -> list[list[fl
         if gaps.min() > 0.45 and gaps.max() < np.pi - 0.3:
             break
     pts = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    a = 0.5 * abs(np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]))
+    a = abs(polygon_area(pts))
     pts *= math.sqrt(area / a)
     pts -= pts.min(axis=0)
     return np.round(pts, 6).tolist()

@@ -11,6 +11,7 @@ DRIVERS_MAY_USE = (
     "roomhear_svc.registry",
     "roomhear_svc.measurement",
     "roomhear_svc.estimation.toa",
+    "roomhear_svc.geometry",
 )
 
 

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from roomhear_svc.geometry import rotate, unrotate
 from roomhear_svc.measurement.sweep import SweepConfig
 
 SCHEMA_VERSION = 1
@@ -64,11 +65,9 @@ def remaining_move(start: Pose2D, cmd: BaseMove, now: Pose2D) -> BaseMove | None
     A relative move cut by a fault must not be sent again whole: its target is
     fixed in the odometry frame, and only the rest of the way is driven.
     """
-    c, s = math.cos(start.heading_rad), math.sin(start.heading_rad)
-    tx, ty = start.x_m + c * cmd.dx_m - s * cmd.dy_m, start.y_m + s * cmd.dx_m + c * cmd.dy_m
-    wx, wy = tx - now.x_m, ty - now.y_m
-    c, s = math.cos(now.heading_rad), math.sin(now.heading_rad)
-    dx, dy = c * wx + s * wy, -s * wx + c * wy
+    ox, oy = rotate(cmd.dx_m, cmd.dy_m, start.heading_rad)
+    tx, ty = start.x_m + ox, start.y_m + oy
+    dx, dy = unrotate(tx - now.x_m, ty - now.y_m, now.heading_rad)
     dth = math.remainder(start.heading_rad + cmd.dtheta_rad - now.heading_rad, 2 * math.pi)
     if math.hypot(dx, dy) < 1e-6 and abs(dth) < 1e-9:
         return None

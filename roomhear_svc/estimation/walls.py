@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roomhear_svc.geometry import polygon_area, rotation
+
 
 @dataclass(frozen=True)
 class Wall:
@@ -62,12 +64,6 @@ def wall_from_image(image: np.ndarray, source: np.ndarray, spread: float = 0.0, 
     return canonical(n, float(n @ (image + source) / 2), spread, support)
 
 
-def rotation(angle_rad: float) -> np.ndarray:
-    """The 2-D rotation by ``angle_rad``: a robot-frame vector into the frame the robot's heading is in."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return np.array([[c, -s], [s, c]])
-
-
 def transform(wall: Wall, pose: np.ndarray) -> Wall:
     """A wall seen from a robot at ``pose`` (x, y, heading in the target frame) into the target frame."""
     n = rotation(pose[2]) @ wall.normal
@@ -76,9 +72,8 @@ def transform(wall: Wall, pose: np.ndarray) -> Wall:
 
 def to_local(wall: Wall, pose: np.ndarray) -> Wall:
     """The inverse of ``transform``: a start-frame wall as seen from a robot at ``pose``."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
     n = wall.normal
-    return canonical(np.array([[c, s], [-s, c]]) @ n, wall.offset_m - float(n @ pose[:2]), wall.spread_m, wall.support)
+    return canonical(rotation(pose[2]).T @ n, wall.offset_m - float(n @ pose[:2]), wall.spread_m, wall.support)
 
 
 def mean_wall(walls: list[Wall], by_support: bool = False) -> Wall:
@@ -145,8 +140,7 @@ class Polygon:
 
     @property
     def area(self) -> float:
-        p = self.corners
-        return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+        return polygon_area(self.corners)
 
 
 def room_polygon(walls: list[Wall], box_m: float = 1e3, drop_redundant: bool = False) -> Polygon | None:

@@ -14,7 +14,8 @@ import numpy as np
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.clusters import Cluster
 from roomhear_svc.estimation.stop import StopAnalysis
-from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok, rotation, transform
+from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok, transform
+from roomhear_svc.geometry import rotation
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
-from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, rotation, to_local, transform
+from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local, transform
+from roomhear_svc.geometry import rotate, rotation
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
@@ -315,8 +316,7 @@ class FastPlanner:
 
     def _move(self, dx: float, dy: float) -> Move:
         """A displacement in the map frame, as the odometry (which the base follows) sees it."""
-        c, s = math.cos(-self.fix[2]), math.sin(-self.fix[2])
-        return Move(c * dx - s * dy, s * dx + c * dy)
+        return Move(*rotate(dx, dy, -self.fix[2]))
 
     def _add_view(self, w: Wall) -> None:
         here = self.pose[:2].copy()
