@@ -39,6 +39,7 @@ from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
+from roomhear_svc.estimation.array import DirectPath
 from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore, UnreadableJournal
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner
@@ -215,7 +216,7 @@ class PlannerService:
                 observations=observations[:n],
                 trajectory=state["trajectory"],
                 counters=Counters(**state["counters"]),
-                c_seen=state["c_seen"],
+                c_seen=[DirectPath(*row) for row in state["c_seen"]],
                 move_from=state["move_from"],
             )
         log.info("resuming mission %s after %d observations", mid, len(past.observations))

@@ -10,8 +10,9 @@ import pytest
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.messages import MeasureRequest
 from roomhear_svc.estimation import noise
+from roomhear_svc.estimation.array import array_fit, speed_of_sound
 from roomhear_svc.inprocess import sim_rig
-from roomhear_svc.mission import array_fit, run_mission, speed_of_sound
+from roomhear_svc.mission import run_mission
 
 RECT = {"corners": [[0, 0], [8, 0], [8, 6], [0, 6]]}
 
