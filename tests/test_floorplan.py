@@ -68,3 +68,13 @@ def test_the_l_shaped_room_of_issue_20_is_not_reported_as_its_bounding_rectangle
             for a, b in sides
         ]
         assert any(on), w
+
+
+def test_neighbouring_walls_too_nearly_parallel_to_tell_from_one_wall_heard_twice_leave_it_unresolved():
+    p = closed_box()
+    assert p._unresolved() == ""
+    twice = Wall(math.radians(1.5), 3.025)  # the wall at x = 3 again, turned, crossing it at y = 1: drift, or a corner
+    p.tracks.append(Track([(s, twice) for s in (4, 5, 6)], [np.array([x, 1.0]) for x in (0.0, 0.5, 1.0)], [2, 3, 4]))
+    p._confirm()
+    assert len(p.map.polygon.walls) == 5
+    assert "turn by 1.5 degrees only" in p._unresolved()

@@ -30,7 +30,7 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
-from roomhear_svc.estimation.walls import Wall, approx_equal, mean_wall, room_polygon, to_local, transform
+from roomhear_svc.estimation.walls import Wall, angle_diff, approx_equal, mean_wall, room_polygon, to_local, transform
 from roomhear_svc.geometry import rotate, rotation
 from roomhear_svc.planning.base import (
     Action,
@@ -52,6 +52,7 @@ BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the c
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
+SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
 # in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
@@ -383,8 +384,10 @@ class FastPlanner:
 
     def _unresolved(self) -> str:
         """What the evidence leaves open in a closed polygon whose every corner was visited: corners not
-        shown free of a short wall, and contacts no wall of the polygon explains (an L-shaped room's
-        reflex corner, bumped into on the way to a corner the polygon has and the room has not)."""
+        shown free of a short wall, contacts no wall of the polygon explains (an L-shaped room's
+        reflex corner, bumped into on the way to a corner the polygon has and the room has not), and
+        neighbouring walls so nearly parallel that they may be one wall confirmed twice (odometry
+        drift the relocalisation did not catch: seen in noisy3d, 24 cm off)."""
         poly = self.map.polygon
         assert poly is not None
         why = []
@@ -400,6 +403,16 @@ class FastPlanner:
         if odd:
             where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in sorted(odd))
             why.append(f"contact at {where} m (start frame) more than {reach_m:.2f} m from every wall of the map")
+        n = len(poly.walls)
+        for i in range(n):
+            a, b = poly.walls[i], poly.walls[(i + 1) % n]
+            turn = math.degrees(abs(angle_diff(a.angle_rad, b.angle_rad)))
+            if turn < SHALLOW_DEG:
+                x, y = poly.corners[(i + 1) % n]
+                why.append(
+                    f"walls meeting at ({x:.2f}, {y:.2f}) m turn by {turn:.1f} degrees only: one wall heard twice"
+                    f" through drift, or a corner too shallow to tell (under {SHALLOW_DEG:g})"
+                )
         return "; ".join(why)
 
     def _count_miss(self) -> None:
