@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from roomhear_svc.planning.corners import listening_point, possible_chamfers
@@ -63,3 +65,33 @@ def test_a_chamfer_cannot_cut_off_a_place_the_robot_has_been():
     c2 = next(c for c in left if c.corner == 2)
     inward = np.array([-1.0, -1.0])
     assert np.all(np.minimum((np.array([5.6, 4.6]) - c2.p1) @ inward, (np.array([5.6, 4.6]) - c2.p2) @ inward) <= 0.2)
+
+
+def test_the_listening_point_for_a_lopsided_chamfer_stands_well_inside_its_strip_and_clear_of_the_walls():
+    """A chamfer from 5 cm along one side to 1 m along the other: its strip (0.4 m wide past the
+    reflection margins) runs off the corner's bisector. The robot must stand in it 0.57 m clear of
+    both walls, and at least its arrival tolerance inside the strip's edges (a stop that near the
+    point still hears the chamfer), or the corner is never shown free."""
+    from roomhear_svc.estimation.walls import Wall
+    from roomhear_svc.planning.corners import STRIP_MARGIN_M, Chamfers
+    from roomhear_svc.planning.fast import ARRIVED_M
+
+    apex = np.array([6.0, 5.0])  # the corner of x <= 6 and y <= 5
+    p1, p2 = apex + [0.0, -0.05], apex + [-1.0, 0.0]
+    ch = Chamfers(2, p1[None], p2[None], apex)
+    walls = [Wall(0.0, 6.0), Wall(math.pi / 2, 5.0)]
+    goal = listening_point(ch, RECT.mean(axis=0), 0.57, walls)
+    assert all(float(w.signed_distance(goal)[0]) <= -0.57 for w in walls)
+    seg = p2 - p1
+    length = float(np.linalg.norm(seg))
+    t = float((goal - p1) @ seg) / length**2
+    margin = STRIP_MARGIN_M / length
+    assert min(t - margin, 1 - margin - t) * length >= ARRIVED_M
+    assert corner2_left([goal], p1, p2) is False
+
+
+def corner2_left(stops: list[np.ndarray], p1: np.ndarray, p2: np.ndarray) -> bool:
+    """Whether a chamfer near p1-p2 at corner 2 of RECT is still possible after a stop at each of ``stops``."""
+    left = [c for c in possible_chamfers(RECT, stops, [np.zeros((0, 2))] * len(stops), np.array(stops), 1.0, 0.2)]
+    near = [np.any((np.linalg.norm(c.p1 - p1, axis=1) < 0.1) & (np.linalg.norm(c.p2 - p2, axis=1) < 0.1)) for c in left]
+    return bool(any(near))

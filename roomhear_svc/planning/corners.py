@@ -25,13 +25,17 @@ it would hear them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from roomhear_svc.estimation.walls import Wall
+
 GRID = 24  # chamfer end points per side
 STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of the stop's foot
 IMAGE_TOL_M = 0.03  # a heard cluster this close to a predicted corner image is that image
+STRIP_SAMPLES = 12  # chamfers whose strips give listening points of their own
 
 
 @dataclass
@@ -138,13 +142,15 @@ def possible_chamfers(
     return out
 
 
-def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float) -> np.ndarray:
+def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float, walls: Sequence[Wall] = ()) -> np.ndarray:
     """Where to stand to hear most of the chamfers still possible at a corner.
 
     Candidates lie on the corner's bisector and beside it (``inside`` is a point well inside
-    the room). A candidate counts the chamfers whose strip it stands in, at least
-    ``clearance_m`` in front of them; a chamfer that would cut it off is one the robot hears
-    (or bumps) on its way there.
+    the room), and on the middle line of the strips of some of the chamfers themselves (a strip
+    can be narrower than the bisector grid's steps), all at least ``clearance_m`` inside
+    ``walls`` (the room's: a point nearer one is where the robot cannot go). A candidate counts
+    the chamfers whose strip it stands in, at least ``clearance_m`` in front of them; a chamfer
+    that would cut it off is one the robot hears (or bumps) on its way there.
     """
     seg = ch.p2 - ch.p1
     length = np.linalg.norm(seg, axis=1)
@@ -154,17 +160,23 @@ def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float) -> np.
     dist = float(np.linalg.norm(axis))
     axis /= dist
     side = np.array([-axis[1], axis[0]])
+    grid = [
+        ch.apex + r * axis + off * side for r in np.linspace(0.2, 0.9, 8) * dist for off in (-0.6, -0.3, 0, 0.3, 0.6)
+    ]
+    mids = (ch.p1 + ch.p2) / 2
+    every = max(1, len(ch) // STRIP_SAMPLES)
+    strips = [mids[i] + d * inward[i] for i in range(0, len(ch), every) for d in clearance_m + np.arange(0, 2.5, 0.25)]
     best, best_score = inside, (-1, -np.inf)
-    for r in np.linspace(0.2, 0.9, 8) * dist:
-        for off in (-0.6, -0.3, 0.0, 0.3, 0.6):
-            p = ch.apex + r * axis + off * side
-            d = np.sum((p - ch.p1) * inward, axis=1)
-            t = np.sum((p - ch.p1) * seg, axis=1) / length**2
-            m = STRIP_MARGIN_M / length
-            inside_strip = (d >= clearance_m) & (t >= m) & (t <= 1 - m)
-            # among points hearing as many, the one deepest in their strips: a stop a few cm off still hears them
-            depth = np.minimum(t - m, 1 - m - t) * length
-            score = (int(np.sum(inside_strip)), float(np.min(depth[inside_strip])) if inside_strip.any() else 0.0)
-            if score > best_score:
-                best, best_score = p, score
+    m = STRIP_MARGIN_M / length
+    for p in grid + strips:
+        if any(float(w.signed_distance(p)[0]) > -clearance_m for w in walls):
+            continue
+        d = np.sum((p - ch.p1) * inward, axis=1)
+        t = np.sum((p - ch.p1) * seg, axis=1) / length**2
+        heard = (d >= clearance_m) & (t >= m) & (t <= 1 - m)
+        # among points hearing as many, the one deepest in their strips: a stop a few cm off still hears them
+        depth = np.minimum(t - m, 1 - m - t) * length
+        score = (int(np.sum(heard)), float(np.min(depth[heard])) if heard.any() else 0.0)
+        if score > best_score:
+            best, best_score = p, score
     return best

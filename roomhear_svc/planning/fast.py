@@ -378,7 +378,7 @@ class FastPlanner:
                 return None
         inside = poly.corners.mean(axis=0)
         key, ch = min(todo.items(), key=lambda kc: float(np.linalg.norm(kc[1].apex - here)))
-        point = listening_point(ch, inside, clearance(self.cfg))
+        point = listening_point(ch, inside, clearance(self.cfg), poly.walls)
         self.corner_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
 
