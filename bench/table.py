@@ -12,6 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from roomhear_svc.montecarlo import wrong_success  # noqa: E402
+
 
 def fmt(x: float | None, spec: str = ".4f") -> str:
     return "-" if x is None else format(x, spec)
@@ -21,16 +24,19 @@ def main() -> None:
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/eval")
     print(
         "| scenario | planner | trials | success | dimension error cm: median / mean / p95 / max | corner error cm p95 "
-        "| stops: median / mean / p95 / max | sweeps median | rig time median / p95 | compute s/trial |"
+        "| stops: median / mean / p95 / max | sweeps median | rig time median / p95 | compute s/trial "
+        "| wrong successes |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for scen in ("fixed", "random", "polygon", "noisy"):
         for planner in ("paper", "fast"):
             f = out / f"{scen}-{planner}" / "summary.json"
             if not f.exists():
-                print(f"| {scen} | {planner} | not run | | | | | | | |")
+                print(f"| {scen} | {planner} | not run | | | | | | | | |")
                 continue
-            st = json.loads(f.read_text())["planners"][planner]
+            summary = json.loads(f.read_text())
+            st = summary["planners"][planner]
+            wrong = sum(wrong_success(r) for r in summary["rows"] if r["planner"] == planner)
             de, ce, sp = st["dimension_error_cm"], st["corner_error_cm"], st["stops"]
             rt, sw, ct = st["rig_time_s"], st["sweeps"], st["compute_time_s"]
             print(
@@ -39,7 +45,7 @@ def main() -> None:
                 f"{fmt(sp['median'], '.0f')} / {fmt(sp['mean'], '.1f')} / {fmt(sp['p95'], '.1f')} / "
                 f"{fmt(sp['max'], '.0f')} | {fmt(sw['median'], '.0f')} | "
                 f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} / {fmt(rt['p95'] and rt['p95'] / 60, '.1f')} min | "
-                f"{fmt(ct['mean'], '.2f')} |"
+                f"{fmt(ct['mean'], '.2f')} | {wrong} |"
             )
 
 
@@ -94,8 +100,8 @@ RUNS_3D = (
 def table_3d(out: Path) -> str:
     rows = [
         "| scenario | planner | fs kHz | trials | success | dimension error cm p95 / max | corner error cm p95 "
-        "| height error cm p95 / max | stops median / p95 | rig time median | compute s/trial |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| height error cm p95 / max | stops median / p95 | rig time median | compute s/trial | wrong successes |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for scen, planner, name in RUNS_3D:
         f = out / name / "summary.json"
@@ -109,7 +115,8 @@ def table_3d(out: Path) -> str:
             f"| {scen} | {planner} | {summary.get('fs_hz', 96_000) / 1000:g} | {st['trials']} | "
             f"{st['success_rate'] * 100:.1f} % | {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
             f"{fmt(he['p95'])} / {fmt(he['max'])} | {fmt(sp['median'], '.0f')} / {fmt(sp['p95'], '.1f')} | "
-            f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} min | {fmt(ct['mean'], '.2f')} |"
+            f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} min | {fmt(ct['mean'], '.2f')} | "
+            f"{sum(wrong_success(r) for r in summary['rows'] if r['planner'] == planner)} |"
         )
     return "\n".join(rows)
 

@@ -23,6 +23,7 @@ import numpy as np
 from roomhear_svc.geometry import polygon_area
 
 SCHEMA = "roomhear.eval/1"
+WRONG_CM = 5.0  # a success this far off (a corner, the height) is a confident wrong map
 SCENARIOS = ("fixed", "random", "polygon", "noisy", "fixed3d", "random3d", "polygon3d", "noisy3d")
 # Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
 # until Sabine's RT60 lies in RT60_3D_S: rooms from bare to furnished.
@@ -182,12 +183,15 @@ def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str
     three_d = cfg.space == "3d"
     # in a 3D room a success maps the height too
     ok = bool(res["success"] and err.get("shape_correct") and (not three_d or res["height_m"] is not None))
+    off_cm = max(100 * (err.get("max_corner_error_m") or 0.0), err.get("height_cm") or 0.0)
     return {
         "scenario": scenario,
         "planner": planner,
         "index": index,
         "seed": seed,
         "success": ok,
+        "claimed": bool(res["success"]),
+        "wrong_success": bool(res["success"]) and (not err.get("shape_correct") or off_cm > WRONG_CM),
         "reason": res["reason"],
         "stops": res["stops"],
         "measurements": res["measurements"],
@@ -213,6 +217,19 @@ def _stats(x: list[float]) -> dict[str, float | None]:
     }
 
 
+def wrong_success(row: dict[str, Any]) -> bool:
+    """A mission that said success with a wrong shape, or a corner or the height over ``WRONG_CM`` off.
+
+    Rows written before trials kept ``claimed`` say it in their reason (a success is "room closed: ...").
+    """
+    if "wrong_success" in row:
+        return bool(row["wrong_success"])
+    if not row["reason"].startswith("room closed"):
+        return False
+    off = max([*row["corner_error_cm"], row.get("height_error_cm") or 0.0])
+    return not row["success"] or off > WRONG_CM
+
+
 def summarise(rows: list[dict[str, Any]], planners: list[str]) -> dict[str, Any]:
     out = {}
     for p in planners:
@@ -221,6 +238,7 @@ def summarise(rows: list[dict[str, Any]], planners: list[str]) -> dict[str, Any]
         out[p] = {
             "trials": len(r),
             "success_rate": len(ok) / len(r) if r else None,
+            "wrong_successes": sum(wrong_success(x) for x in r),
             "dimension_error_cm": _stats([e for x in ok for e in x["side_error_cm"]]),
             "corner_error_cm": _stats([e for x in ok for e in x["corner_error_cm"]]),
             "height_error_cm": _stats([x["height_error_cm"] for x in ok if x.get("height_error_cm") is not None]),

@@ -37,7 +37,8 @@ def strip(summary: dict) -> dict:
 def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm, max_stops):
     s = evaluate(scenario, trials, ["fast"], 3, tmp_path, jobs=1)
     st = s["planners"]["fast"]
-    assert st["success_rate"] == 1.0
+    assert st["success_rate"] == 1.0 and st["wrong_successes"] == 0
+    assert all(r["claimed"] and not r["wrong_success"] for r in s["rows"])
     key = "corner_error_cm" if scenario.startswith("polygon") else "dimension_error_cm"
     assert st[key]["max"] <= max_err_cm
     if scenario.endswith("3d"):  # the true height, from the room file the trial's command reruns
@@ -125,3 +126,15 @@ def test_eval_refuses_bad_options(capsys, tmp_path):
     assert "--scenario" in capsys.readouterr().err
     assert main(["eval", "--scenario", "fixed", "--trials", "0", "--out", str(tmp_path)]) == 2
     assert "--trials" in capsys.readouterr().err
+
+
+def test_a_success_with_a_wrong_shape_or_a_corner_or_height_5_cm_off_is_counted_as_a_wrong_success():
+    from roomhear_svc.montecarlo import wrong_success
+
+    said = {"reason": "room closed: every wall meets two others (Theorem 1)", "height_error_cm": None}
+    assert not wrong_success({**said, "success": True, "corner_error_cm": [0.1, 4.9]})
+    assert wrong_success({**said, "success": True, "corner_error_cm": [0.1, 13.6]})  # polygon3d trial 67, v0.2
+    assert wrong_success({**said, "success": True, "corner_error_cm": [0.1], "height_error_cm": 70.4})
+    assert wrong_success({**said, "success": False, "corner_error_cm": []})  # said so, with a wrong shape
+    assert not wrong_success({"reason": "room not closed: ...", "success": False, "corner_error_cm": []})
+    assert wrong_success({"wrong_success": True, "reason": "", "success": False, "corner_error_cm": []})
