@@ -20,11 +20,13 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest --durations=15
 
 # the fast tier, for the inner loop: no whole missions, no services (markers in pyproject.toml)
 check: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q -m "not slow and not services"
 
 bench: $(STAMP)

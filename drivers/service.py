@@ -171,6 +171,15 @@ def handlers(
         if p:
             Empty.model_validate_json(p)
 
+    def read(get: Callable[[], Any]) -> Callable[[bytes], Any]:
+        """A read: its payload must be empty (or ``{}``), then ``get``'s answer."""
+
+        def handler(p: bytes) -> Any:
+            empty(p)
+            return get()
+
+        return handler
+
     def stop(p: bytes) -> Ack:
         empty(p)
         backend.stop()
@@ -179,14 +188,14 @@ def handlers(
     if kind == "base":
         return {
             "move": locked(lambda p: backend.move(BaseMove.model_validate_json(p)), moves=True),
-            "pose": locked(lambda p: (empty(p), backend.pose())[1]),
-            "frame": locked(lambda p: (empty(p), OdometryFrame(frame_id=backend.odometry_frame()))[1]),
+            "pose": locked(read(backend.pose)),
+            "frame": locked(read(lambda: OdometryFrame(frame_id=backend.odometry_frame()))),
             "stop": locked(stop),
         }
     if kind == "arms":
         return {
             "set": locked(lambda p: backend.set(ArmsSet.model_validate_json(p)), moves=True),
-            "get": locked(lambda p: (empty(p), backend.state())[1]),
+            "get": locked(read(backend.state)),
             "stop": locked(stop),
         }
     if kind == "audio":

@@ -24,10 +24,10 @@ def _parse_room(args: argparse.Namespace) -> dict[str, Any]:
         raise CliError("--room and --room-file: give one, not both")
     if args.room_file:
         try:
-            data = json.loads(Path(args.room_file).read_text())
+            loaded: dict[str, Any] = json.loads(Path(args.room_file).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise CliError(f"--room-file: cannot read {args.room_file}: {exc}") from exc
-        return data
+        return loaded
     spec = args.room or "6x5"
     try:
         dims = [float(v) for v in spec.lower().split("x")]

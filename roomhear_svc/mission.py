@@ -266,10 +266,11 @@ def run_mission(
         action = planner.observe(past)
     with ScanPipeline(acquirer, cfg, log.c_seen) as scans:
         while not isinstance(action, Finish):  # ask the planner, command the drivers, feed back
+            obs: ScanResult | MoveResult
             if isinstance(action, Scan):
-                obs: ScanResult | MoveResult = scans.scan(action, base)
+                obs = scan = scans.scan(action, base)
                 if progress:
-                    progress(stop_line(planner, obs, log.counters))
+                    progress(stop_line(planner, scan, log.counters))
             else:
                 assert isinstance(action, Move)
                 obs = drive(base, action, log, cfg, journal)

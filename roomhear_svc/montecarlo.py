@@ -92,6 +92,7 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
     base = scenario.removesuffix("3d")
     if scenario not in SCENARIOS:
         raise ValueError(f"--scenario: one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    corners: list[list[float]]
     if base == "fixed":
         corners = [[0, 0], [6, 0], [6, 5], [0, 5]]
     elif base in ("random", "noisy"):

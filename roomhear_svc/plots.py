@@ -23,9 +23,10 @@ def plot_rirs(
 ) -> None:
     """Four RIRs with true arrivals (vertical lines, coloured by order) and picked TOAs (crosses)."""
     n_mics = rirs.shape[0]
-    fig, axes = plt.subplots(n_mics, 1, figsize=(11, 2.2 * n_mics), sharex=True)
+    fig, grid = plt.subplots(n_mics, 1, figsize=(11, 2.2 * n_mics), sharex=True, squeeze=False)
+    axes = grid[:, 0]
     t_ms = np.arange(rirs.shape[1]) / fs * 1e3
-    for m, ax in enumerate(np.atleast_1d(axes)):
+    for m, ax in enumerate(axes):
         h = rirs[m]
         ax.plot(t_ms, h, lw=0.6, color="0.35")
         top = float(np.max(np.abs(h))) or 1.0
@@ -39,8 +40,8 @@ def plot_rirs(
         ax.set_ylabel(f"mic {m + 1}")
     handles = [plt.Line2D([], [], color=ORDER_COLOURS[k], ls="--", label=f"true order {k}") for k in range(3)]
     handles.append(plt.Line2D([], [], color="tab:blue", marker="x", ls="", label="picked TOA"))
-    np.atleast_1d(axes)[0].legend(handles=handles, loc="upper right", fontsize=8, ncol=4)
-    np.atleast_1d(axes)[-1].set_xlabel("time after emission (ms); y clipped to show the echoes")
+    axes[0].legend(handles=handles, loc="upper right", fontsize=8, ncol=4)
+    axes[-1].set_xlabel("time after emission (ms); y clipped to show the echoes")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -344,7 +344,7 @@ def call_full(
 ) -> Answer:
     """As ``call``, keeping the reply's raw bytes. ``cancel`` abandons the wait (a driver seen to die);
     ``sent`` is called once the query is out, before the wait."""
-    kw = {"cancellation_token": cancel} if cancel is not None else {}
+    kw: dict[str, Any] = {"cancellation_token": cancel} if cancel is not None else {}
     t0 = time.monotonic()
     trace("ask", key_expr)
     try:

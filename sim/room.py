@@ -107,7 +107,7 @@ class Room:
         object.__setattr__(self, "walls", walls)
 
     @classmethod
-    def rectangle(cls, width: float, depth: float, **kw: float) -> Room:
+    def rectangle(cls, width: float, depth: float, **kw: Any) -> Room:
         """An axis-aligned ``width`` x ``depth`` room with a corner at the origin."""
         return cls(np.array([[0.0, 0.0], [width, 0.0], [width, depth], [0.0, depth]]), **kw)
 

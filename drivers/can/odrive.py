@@ -19,6 +19,7 @@ import contextlib
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 from pydantic import BaseModel, ConfigDict, Field
@@ -56,7 +57,7 @@ class ODriveBus:
         heartbeat_timeout_s: float = 0.5,
         watchdog_feed_s: float | None = None,
     ) -> None:
-        kw = {"bitrate": bitrate} if bitrate and interface != "virtual" else {}
+        kw: dict[str, Any] = {"bitrate": bitrate} if bitrate and interface != "virtual" else {}
         self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=bool(log_file), **kw)
         self.status = {n: AxisStatus() for n in node_ids}
         self.reply_timeout_s = reply_timeout_s

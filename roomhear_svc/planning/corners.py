@@ -118,8 +118,8 @@ def possible_chamfers(
         c, pa, pb = corners[k], corners[k - 1], corners[(k + 1) % n]
         la, lb = float(np.linalg.norm(pa - c)), float(np.linalg.norm(pb - c))
         ua, ub = (pa - c) / la, (pb - c) / lb
-        a, b = np.meshgrid(np.linspace(0.05, la - 0.05, GRID), np.linspace(0.05, lb - 0.05, GRID), indexing="ij")
-        a, b = a.ravel(), b.ravel()
+        ga, gb = np.meshgrid(np.linspace(0.05, la - 0.05, GRID), np.linspace(0.05, lb - 0.05, GRID), indexing="ij")
+        a, b = ga.ravel(), gb.ravel()
         p1, p2 = c + a[:, None] * ua, c + b[:, None] * ub
         seg = p2 - p1
         length = np.linalg.norm(seg, axis=1)

@@ -44,7 +44,9 @@ class SoundDeviceOptions(BaseModel):
 class SoundDeviceAudio:
     def __init__(self, opts: SoundDeviceOptions, sd: Any = None) -> None:
         if sd is None:
-            import sounddevice as sd  # noqa: PLC0415  (PortAudio is only needed on a rig)
+            import sounddevice  # noqa: PLC0415  (PortAudio is only needed on a rig)
+
+            sd = sounddevice
         self.sd = sd
         self.o = opts
         self.sweep = Sweep(opts.sweep)

@@ -153,6 +153,7 @@ class BaseODrive:
                 dl = dr = (dl + dr) / 2
                 out = self._world.move(dl, 0.0, 0.0) if abs(dl) > 0 else None
                 if out is not None and out.contact:
+                    assert self.sim is not None  # a world is only ever given with the simulated axes
                     got = out.travelled_m * math.copysign(1.0, dl)
                     self.sim.retarget(self.o.left_node, (l0 + got) * self.turns_per_m * self.o.left_sign)
                     self.sim.retarget(self.o.right_node, (r0 + got) * self.turns_per_m)
