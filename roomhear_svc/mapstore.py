@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from roomhear_svc import journal
+from roomhear_svc.contracts.status import RESUMABLE as _RESUMABLE
+from roomhear_svc.contracts.status import MissionStatus
 
 SCHEMA_SQL = """
 CREATE TABLE IF NOT EXISTS missions (
@@ -54,8 +56,8 @@ CREATE TABLE IF NOT EXISTS observations (
 """
 
 
-RESUMABLE = ("running", "paused", "interrupted")  # a mission whose planner stopped before it ended
-ABANDONED = "abandoned"  # unfinished, and not resumable here: another world, rig or odometry frame
+RESUMABLE = tuple(s.value for s in _RESUMABLE)  # the stored column's values of a mission that can resume
+ABANDONED = MissionStatus.ABANDONED
 
 
 class UnreadableJournal(Exception):

@@ -28,6 +28,7 @@ from roomhear_svc.contracts.messages import (
     finish_move,
 )
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
+from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation import noise
 from roomhear_svc.estimation.array import DirectPath, array_fit, direct_paths, speed_of_sound
 from roomhear_svc.estimation.images import TrilaterationParams
@@ -359,6 +360,7 @@ def map_snapshot(
     k: Counters,
     mission_id: str,
     observations: list[Any] | None = None,
+    status: MissionStatus = MissionStatus.RUNNING,
 ) -> dict[str, Any]:
     """The map as ``roomhear/<robot>/map`` answers it (``roomhear.map/2``)."""
     m = planner.map
@@ -367,7 +369,7 @@ def map_snapshot(
         "schema": MAP_SCHEMA,
         "height_m": vertical_estimate(observations or [])["height_m"],
         "mission_id": mission_id,
-        "status": m.status,
+        "status": status,
         "stops": len(m.stops),
         "measurements": k.measurements,
         "walls": [

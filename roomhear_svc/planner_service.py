@@ -39,6 +39,7 @@ from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
+from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation.array import DirectPath
 from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore, UnreadableJournal
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
@@ -129,6 +130,10 @@ class PlannerService:
         if not mid:
             raise transport.RemoteError("not_found", "no mission has run here", "mission_id")
         got = self.store.get(mid)
+        with self._lock:
+            starting = self._mission_id == mid and self._thread is not None and self._thread.is_alive()
+        if got is None and starting:  # started, its first map not stored yet
+            return json.dumps({"mission_id": mid, "status": MissionStatus.RUNNING, "result": None}).encode()
         if got is None:
             raise transport.RemoteError("not_found", f"no mission {mid!r}", "mission_id")
         snap, result = got
@@ -137,9 +142,10 @@ class PlannerService:
             live = self._snapshot
             ending = self._mission_id == mid and self._thread is not None and self._thread.is_alive()
         if ending and status not in RESUMABLE:
-            status = "running"  # the last map is stored, the result is being: not over until both are
-        if status == "running" and live and live.get("mission_id") == mid and live.get("status") == "paused":
-            status = "paused"  # a pause is not stored: it ends when the fault does
+            status = MissionStatus.RUNNING  # the last map is stored, the result is being: not over until both are
+        paused = live and live.get("mission_id") == mid and live.get("status") == MissionStatus.PAUSED
+        if status == MissionStatus.RUNNING and paused:
+            status = MissionStatus.PAUSED  # a pause is not stored: it ends when the fault does
         return json.dumps({"mission_id": mid, "status": status, "result": result}).encode()
 
     def _map(self, payload: bytes) -> bytes:
@@ -183,7 +189,7 @@ class PlannerService:
         with self._lock:
             self._paused = why
             snap = self._snapshot
-        if snap is not None and snap.get("status") == "running":
+        if snap is not None and snap.get("status") == MissionStatus.RUNNING:
             self._publish(snap)
 
     def _on_resume(self) -> None:
@@ -297,14 +303,16 @@ class PlannerService:
                 base, arms, audio, cfg, planner=planner, observer=observe, log=journey, journal=journal
             )
             result["mission_id"] = mid
-            snap = map_snapshot(planner, result["trajectory"], Counters(measurements=result["measurements"]), mid)
+            done = Counters(measurements=result["measurements"])
+            status = MissionStatus.ended(result["success"])
+            snap = map_snapshot(planner, result["trajectory"], done, mid, status=status)
             snap["height_m"] = result["height_m"]
             self.store.save(mid, snap, result)
         except MissionAborted as exc:
             if not self.watch.closed:
                 self._fail(mid, planner, exc)
                 return
-            snap = {**(self._snapshot or {}), "status": "interrupted"}  # resumed when the planner starts again
+            snap = {**(self._snapshot or {}), "status": MissionStatus.INTERRUPTED}  # resumed when it starts again
             self.store.save(mid, snap)
             log.info("mission %s interrupted; it resumes when the planner starts", mid)
         except Exception as exc:  # a driver fault ends the mission; the map so far is kept
@@ -314,8 +322,7 @@ class PlannerService:
         self._publish(snap)
 
     def _fail(self, mid: str, planner: Planner, exc: Exception) -> None:
-        planner.map.status = "failed"
-        snap = map_snapshot(planner, [], Counters(), mid)
+        snap = map_snapshot(planner, [], Counters(), mid, status=MissionStatus.FAILED)
         snap["error"] = f"{type(exc).__name__}: {exc}"
         with self._lock:
             old = self._snapshot or {}
@@ -326,11 +333,11 @@ class PlannerService:
 
     def _publish(self, snap: dict[str, Any]) -> None:
         with self._lock:
-            if self._paused and snap.get("status") == "running":
-                snap = {**snap, "status": "paused", "paused_reason": self._paused}
+            if self._paused and snap.get("status") == MissionStatus.RUNNING:
+                snap = {**snap, "status": MissionStatus.PAUSED, "paused_reason": self._paused}
             else:
                 snap = {k: v for k, v in snap.items() if k != "paused_reason"} | (
-                    {"status": "running"} if snap.get("status") == "paused" else {}
+                    {"status": MissionStatus.RUNNING} if snap.get("status") == MissionStatus.PAUSED else {}
                 )
             self._snapshot = snap
             self._map_json = json.dumps(snap).encode()

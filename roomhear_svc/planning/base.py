@@ -89,7 +89,6 @@ class MapState:
     stops: list[np.ndarray] = field(default_factory=list)  # pose of each stop
     clusters: list[tuple[int, np.ndarray, int]] = field(default_factory=list)  # (stop, image in start frame, support)
     strays: list[Wall] = field(default_factory=list)  # candidates listened for again and not heard: not walls
-    status: str = "running"
 
     def walls(self) -> list[Wall]:
         return [c.wall for c in self.confirmed]

@@ -223,9 +223,7 @@ class FastPlanner:
             if corner is None:
                 unresolved = self._unresolved()
                 if unresolved:
-                    self.map.status = "failed"
                     return Finish(False, f"room not closed: {unresolved}; {len(self.map.confirmed)} walls confirmed")
-                self.map.status = "success"
                 note = ""
                 strays = [t for t in self.tracks if t.stray]
                 if strays:
@@ -242,10 +240,8 @@ class FastPlanner:
         elif self.since_progress >= STUCK_STOPS:
             self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
-            self.map.status = "failed"
             return Finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
         if self.since_progress >= self.cfg.no_progress_stops:
-            self.map.status = "failed"
             return Finish(False, f"no progress: no new wall in {self.since_progress} stops")
         self.extension = self._next_extension(walls)
         return self._next_move(walls)

@@ -114,7 +114,6 @@ class PaperPlanner:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
 
     def _finish(self, ok: bool, why: str) -> Finish:
-        self.map.status = "success" if ok else "failed"
         return Finish(ok, why)
 
     def _scan(self) -> Scan:
