@@ -94,8 +94,8 @@ def test_arms_commands_decode_to_the_intended_values(dbc, tmp_path):
     got = {}
     seen = set()
     for msg in rec.frames:
-        if msg.is_remote_frame:
-            assert msg.arbitration_id & 0x1F == cs.GET_ENCODER_ESTIMATES
+        if msg.is_remote_frame:  # position polls, and the watchdog's feed whenever its period comes round
+            assert msg.arbitration_id & 0x1F in (cs.GET_ENCODER_ESTIMATES, cs.GET_VBUS_VOLTAGE)
             continue
         if msg.arbitration_id & 0x1F in (cs.CLEAR_ERRORS, cs.ESTOP):  # no payload, not in the 0.5 DBC
             assert msg.dlc == 0
