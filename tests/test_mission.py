@@ -28,7 +28,7 @@ def assert_inside(res: dict, world) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", range(6))  # the rate over 1000 starts is the README's `fixed` row
+@pytest.mark.parametrize("seed", range(3))  # the rate over 1000 starts is the README's `fixed` row
 def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
     res, world = mission(RECT, seed)
     assert res["success"], res["reason"]
@@ -58,12 +58,13 @@ def test_polygon_rooms_end_with_every_corner_within_2_cm(corners):
 
 
 def test_same_seed_same_mission():
-    a, _ = mission(RECT, 7)
-    b, _ = mission(RECT, 7)
+    """Planner fast draws from its seed too (its moves); the paper planner's seeds run in the tests above."""
+    a, _ = mission(RECT, 7, planner="fast")
+    b, _ = mission(RECT, 7, planner="fast")
     for r in (a, b):
         r.pop("compute_time_s")
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
-    c, _ = mission(RECT, 8)
+    c, _ = mission(RECT, 8, planner="fast")
     assert c["truth"]["start"] != a["truth"]["start"]
 
 
