@@ -273,6 +273,8 @@ def cmd_mission(args: argparse.Namespace) -> int:
     """A whole mission: in one process on the sim backends, or through the services at --connect."""
     from roomhear_svc.config import MissionConfig, world_spec
 
+    if args.record and args.connect:
+        raise CliError("--record: records a mission in one process (beside running services: not yet)")
     wopts, aopts = world_options(args)  # through services: the world is up's; its odometry spec is the base's
     cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops, **world_spec(wopts))
     if args.connect:
@@ -282,7 +284,17 @@ def cmd_mission(args: argparse.Namespace) -> int:
         from roomhear_svc.mission import run_mission
 
         rig = sim_rig(wopts, aopts)
-        res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth(), progress=print)
+        if args.record:
+            from roomhear_svc.ros2.bag import BagRecorder
+
+            with BagRecorder(args.record, cfg, rirs=args.rirs == "on") as rec:
+                base, arms, audio = rec.wrap(rig.base, rig.arms, rig.audio)
+                res = run_mission(
+                    base, arms, audio, cfg, truth=rig.world.truth(), progress=rec.progress, observer=rec.observer
+                )
+            print(f"recorded {args.record}")
+        else:
+            res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth(), progress=print)
     print(_summary(res))
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
@@ -292,6 +304,28 @@ def cmd_mission(args: argparse.Namespace) -> int:
 
         plot_map(args.plot, res, title=f"roomhear mission: planner {args.planner}, seed {args.seed}")
         print(f"wrote {args.plot}")
+    return 0 if res["success"] else 1
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """A recorded mission re-run on its recording: the estimation and the planner, no driver."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.mission import run_mission
+    from roomhear_svc.ros2.bag import Recording, ReplayDiverged
+
+    if not args.reanalyse:
+        raise CliError("replay: say what to do with the recording (--reanalyse)")
+    rec = Recording(args.dir)
+    cfg = MissionConfig.model_validate(rec.config | ({"planner": args.planner} if args.planner else {}))
+    base, arms, audio = rec.backends()
+    try:
+        res = run_mission(base, arms, audio, cfg, progress=print)
+    except ReplayDiverged as exc:
+        raise CliError(f"{exc} (re-analysis follows the recorded path only as long as the planner does)") from None
+    print(_summary(res))
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+        print(f"wrote {args.out}")
     return 0 if res["success"] else 1
 
 
@@ -478,7 +512,16 @@ def build_parser() -> argparse.ArgumentParser:
     mi.add_argument("--plot", help="write a picture of the map (PNG)")
     mi.add_argument("--connect", help="run through the services at this Zenoh endpoint (see roomhear up)")
     mi.add_argument("--robot", default="rh1", help="robot name in the key expressions (default rh1)")
+    mi.add_argument("--record", help="record the mission into this new folder (rosbag2, MCAP; docs/ros2.md)")
+    mi.add_argument("--rirs", choices=("on", "off"), default="on", help="record the RIRs (default on)")
     mi.set_defaults(func=cmd_mission)
+
+    rp = sub.add_parser("replay", help="a recorded mission re-run on its recording (docs/ros2.md)")
+    rp.add_argument("dir", help="the recording's folder (roomhear mission --record)")
+    rp.add_argument("--reanalyse", action="store_true", help="run the estimation and the planner on it")
+    rp.add_argument("--planner", help="planner name (default: the recorded mission's)")
+    rp.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
+    rp.set_defaults(func=cmd_replay)
 
     u = sub.add_parser("up", help="start the sim world, the drivers and the planner as services")
     add_world_options(u)
