@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.demo_world import demo_audio, demo_world  # noqa: E402
 from roomhear_svc import transport  # noqa: E402
-from roomhear_svc.cli import _remote_mission  # noqa: E402
+from roomhear_svc.client import run as run_remote  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
 from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
@@ -112,7 +112,7 @@ def main() -> None:
         os.environ[transport.TRACE_ENV] = str(d)  # the services inherit it from `up`
         with running(default_rig(), demo_world(1), demo_audio("sweep"), ":memory:") as ep:
             t = time.perf_counter()
-            res = _remote_mission(ep, "rh1", MissionConfig(seed=1), echo=False)
+            res = run_remote(ep, MissionConfig(seed=1))
             wall = time.perf_counter() - t
         del os.environ[transport.TRACE_ENV]
         rows = sweeps(load(d, "rh1"))

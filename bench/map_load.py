@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.demo_world import demo_audio, demo_world  # noqa: E402
 from roomhear_svc import transport  # noqa: E402
-from roomhear_svc.cli import _remote_mission  # noqa: E402
+from roomhear_svc.client import run as run_remote  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
 from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
@@ -59,7 +59,7 @@ def main() -> None:
     cfg = MissionConfig(seed=args.seed, planner=args.planner)
     with running(default_rig(), world, audio, ":memory:") as ep:
         t = time.perf_counter()
-        alone = _remote_mission(ep, "rh1", cfg, echo=False)
+        alone = run_remote(ep, cfg)
         t_alone = time.perf_counter() - t
     with running(default_rig(), world, audio, ":memory:") as ep:
         stop = threading.Event()
@@ -73,7 +73,7 @@ def main() -> None:
             th.start()
         time.sleep(1.0)  # the readers at their pace before the mission starts
         t = time.perf_counter()
-        loaded = _remote_mission(ep, "rh1", cfg, echo=False)
+        loaded = run_remote(ep, cfg)
         t_loaded = time.perf_counter() - t
         stop.set()
         for th in threads:

@@ -24,7 +24,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.demo_world import demo_audio, demo_world  # noqa: E402
-from roomhear_svc.cli import _remote_mission  # noqa: E402
+from roomhear_svc.client import run as run_remote  # noqa: E402
 from roomhear_svc.config import MissionConfig  # noqa: E402
 from roomhear_svc.inprocess import sim_rig  # noqa: E402
 from roomhear_svc.mission import run_mission  # noqa: E402
@@ -53,7 +53,7 @@ def main() -> None:
     def through_the_services() -> tuple[dict[str, Any], float]:
         with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
             t = time.perf_counter()
-            out = _remote_mission(endpoint, "rh1", cfg, echo=False)
+            out = run_remote(endpoint, cfg)
             return out, time.perf_counter() - t
 
     for k in range(args.repeat):

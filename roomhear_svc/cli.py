@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import sys
@@ -201,72 +200,14 @@ def _summary(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-PLANNER_GONE_S = 120.0
-RESULT_POLL_S = 0.2  # a mission's status is asked this often while no end was heard
-
-
 def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> dict[str, Any]:
-    """Run a mission through the planner service at ``endpoint``; print its progress (``echo``).
+    """``roomhear mission --connect``: the mission through the services, its progress printed (``echo``)."""
+    from roomhear_svc.client import ClientError, run
 
-    The planner publishes an ended status with the mission's last observation and again
-    once the result is stored; from the first on the result is asked for every 5 ms (the
-    planner says "running" until it is stored), not at the next poll. The poll stays for a
-    lost publication and for a planner that restarts (it resumes from its database).
-    """
-    import threading
-
-    from roomhear_svc import transport
-    from roomhear_svc.mapstore import RESUMABLE
-    from roomhear_svc.mission import add_truth
-
-    ended = threading.Event()
-    mid = ""
-
-    def on_progress(sample: Any) -> None:
-        text = sample.payload.to_bytes().decode()
-        if echo:
-            print("progress: " + text, flush=True)
-        with contextlib.suppress(ValueError, TypeError, KeyError):
-            p = json.loads(text)
-            if p["mission_id"] == mid and p["status"] not in RESUMABLE:
-                ended.set()
-
-    with transport.session(transport.config("client", [endpoint])) as s:
-        sub = s.declare_subscriber(transport.key(robot, "planner", "progress"), on_progress)
-        mid = json.loads(transport.call(s, transport.key(robot, "planner", "start"), cfg.model_dump_json().encode()))[
-            "mission_id"
-        ]
-        if echo:
-            print(f"mission {mid} started", flush=True)
-        quiet_since: float | None = None
-        while True:
-            if ended.is_set():  # the result is being built and stored
-                time.sleep(0.005)
-            else:
-                ended.wait(RESULT_POLL_S)
-            try:
-                st = json.loads(
-                    transport.call(
-                        s, transport.key(robot, "planner", "result"), json.dumps({"mission_id": mid}).encode()
-                    )
-                )
-            except transport.NoReply:  # the planner restarting: it resumes the mission from its database
-                quiet_since = quiet_since or time.monotonic()
-                if time.monotonic() - quiet_since > PLANNER_GONE_S:
-                    raise CliError(f"the planner has not answered for {PLANNER_GONE_S:.0f} s") from None
-                continue
-            quiet_since = None
-            if st["status"] not in RESUMABLE:
-                break
-        sub.undeclare()
-        res = st["result"]
-        if res is None:
-            raise CliError(f"mission {mid} ended without a result (status {st['status']}); see the planner's log")
-        try:
-            truth = json.loads(transport.call(s, transport.key(robot, "sim", "truth"), b"{}", 5.0))
-        except (transport.NoReply, transport.RemoteError):
-            truth = None  # a real rig: no truth to compare with
-        return add_truth(res, truth) if truth else res
+    try:
+        return run(endpoint, cfg, robot, (lambda text: print("progress: " + text, flush=True)) if echo else None)
+    except ClientError as exc:
+        raise CliError(str(exc)) from None
 
 
 def cmd_mission(args: argparse.Namespace) -> int:
@@ -540,7 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="Monte-Carlo evaluation of planners over a scenario")
     ev.add_argument(
-        "--scenario", required=True, help="fixed, random, polygon, noisy (the flat world) or the same with 3d"
+        "--scenario", required=True, help="fixed, random, polygon, noisy, lshape (the flat world) or the same with 3d"
     )
     ev.add_argument("--trials", type=int, default=100)
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")

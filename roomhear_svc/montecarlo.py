@@ -24,7 +24,7 @@ from roomhear_svc.geometry import polygon_area
 
 SCHEMA = "roomhear.eval/1"
 WRONG_CM = 5.0  # a success this far off (a corner, the height) is a confident wrong map
-SCENARIOS = ("fixed", "random", "polygon", "noisy", "fixed3d", "random3d", "polygon3d", "noisy3d")
+SCENARIOS = ("fixed", "random", "polygon", "noisy", "fixed3d", "random3d", "polygon3d", "noisy3d", "lshape", "lshape3d")
 # Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
 # until Sabine's RT60 lies in RT60_3D_S: rooms from bare to furnished.
 MATERIALS_3D = {
@@ -63,6 +63,18 @@ def random_convex(rng: np.random.Generator, n: int, area: float) -> list[list[fl
     return np.round(pts, 6).tolist()
 
 
+def random_l(rng: np.random.Generator) -> list[list[float]]:
+    """An L room (counter-clockwise): two arms 2-6 m long and 1.5-4 m wide sharing a corner square, each
+    reaching at least 0.5 m beyond the other's width."""
+    while True:
+        la, lb = rng.uniform(2.0, 6.0, 2)
+        wa, wb = rng.uniform(1.5, 4.0, 2)
+        if la > wb + 0.5 and lb > wa + 0.5:
+            break
+    la, lb, wa, wb = (float(round(v, 4)) for v in (la, lb, wa, wb))
+    return [[0.0, 0.0], [la, 0.0], [la, wa], [wb, wa], [wb, lb], [0.0, lb]]
+
+
 def materials_3d(rng: np.random.Generator, corners: list[list[float]], height: float) -> dict[str, str]:
     """Surfaces drawn from ``MATERIALS_3D`` until the room's Sabine RT60 lies in ``RT60_3D_S`` (after
     1000 draws, the one nearest to it)."""
@@ -95,6 +107,8 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
     corners: list[list[float]]
     if base == "fixed":
         corners = [[0, 0], [6, 0], [6, 5], [0, 5]]
+    elif base == "lshape":
+        corners = random_l(rng)
     elif base in ("random", "noisy"):
         w, h = (float(round(v, 4)) for v in rng.uniform(3.0, 10.0, 2))
         corners = [[0, 0], [w, 0], [w, h], [0, h]]

@@ -217,7 +217,7 @@ def wait_result(s, mid: str, timeout_s: float = 180) -> dict:
 
 @pytest.mark.slow
 def test_a_new_world_abandons_the_old_mission_and_the_same_world_resumes_it(tmp_path):
-    from roomhear_svc.cli import _remote_mission
+    from roomhear_svc.client import run as run_remote
     from roomhear_svc.config import MissionConfig
 
     old = start_and_interrupt(tmp_path, "6x5")
@@ -225,7 +225,7 @@ def test_a_new_world_abandons_the_old_mission_and_the_same_world_resumes_it(tmp_
     assert not list(tmp_path.glob("*.sqlite"))
 
     with up_process(tmp_path, ROOM_B, port := free_port()) as (s, p):
-        res = _remote_mission(f"tcp/127.0.0.1:{port}", "rh1", MissionConfig(planner="fast", seed=5), echo=False)
+        res = run_remote(f"tcp/127.0.0.1:{port}", MissionConfig(planner="fast", seed=5))
         assert res["success"] and res["errors"]["max_corner_error_m"] < 0.01
         assert sorted(np.round(res["dimensions"], 2)) == [4.0, 4.0, 5.0, 5.0]  # room B, not A
         was = json.loads(transport.call(s, "roomhear/rh1/planner/result", json.dumps({"mission_id": old}).encode()))

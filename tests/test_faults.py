@@ -26,7 +26,7 @@ import pytest
 import zenoh
 
 from roomhear_svc import transport
-from roomhear_svc.cli import _remote_mission
+from roomhear_svc.client import run as run_remote
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
@@ -98,7 +98,7 @@ def running_with_client(tmp_path: Path) -> Iterator[tuple[str, Any]]:
 
 def mission_in_thread(ep: str, cfg: MissionConfig = CFG) -> tuple[threading.Thread, list[dict]]:
     out: list[dict] = []
-    t = threading.Thread(target=lambda: out.append(_remote_mission(ep, "rh1", cfg)), daemon=True)
+    t = threading.Thread(target=lambda: out.append(run_remote(ep, cfg)), daemon=True)
     t.start()
     return t, out
 

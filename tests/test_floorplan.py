@@ -11,20 +11,33 @@ from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.walls import Wall
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
-from roomhear_svc.planning.base import clearance
+from roomhear_svc.planning.base import Heard, clearance
 from roomhear_svc.planning.fast import CONTACT_SLACK_M, FastPlanner, Track
 
 L_ROOM = {"corners": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]]}
 
 
-def closed_box() -> FastPlanner:
-    """A fast planner holding a 6 x 4 m box, every wall heard from three places."""
+BOX = [Wall(0.0, 3.0), Wall(math.pi / 2, 2.0), Wall(math.pi, 3.0), Wall(-math.pi / 2, 2.0)]  # 6 x 4 m
+MICS = 0.3 * np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+def echo(w: Wall, source: np.ndarray) -> Heard:
+    """``w``'s first-order echo as heard from ``source``: its image, mirrored across the wall."""
+    image = source - 2 * float(w.signed_distance(source)[0]) * w.normal
+    return Heard(1, image, source, source + MICS, w, 9)
+
+
+def closed_box(near_corners: bool = True) -> FastPlanner:
+    """A fast planner holding the box, every wall heard from three places, and (``near_corners``)
+    each wall's echo heard from beside both its ends as well, as a stop near each corner hears them."""
     p = FastPlanner(MissionConfig(planner="fast"))
-    box = [Wall(0.0, 3.0), Wall(math.pi / 2, 2.0), Wall(math.pi, 3.0), Wall(-math.pi / 2, 2.0)]
     places = [np.array([x, y]) for x, y in ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5))]
-    p.tracks = [Track([(s, w) for s in (1, 2, 3)], places, [0.0, 0.5, 1.0]) for w in box]
+    p.tracks = [Track([(s, w) for s in (1, 2, 3)], places, [0.0, 0.5, 1.0]) for w in BOX]
     p._confirm()
     assert p.map.polygon is not None
+    p.map.examined += [echo(w, places[0]) for w in BOX]
+    if near_corners:
+        p.map.examined += [echo(w, np.array([x, y])) for w in BOX for x in (-2.3, 2.3) for y in (-1.3, 1.3)]
     return p
 
 
@@ -78,3 +91,23 @@ def test_neighbouring_walls_too_nearly_parallel_to_tell_from_one_wall_heard_twic
     p._confirm()
     assert len(p.map.polygon.walls) == 5
     assert "turn by 1.5 degrees only" in p._unresolved()
+
+
+def test_a_corner_no_echo_shows_both_walls_reaching_leaves_the_room_unresolved_and_its_echo_shows_it():
+    """Walls heard only from the middle: an L room's arm could open beside any corner. A corner's own
+    echo (the double reflection, through the corner of a right angle) shows both walls reach it."""
+    p = closed_box(near_corners=False)
+    why = p._unresolved()
+    assert "no echo shows both walls reaching" in why and why.count("(") >= 4
+    p.places, p.images = [np.zeros(2)], [np.array([[6.0, 4.0], [-6.0, 4.0], [-6.0, -4.0], [6.0, -4.0]])]
+    assert p._unresolved() == ""  # the corner images of a stop at the middle: 2 * corner - stop
+
+
+@pytest.mark.slow
+def test_l_rooms_end_as_honest_failures_never_as_a_wrong_map(tmp_path):
+    from roomhear_svc.montecarlo import evaluate
+
+    s = evaluate("lshape", 2, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
+    assert s["planners"]["fast"]["wrong_successes"] == 0
+    for r in s["rows"]:
+        assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]

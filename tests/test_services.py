@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from roomhear_svc import cli, transport
-from roomhear_svc.cli import _remote_mission
+from roomhear_svc import client, transport
+from roomhear_svc.client import run as run_remote
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.rig import load_rig
 from roomhear_svc.inprocess import sim_rig
@@ -27,10 +27,10 @@ def test_services_give_the_in_process_result(tmp_path, monkeypatch):
     rig = sim_rig(WORLD, AUDIO)
     local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     # With no poll for an hour, only the planner's announcement of the end brings the result back.
-    monkeypatch.setattr(cli, "RESULT_POLL_S", 3600.0)
+    monkeypatch.setattr(client, "RESULT_POLL_S", 3600.0)
     got: list[dict] = []
     with services(WORLD, AUDIO, db=str(tmp_path / "map.sqlite")) as ep:
-        t = threading.Thread(target=lambda: got.append(_remote_mission(ep, "rh1", cfg)), daemon=True)
+        t = threading.Thread(target=lambda: got.append(run_remote(ep, cfg)), daemon=True)
         t.start()
         t.join(120.0)
     assert got, "the client did not return when the mission ended"
@@ -58,7 +58,7 @@ def test_a_plain_zenoh_client_reads_the_map_during_and_after_a_mission(tmp_path)
     with services(WORLD, AUDIO, db=str(tmp_path / "map.sqlite")) as ep:
         assert plain_map(ep)["status"] == "idle"
         done: list[dict] = []
-        t = threading.Thread(target=lambda: done.append(_remote_mission(ep, "rh1", MissionConfig(seed=5))))
+        t = threading.Thread(target=lambda: done.append(run_remote(ep, MissionConfig(seed=5))))
         t.start()
         seen_running = []
         while t.is_alive():
@@ -81,7 +81,7 @@ def test_a_mission_on_the_can_rig_maps_the_room(tmp_path):
     """sim-can.toml: base and arms on odrive_can against simulated ODrive axes, audio on sim."""
     world = {"room": ROOM, "seed": 4, "engine": "fast"}
     with services(world, AUDIO, rig="deploy/rigs/sim-can.toml", db=str(tmp_path / "map.sqlite")) as ep:
-        res = _remote_mission(ep, "rh1", MissionConfig(seed=4))
+        res = run_remote(ep, MissionConfig(seed=4))
     assert res["success"], res["reason"]
     err = res["errors"]
     assert err["shape_correct"] and max(err["side_error_m"]) < 0.01

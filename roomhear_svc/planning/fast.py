@@ -30,7 +30,17 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
-from roomhear_svc.estimation.walls import Wall, angle_diff, approx_equal, mean_wall, room_polygon, to_local, transform
+from roomhear_svc.estimation.walls import (
+    Polygon,
+    Wall,
+    angle_diff,
+    approx_equal,
+    mean_wall,
+    reflection_points,
+    room_polygon,
+    to_local,
+    transform,
+)
 from roomhear_svc.geometry import rotate, rotation
 from roomhear_svc.planning.base import (
     Action,
@@ -46,12 +56,13 @@ from roomhear_svc.planning.base import (
     hear,
     reach,
 )
-from roomhear_svc.planning.corners import listening_point, possible_chamfers
+from roomhear_svc.planning.corners import corner_image_reach, listening_point, possible_chamfers
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
+CORNER_REACH_M = 1.0  # a corner is shown when echoes put both its walls this near it
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
@@ -399,6 +410,13 @@ class FastPlanner:
         if odd:
             where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in sorted(odd))
             why.append(f"contact at {where} m (start frame) more than {reach_m:.2f} m from every wall of the map")
+        open_corners = self._corners_unreached(poly)
+        if open_corners:
+            where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in open_corners)
+            why.append(
+                f"corners at {where} m (start frame) that no echo shows both walls reaching (within"
+                f" {CORNER_REACH_M:g} m): the room may go on there"
+            )
         n = len(poly.walls)
         for i in range(n):
             a, b = poly.walls[i], poly.walls[(i + 1) % n]
@@ -410,6 +428,35 @@ class FastPlanner:
                     f" through drift, or a corner too shallow to tell (under {SHALLOW_DEG:g})"
                 )
         return "; ".join(why)
+
+    def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
+        """Corners whose two walls no echo shows reaching them: a wall heard only far from its corner
+        may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
+        the room. A corner is shown by its own echo (the double reflection touches both walls within
+        ``CORNER_REACH_M`` of it) or by both walls' first-order reflection points that near."""
+        n = len(poly.walls)
+        reach = [np.inf] * (2 * n)  # per corner k: side before (walls[k-1]), side after (walls[k])
+        for h in self.map.examined:
+            for i, w in enumerate(poly.walls):
+                if not approx_equal(h.wall, w, *self._tols()):
+                    continue
+                pts = reflection_points(h.image, h.mics, h.source)
+                pts = pts[np.all(np.isfinite(pts), axis=1)]
+                if len(pts) == 0:
+                    continue
+                for k, slot in ((i, 2 * i + 1), ((i + 1) % n, 2 * ((i + 1) % n))):  # wall i ends at corners i, i+1
+                    reach[slot] = min(reach[slot], float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1))))
+        out = []
+        for k in range(n):
+            if max(reach[2 * k], reach[2 * k + 1]) <= CORNER_REACH_M:
+                continue
+            echo = [
+                corner_image_reach(poly.corners, k, s, imgs) for s, imgs in zip(self.places, self.images, strict=True)
+            ]
+            if any(e is not None and max(e) <= CORNER_REACH_M for e in echo):
+                continue
+            out.append(poly.corners[k])
+        return out
 
     def _count_miss(self) -> None:
         """The stop the last move went to for a candidate: if it did not hear it, one miss more."""
