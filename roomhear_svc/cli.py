@@ -270,6 +270,21 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if res["success"] else 1
 
 
+def cmd_urdf(args: argparse.Namespace) -> int:
+    """The rig as a URDF, its joints those of ``/joint_states`` (docs/ros2.md)."""
+    from roomhear_svc.ros2.urdf import rig_urdf
+
+    if not 0.05 <= args.mic_height <= 3.0:
+        raise CliError(f"--mic-height: must be in [0.05, 3] m, got {args.mic_height}")
+    text = rig_urdf(args.mic_height)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
 def cmd_locate(args: argparse.Namespace) -> int:
     """Single-stop estimation from recorded RIRs (roomhear.locate/2)."""
     from roomhear_svc.locate import load_npz, locate
@@ -463,6 +478,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--planner", help="planner name (default: the recorded mission's)")
     rp.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     rp.set_defaults(func=cmd_replay)
+
+    ur = sub.add_parser("urdf", help="the rig as a URDF (its joints are /joint_states')")
+    ur.add_argument("--mic-height", type=float, default=0.5, help="the array's plane above the floor, m")
+    ur.add_argument("--out", help="write it here (default: print it)")
+    ur.set_defaults(func=cmd_urdf)
 
     u = sub.add_parser("up", help="start the sim world, the drivers and the planner as services")
     add_world_options(u)

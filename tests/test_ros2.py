@@ -112,3 +112,26 @@ def test_a_recording_is_never_written_over_and_a_damaged_one_is_refused_by_name(
     assert main(["replay", str(cut), "--reanalyse"]) == 2
     err = capsys.readouterr().err
     assert bag.name in err
+
+
+def test_the_urdf_has_the_joints_joint_states_names_with_the_arms_limits(tmp_path, capsys):
+    from xml.etree import ElementTree as ET
+
+    from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M
+
+    out = tmp_path / "rig.urdf"
+    assert main(["urdf", "--mic-height", "0.7", "--out", str(out)]) == 0
+    robot = ET.parse(out).getroot()
+    joints = {j.get("name"): j for j in robot.iter("joint")}
+    links = {link.get("name") for link in robot.iter("link")}
+    moving = [n for n, j in joints.items() if j.get("type") != "fixed"]
+    assert moving == list(convert.JOINTS)
+    assert joints["turret"].get("type") == "continuous"
+    for k in range(4):
+        lim = joints[f"arm_{k}"].find("limit")
+        assert (float(lim.get("lower")), float(lim.get("upper"))) == (EXTENSION_MIN_M, EXTENSION_MAX_M)
+        assert f"microphone_{k}" in links
+    assert joints["loudspeaker_mount"].find("origin").get("xyz") == "0 0 0.7"
+    for j in joints.values():  # a tree: every joint's links exist
+        assert j.find("parent").get("link") in links and j.find("child").get("link") in links
+    assert main(["urdf", "--mic-height", "-1"]) == 2 and "--mic-height" in capsys.readouterr().err
