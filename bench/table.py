@@ -28,25 +28,25 @@ def main() -> None:
         "| wrong successes |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for scen in ("fixed", "random", "polygon", "noisy"):
-        for planner in ("paper", "fast"):
-            f = out / f"{scen}-{planner}" / "summary.json"
-            if not f.exists():
-                print(f"| {scen} | {planner} | not run | | | | | | | | |")
-                continue
-            summary = json.loads(f.read_text())
-            st = summary["planners"][planner]
-            wrong = sum(wrong_success(r) for r in summary["rows"] if r["planner"] == planner)
-            de, ce, sp = st["dimension_error_cm"], st["corner_error_cm"], st["stops"]
-            rt, sw, ct = st["rig_time_s"], st["sweeps"], st["compute_time_s"]
-            print(
-                f"| {scen} | {planner} | {st['trials']} | {st['success_rate'] * 100:.1f} % | "
-                f"{fmt(de['median'])} / {fmt(de['mean'])} / {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
-                f"{fmt(sp['median'], '.0f')} / {fmt(sp['mean'], '.1f')} / {fmt(sp['p95'], '.1f')} / "
-                f"{fmt(sp['max'], '.0f')} | {fmt(sw['median'], '.0f')} | "
-                f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} / {fmt(rt['p95'] and rt['p95'] / 60, '.1f')} min | "
-                f"{fmt(ct['mean'], '.2f')} | {wrong} |"
-            )
+    runs = [(scen, planner) for scen in ("fixed", "random", "polygon", "noisy") for planner in ("paper", "fast")]
+    for scen, planner in [*runs, ("lshape", "fast")]:
+        f = out / f"{scen}-{planner}" / "summary.json"
+        if not f.exists():
+            print(f"| {scen} | {planner} | not run | | | | | | | | |")
+            continue
+        summary = json.loads(f.read_text())
+        st = summary["planners"][planner]
+        wrong = sum(wrong_success(r) for r in summary["rows"] if r["planner"] == planner)
+        de, ce, sp = st["dimension_error_cm"], st["corner_error_cm"], st["stops"]
+        rt, sw, ct = st["rig_time_s"], st["sweeps"], st["compute_time_s"]
+        print(
+            f"| {scen} | {planner} | {st['trials']} | {st['success_rate'] * 100:.1f} % | "
+            f"{fmt(de['median'])} / {fmt(de['mean'])} / {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
+            f"{fmt(sp['median'], '.0f')} / {fmt(sp['mean'], '.1f')} / {fmt(sp['p95'], '.1f')} / "
+            f"{fmt(sp['max'], '.0f')} | {fmt(sw['median'], '.0f')} | "
+            f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} / {fmt(rt['p95'] and rt['p95'] / 60, '.1f')} min | "
+            f"{fmt(ct['mean'], '.2f')} | {wrong} |"
+        )
 
 
 def overlays(out: Path, img: Path) -> None:
