@@ -63,6 +63,8 @@ MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
 CORNER_REACH_M = 1.0  # a corner is shown when echoes put both its walls this near it
+REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
+REACH_MATCH_M = 0.2  # an echo this near a wall of the map (and within MATCH_ANGLE_DEG) shows that wall
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
@@ -163,6 +165,8 @@ class FastPlanner:
         self.unchecked: list[tuple[int, int]] = []
         self.following: Track | None = None  # the candidate the last move went to hear again
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
+        self.reach_tries: dict[tuple[int, int], int] = {}
+        self.reach_goal: tuple[tuple[int, int], np.ndarray, float] | None = None
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -231,6 +235,8 @@ class FastPlanner:
         self.goal = None
         if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
             corner = self._corner_to_check()
+            if corner is None:
+                corner = self._corner_to_reach()
             if corner is None:
                 unresolved = self._unresolved()
                 if unresolved:
@@ -429,6 +435,44 @@ class FastPlanner:
                 )
         return "; ".join(why)
 
+    def _corner_to_reach(self) -> np.ndarray | None:
+        """Where to listen next for a corner's two walls, when no echo showed them reaching it: in front
+        of it, as near as the robot's clearance lets it stand, where each wall's first-order echo comes
+        back from beside the corner. ``REACH_TRIES`` arrivals per corner, then it is left open (and said)."""
+        poly = self.map.polygon
+        assert poly is not None
+        here = self.pose[:2]
+        todo = {}
+        for c in self._corners_unreached(poly):
+            key = (round(float(c[0]) * 20), round(float(c[1]) * 20))
+            if self.reach_tries.get(key, 0) < REACH_TRIES:
+                todo[key] = c
+        if self.reach_goal is not None:
+            key, point, before = self.reach_goal
+            dist = float(np.linalg.norm(point - here))
+            if key in todo and dist > ARRIVED_M and dist < before - 0.05:
+                self.reach_goal = (key, point, dist)
+                return point
+            self.reach_tries[key] = self.reach_tries.get(key, 0) + 1  # arrived, or no nearer: a try
+            if self.reach_tries[key] >= REACH_TRIES:
+                todo.pop(key, None)
+        if not todo:
+            self.reach_goal = None
+            return None
+        key, c = min(todo.items(), key=lambda kc: float(np.linalg.norm(kc[1] - here)))
+        point = self._in_front_of(poly, c, 0.25 * self.reach_tries.get(key, 0))  # a try again: farther in
+        self.reach_goal = (key, point, float(np.linalg.norm(point - here)))
+        return point
+
+    def _in_front_of(self, poly: Polygon, corner: np.ndarray, farther_m: float = 0.0) -> np.ndarray:
+        """The point on the corner's bisector, inside, the robot's clearance (+ ``farther_m``) from its walls."""
+        k = int(np.argmin(np.linalg.norm(poly.corners - corner, axis=1)))
+        na, nb = poly.walls[k - 1].normal, poly.walls[k].normal  # outwards
+        u = -(na + nb)
+        u /= max(float(np.linalg.norm(u)), 1e-9)
+        inward = min(float(-na @ u), float(-nb @ u))
+        return poly.corners[k] + (clearance(self.cfg) + 0.05 + farther_m) / max(inward, 1e-3) * u
+
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
         """Corners whose two walls no echo shows reaching them: a wall heard only far from its corner
         may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
@@ -436,9 +480,10 @@ class FastPlanner:
         ``CORNER_REACH_M`` of it) or by both walls' first-order reflection points that near."""
         n = len(poly.walls)
         reach = [np.inf] * (2 * n)  # per corner k: side before (walls[k-1]), side after (walls[k])
+        near = math.radians(MATCH_ANGLE_DEG), REACH_MATCH_M  # the wall is there: drift may have moved its view
         for h in self.map.examined:
             for i, w in enumerate(poly.walls):
-                if not approx_equal(h.wall, w, *self._tols()):
+                if not approx_equal(h.wall, w, *near):
                     continue
                 pts = reflection_points(h.image, h.mics, h.source)
                 pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -520,7 +565,8 @@ class FastPlanner:
         else:
             goal = here + self.rng.normal(size=2)
         a0 = self.rng.uniform(0, 2 * math.pi)
-        if self.corner_goal is not None and self.goal is self.corner_goal[1]:  # a corner's listening point
+        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
+        if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             d = self.goal - here
             dist = float(np.linalg.norm(d))
             s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
