@@ -448,9 +448,8 @@ def cmd_service(args: argparse.Namespace, rest: list[str]) -> int:
     raise CliError(f"{args.command}: no service of that name is installed")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="roomhear", description="A robot that maps a room by ear.")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+def add_sim_commands(sub: Any) -> None:
+    """``measure`` and ``mission``."""
     m = sub.add_parser("measure", help="one simulated stop: sweep, RIRs, picked TOAs against the truth")
     add_world_options(m)
     m.add_argument("--rotation", type=float, default=0.0, help="arm turret rotation, degrees")
@@ -472,6 +471,9 @@ def build_parser() -> argparse.ArgumentParser:
     mi.add_argument("--rirs", choices=("on", "off"), default="on", help="record the RIRs (default on)")
     mi.set_defaults(func=cmd_mission)
 
+
+def add_ros2_commands(sub: Any) -> None:
+    """``replay`` and ``urdf`` (docs/ros2.md)."""
     rp = sub.add_parser("replay", help="a recorded mission re-run on its recording (docs/ros2.md)")
     rp.add_argument("dir", help="the recording's folder (roomhear mission --record)")
     rp.add_argument("--reanalyse", action="store_true", help="run the estimation and the planner on it")
@@ -483,6 +485,13 @@ def build_parser() -> argparse.ArgumentParser:
     ur.add_argument("--mic-height", type=float, default=0.5, help="the array's plane above the floor, m")
     ur.add_argument("--out", help="write it here (default: print it)")
     ur.set_defaults(func=cmd_urdf)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="roomhear", description="A robot that maps a room by ear.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    add_sim_commands(sub)
+    add_ros2_commands(sub)
 
     u = sub.add_parser("up", help="start the sim world, the drivers and the planner as services")
     add_world_options(u)

@@ -115,10 +115,12 @@ def test_a_row_reruns_alone_with_roomhear_mission(tmp_path, capsys, scenario):
     s = evaluate(scenario, 1, ["fast"], 4, tmp_path, jobs=1)
     row = s["rows"][0]
     args = shlex.split(row["command"])[1:] + ["--out", str(tmp_path / "again.json")]
-    assert main(args) == 0
+    assert main(args) == (0 if row["claimed"] else 1)  # a mission that ended unresolved exits 1, alone too
     again = json.loads((tmp_path / "again.json").read_text())
     assert again["stops"] == row["stops"] and again["measurements"] == row["measurements"]
-    assert [e * 100 for e in again["errors"]["side_error_m"]] == pytest.approx(row["side_error_cm"])
+    assert again["reason"] == row["reason"]
+    if row["success"]:
+        assert [e * 100 for e in again["errors"]["side_error_m"]] == pytest.approx(row["side_error_cm"])
 
 
 def test_eval_refuses_bad_options(capsys, tmp_path):
