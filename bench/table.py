@@ -1,6 +1,6 @@
 """Print the Monte-Carlo tables from the summaries `bench/montecarlo.sh` (flat) or `bench/montecarlo3d.sh` wrote.
 
-Run: python bench/table.py [OUT_DIR [IMG_DIR]]   (with IMG_DIR: also the overlaid histograms of the flat world)
+Run: python bench/table.py [OUT_DIR [IMG_DIR]] [--record]   (IMG_DIR: also the flat world's overlaid histograms)
      python bench/table.py --3d [OUT_DIR] [--record]
 """
 
@@ -20,26 +20,25 @@ def fmt(x: float | None, spec: str = ".4f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-def main() -> None:
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/eval")
-    print(
+def main(out: Path) -> str:
+    lines = [
         "| scenario | planner | trials | success | dimension error cm: median / mean / p95 / max | corner error cm p95 "
         "| stops: median / mean / p95 / max | sweeps median | rig time median / p95 | compute s/trial "
-        "| wrong successes |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+        "| wrong successes |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     runs = [(scen, planner) for scen in ("fixed", "random", "polygon", "noisy") for planner in ("paper", "fast")]
     for scen, planner in [*runs, ("lshape", "fast")]:
         f = out / f"{scen}-{planner}" / "summary.json"
         if not f.exists():
-            print(f"| {scen} | {planner} | not run | | | | | | | | |")
+            lines.append(f"| {scen} | {planner} | not run | | | | | | | | |")
             continue
         summary = json.loads(f.read_text())
         st = summary["planners"][planner]
         wrong = sum(wrong_success(r) for r in summary["rows"] if r["planner"] == planner)
         de, ce, sp = st["dimension_error_cm"], st["corner_error_cm"], st["stops"]
         rt, sw, ct = st["rig_time_s"], st["sweeps"], st["compute_time_s"]
-        print(
+        lines.append(
             f"| {scen} | {planner} | {st['trials']} | {st['success_rate'] * 100:.1f} % | "
             f"{fmt(de['median'])} / {fmt(de['mean'])} / {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
             f"{fmt(sp['median'], '.0f')} / {fmt(sp['mean'], '.1f')} / {fmt(sp['p95'], '.1f')} / "
@@ -47,6 +46,7 @@ def main() -> None:
             f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} / {fmt(rt['p95'] and rt['p95'] / 60, '.1f')} min | "
             f"{fmt(ct['mean'], '.2f')} | {wrong} |"
         )
+    return "\n".join(lines)
 
 
 def overlays(out: Path, img: Path) -> None:
@@ -131,6 +131,12 @@ if __name__ == "__main__":
 
             record("montecarlo3d", text, "bash bench/montecarlo3d.sh OUT && python bench/table.py --3d OUT --record")
     else:
-        main()
-        if len(sys.argv) > 2:
-            overlays(Path(sys.argv[1]), Path(sys.argv[2]))
+        args = [a for a in sys.argv[1:] if not a.startswith("--")]
+        text = main(Path(args[0] if args else "out/eval"))
+        print(text)
+        if len(args) > 1:
+            overlays(Path(args[0]), Path(args[1]))
+        if "--record" in sys.argv:
+            from record import record
+
+            record("montecarlo", text, "bash bench/montecarlo.sh OUT && python bench/table.py OUT --record")
