@@ -23,6 +23,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -81,6 +82,22 @@ STUCK_STOPS = 5  # stops without a new wall, in a room still open, before the ro
 YOUNG_RECENT_STOPS = 10  # ... heard within this many stops (an older one is more likely a stray)
 YOUNG_LISTEN_M = 2.0  # ... listened to from at most this far (its echo then comes back from 4 m)
 DRIFT_SIGMAS = 3.0  # a young wall alone may correct the pose by up to this many sigmas of odometry drift
+
+
+Goal = tuple[tuple[int, int], np.ndarray, float]  # a corner's key, where to listen for it, how far it was
+
+
+def corner_key(p: np.ndarray) -> tuple[int, int]:
+    """A corner, to 5 cm: the same corner from one polygon to the next."""
+    return round(float(p[0]) * 20), round(float(p[1]) * 20)
+
+
+def approaching(goal: Goal, todo: Collection[tuple[int, int]], here: np.ndarray) -> Goal | None:
+    """The goal kept, nearer now, while its corner is still to do and the robot is getting there;
+    None once it has arrived or stopped getting nearer (the caller counts a try)."""
+    key, point, before = goal
+    dist = float(np.linalg.norm(point - here))
+    return (key, point, dist) if key in todo and dist > ARRIVED_M and dist < before - 0.05 else None
 
 
 class Match(NamedTuple):
@@ -161,12 +178,12 @@ class FastPlanner:
         self.visited: list[np.ndarray] = [np.zeros(2)]
         self.goal: np.ndarray | None = None
         self.corner_tries: dict[tuple[int, int], int] = {}
-        self.corner_goal: tuple[tuple[int, int], np.ndarray, float] | None = None
+        self.corner_goal: Goal | None = None
         self.unchecked: list[tuple[int, int]] = []
         self.following: Track | None = None  # the candidate the last move went to hear again
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
         self.reach_tries: dict[tuple[int, int], int] = {}
-        self.reach_goal: tuple[tuple[int, int], np.ndarray, float] | None = None
+        self.reach_goal: Goal | None = None
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -367,7 +384,7 @@ class FastPlanner:
         here = self.pose[:2]
         todo = {}
         for ch in left:
-            key = (round(float(ch.apex[0]) * 20), round(float(ch.apex[1]) * 20))  # the corner, to 5 cm
+            key = corner_key(ch.apex)
             if self.corner_tries.get(key, 0) >= CORNER_TRIES:
                 if key not in self.unchecked:
                     self.unchecked.append(key)
@@ -377,11 +394,11 @@ class FastPlanner:
             self.corner_goal = None
             return None
         if self.corner_goal is not None:
-            key, point, dist_before = self.corner_goal
-            dist = float(np.linalg.norm(point - here))
-            if key in todo and dist > ARRIVED_M and dist < dist_before - 0.05:
-                self.corner_goal = (key, point, dist)
-                return point
+            nearer = approaching(self.corner_goal, todo, here)
+            if nearer is not None:
+                self.corner_goal = nearer
+                return nearer[1]
+            key = self.corner_goal[0]
             self.corner_tries[key] = self.corner_tries.get(key, 0) + 1  # arrived, or no nearer: a try
             if key in todo and self.corner_tries[key] >= CORNER_TRIES:
                 del todo[key]
@@ -444,15 +461,15 @@ class FastPlanner:
         here = self.pose[:2]
         todo = {}
         for c in self._corners_unreached(poly):
-            key = (round(float(c[0]) * 20), round(float(c[1]) * 20))
+            key = corner_key(c)
             if self.reach_tries.get(key, 0) < REACH_TRIES:
                 todo[key] = c
         if self.reach_goal is not None:
-            key, point, before = self.reach_goal
-            dist = float(np.linalg.norm(point - here))
-            if key in todo and dist > ARRIVED_M and dist < before - 0.05:
-                self.reach_goal = (key, point, dist)
-                return point
+            nearer = approaching(self.reach_goal, todo, here)
+            if nearer is not None:
+                self.reach_goal = nearer
+                return nearer[1]
+            key = self.reach_goal[0]
             self.reach_tries[key] = self.reach_tries.get(key, 0) + 1  # arrived, or no nearer: a try
             if self.reach_tries[key] >= REACH_TRIES:
                 todo.pop(key, None)
