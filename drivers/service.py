@@ -1,13 +1,15 @@
 """A driver service: one backend behind its Zenoh keys, a liveliness token and a state publication.
 
 ``roomhear driver base|arms|audio --rig RIG.toml [--connect ENDPOINT]``. The
-backend is whatever the rig file names; the service moves messages and keeps
-the rules no backend may skip:
+backend is whatever the rig file names; the service takes it through its
+lifecycle (``contracts.lifecycle``: configured and activated before anything
+is served, deactivated and closed on exit), moves messages and keeps the
+rules no backend may skip:
 
 - Emergency stop: any sample on ``roomhear/<robot>/estop`` halts the backend
   (``halt()``, from a thread of its own, so a command in progress cannot delay
   it) and latches; motion verbs then answer ``estopped`` until a
-  ``roomhear/<robot>/<kind>/rearm`` query for exactly that key. Whether a
+  ``roomhear/<robot>/<kind>/rearm`` query for exactly that key (``recover()``). Whether a
   command was cut by the stop or refused after it, it reports ``estopped``,
   never success. The latch outlives this process: a driver that starts asks
   every service's ``safety`` (the planner persists the robot's latch) and comes
@@ -33,6 +35,7 @@ from drivers.audio.quality import RecordingFault
 from drivers.world.client import WorldClient
 from roomhear_svc import registry, transport
 from roomhear_svc.contracts import keys
+from roomhear_svc.contracts.lifecycle import Lifecycle
 from roomhear_svc.contracts.messages import (
     Ack,
     ArmsSet,
@@ -52,7 +55,9 @@ READS = {"pose", "get", "frame", "safety"}  # every other verb is a command: exa
 class Safety:
     """The emergency-stop latch of one driver: tripped by any estop sample, cleared only by ``rearm``."""
 
-    def __init__(self, kind: str, robot: str, backend: Any, publish: Callable[[bytes], None] | None = None) -> None:
+    def __init__(
+        self, kind: str, robot: str, backend: Lifecycle, publish: Callable[[bytes], None] | None = None
+    ) -> None:
         self.kind, self.robot, self.backend = kind, robot, backend
         self.publish = publish
         self.tripped = threading.Event()
@@ -77,8 +82,7 @@ class Safety:
                 return
             seen = self._seen
             try:
-                halt = getattr(self.backend, "halt", None)
-                (halt or self.backend.stop)()
+                self.backend.halt()
                 self.last_halt_s = time.monotonic() - seen
                 detail = ""
             except Exception as exc:  # a backend that cannot halt is the worst news: say it loudly
@@ -88,8 +92,10 @@ class Safety:
 
     def _announce(self, detail: str = "") -> None:
         if self.publish is not None:
-            st = {"estopped": self.tripped.is_set(), "halt_s": self.last_halt_s, "detail": detail}
-            self.publish(json.dumps(st).encode())
+            st = SafetyState(
+                estopped=self.tripped.is_set(), halt_s=self.last_halt_s, detail=detail, backend=self.backend.lifecycle
+            )
+            self.publish(st.model_dump_json().encode())
 
     def latch(self, detail: str) -> None:
         """Come up latched: the robot's stop was latched when this driver (re)started."""
@@ -100,7 +106,7 @@ class Safety:
         """The ``safety`` read: whether this driver holds the latch."""
         if p:
             Empty.model_validate_json(p)
-        st = SafetyState(estopped=self.tripped.is_set(), halt_s=self.last_halt_s)
+        st = SafetyState(estopped=self.tripped.is_set(), halt_s=self.last_halt_s, backend=self.backend.lifecycle)
         return st.model_dump_json().encode()
 
     def check(self) -> None:
@@ -110,7 +116,8 @@ class Safety:
             )
 
     def rearm(self, lock: threading.Lock) -> Callable[[bytes], bytes]:
-        """The ``rearm`` verb: clear the backend's faults and the latch (after the command in hand ends)."""
+        """The ``rearm`` verb: the backend's ``recover`` (faults cleared, armed again), then the latch
+        (after the command in hand ends)."""
 
         def run(p: bytes) -> bytes:
             if p:
@@ -118,9 +125,7 @@ class Safety:
             if not lock.acquire(timeout=30.0):
                 raise transport.RemoteError("busy", "a command is still running; try again")
             try:
-                rearm = getattr(self.backend, "rearm", None)
-                if rearm is not None:
-                    rearm()
+                self.backend.recover()
                 self.tripped.clear()
             finally:
                 lock.release()
@@ -238,14 +243,19 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
             # ``up`` starts the world beside the drivers: a sim backend asks it for state at once
             logging.getLogger(f"roomhear.driver.{kind}").warning("no simulated world after %s s", WORLD_WAIT_S)
         backend = registry.create(kind, section.backend, {**section.options, **options}, world)
+        backend.configure()  # a bus or device that cannot be opened ends the driver here, before it serves
         lock = threading.Lock()
         svc = transport.Service(s, rig.robot, kind)
         safety_pub = svc.publisher("safety")
         safety = Safety(kind, rig.robot, backend, safety_pub.put)
         estop_sub = s.declare_subscriber(keys.estop(rig.robot), safety.on_estop)
-        holder = latch_holder(s, rig.robot)  # before serving anything: no command runs unlatched
+        holder = latch_holder(s, rig.robot)  # before arming or serving anything: no command runs unlatched
         if holder is not None:
-            safety.latch(f"{holder} holds the emergency-stop latch")
+            safety.latch(f"{holder} holds the emergency-stop latch")  # halted unarmed; rearm arms it
+        else:
+            with lock:
+                if not safety.tripped.is_set():
+                    backend.activate()
         for verb, h in handlers(kind, backend, lock, safety, section.max_attempts).items():
             svc.serve(verb, h, command=verb not in READS)
         svc.serve("rearm", safety.rearm(lock), command=True)
@@ -266,9 +276,7 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
         estop_sub.undeclare()
         svc.close()
         safety.close()
-        close = getattr(backend, "close", None)
-        if close:
-            close()
+        backend.close()  # deactivate (motors idle), then the bus
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from roomhear_svc import registry
+from roomhear_svc.contracts.lifecycle import bring_up
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 
 
@@ -18,11 +19,14 @@ class Rig:
 
 
 def sim_rig(world_options: dict[str, Any], audio_options: dict[str, Any] | None = None) -> Rig:
-    """World plus sim backends for base, arms and audio, all acting on one world."""
+    """World plus sim backends for base, arms and audio, all acting on one world, active."""
     world = registry.create("world", "sim", world_options)
-    return Rig(
+    rig = Rig(
         base=registry.create("base", "sim", {}, world),
         arms=registry.create("arms", "sim", {}, world),
         audio=registry.create("audio", "sim", audio_options or {}, world),
         world=world,
     )
+    for backend in (rig.base, rig.arms, rig.audio):
+        bring_up(backend)
+    return rig

@@ -1,15 +1,18 @@
 """Backends and planners by name, through entry-point groups.
 
 As python-can finds its interfaces: in ``roomhear.backends``, ``<kind>.<name>``
-(``audio.sim``, ``arms.odrive_can``, ``world.sim``) maps to a factory
-``f(options, world)``; in ``roomhear.planners``, a name to a class built from
-the mission config. roomhear_svc never imports a backend or planner module
-here, so a third party can ship one (and the planners' shared base need not
-know its implementations).
+(``audio.sim``, ``arms.odrive_can``, ``world.sim``) maps to a factory: a
+hardware backend's is ``f(options)``, a simulated one's ``f(options, world)``
+(only a sim backend is given the world: nothing on a rig can reach into the
+simulation). A backend is built unconfigured (``contracts.lifecycle``). In
+``roomhear.planners``, a name to a class built from the mission config.
+roomhear_svc never imports a backend or planner module here, so a third party
+can ship one (and the planners' shared base need not know its implementations).
 """
 
 from __future__ import annotations
 
+import inspect
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
 
@@ -37,8 +40,18 @@ def load(kind: str, name: str) -> Any:
     )
 
 
+def wants_world(factory: Any) -> bool:
+    return "world" in inspect.signature(factory).parameters
+
+
 def create(kind: str, name: str, options: dict[str, Any] | None = None, world: Any = None) -> Any:
-    return load(kind, name)(dict(options or {}), world)
+    """The backend, built and not yet configured; ``world`` goes to simulated backends only."""
+    factory = load(kind, name)
+    if wants_world(factory):
+        if world is None:
+            raise ValueError(f"backend: {kind} backend {name!r} simulates hardware and needs a world")
+        return factory(dict(options or {}), world)
+    return factory(dict(options or {}))
 
 
 def planners() -> list[str]:

@@ -27,7 +27,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import can
 
@@ -254,15 +253,3 @@ class SimulatedODrives:
         self._stop.set()
         self._thread.join(2.0)
         self.bus.shutdown()
-
-
-def simulated_from(options: dict[str, Any], node_ids: list[int], **hooks: Any) -> SimulatedODrives:
-    return SimulatedODrives(
-        node_ids,
-        channel=str(options.get("channel", "roomhear")),
-        interface=str(options.get("interface", "virtual")),
-        time_scale=float(options.get("sim_time_scale", 1.0)),
-        heartbeat_period_s=float(options.get("sim_heartbeat_period_s", 0.1)),
-        watchdog_timeout_s=options.get("sim_watchdog_timeout_s"),
-        **hooks,
-    )

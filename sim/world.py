@@ -307,7 +307,7 @@ class World:
         return rel @ np.array([[c, -s], [s, c]])
 
 
-def create(options: dict[str, object], _world: object = None) -> World:
+def create(options: dict[str, object]) -> World:
     """Entry-point factory (``world.sim``): a World from plain options.
 
     ``room``: ``{"corners": [[x, y], ...], "rt60"?, "c"?, "height"?}``; ``start``: [x, y];

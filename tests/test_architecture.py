@@ -47,6 +47,19 @@ def test_drivers_use_only_the_contracts_side_of_roomhear_svc():
     assert bad == []
 
 
+def is_sim_backend(path: str) -> bool:
+    name = Path(path).name
+    return "/backends/" in path and (name == "sim.py" or name.endswith("_sim.py"))
+
+
+def test_only_sim_backends_and_the_world_service_import_the_simulator():
+    """A hardware backend runs on a rig as it runs in CI: it cannot reach into the simulation."""
+    users = {f for f, m in imports("drivers") if m.split(".")[0] == "sim"}
+    bad = sorted(f for f in users if not is_sim_backend(f) and not f.startswith("drivers/world/"))
+    assert bad == []
+    assert {"drivers/arms/backends/odrive_can_sim.py", "drivers/base/backends/odrive_can_sim.py"} <= users
+
+
 def test_keys_are_built_and_parsed_in_one_module():
     from roomhear_svc.contracts import keys
 

@@ -28,6 +28,7 @@ from drivers.service import Safety, handlers
 from drivers.world.service import SimArms, SimMove, SimRender, serve_world
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
+from roomhear_svc.contracts.lifecycle import bring_up
 from roomhear_svc.contracts.messages import ArmsSet, BaseMove, Empty, MeasureRequest, ResultRequest
 from roomhear_svc.planner_service import PlannerService
 from roomhear_svc.registry import create
@@ -95,6 +96,7 @@ def rig():
     world = create_world({"room": ROOM, "start": [2.0, 2.0], "seed": 1, "engine": "fast"})
     backends = {k: create(k, "sim", {"fidelity": "sweep"} if k == "audio" else {}, world) for k in ("base", "arms")}
     backends["audio"] = SimAudio(world, SimAudioOptions(fidelity="rir"))
+    bring_up(backends["audio"])
     lock = threading.Lock()
     verbs = {}
     for kind, b in backends.items():

@@ -16,9 +16,10 @@ import cantools
 import numpy as np
 import pytest
 
-from drivers.arms.backends.odrive_can import create as arms_create
+from drivers.arms.backends.odrive_can_sim import create as sim_arms_create
 from drivers.can import cansimple as cs
 from drivers.can.odrive import AxisFault, ODriveBus
+from roomhear_svc.contracts.lifecycle import bring_up
 from roomhear_svc.contracts.messages import ArmsSet
 from sim.odrive import SimulatedODrives
 
@@ -74,18 +75,15 @@ def test_arms_commands_decode_to_the_intended_values(dbc, tmp_path):
     tap = can.Bus(interface="virtual", channel=channel)
     rec = Recorder()
     notifier = can.Notifier(tap, [rec])
-    arms = arms_create(
-        {
-            "channel": channel,
-            "simulate_axes": True,
-            "sim_time_scale": 50.0,
-            "turret_gear_ratio": 20.0,
-            "lead_m_per_turn": 0.004,
-        }
+    arms = sim_arms_create(
+        {"channel": channel, "sim_time_scale": 50.0, "turret_gear_ratio": 20.0, "lead_m_per_turn": 0.004}, None
     )
+    bring_up(arms)
     try:
         rec.frames.clear()
         arms.set(ArmsSet(rotation_rad=math.pi / 4, extensions_m=[0.2, 0.3, 0.4, 0.5]))
+        time.sleep(0.3)  # a heartbeat or two after the move
+        frames = list(rec.frames)  # the move's; closing sets the axes idle after it
     finally:
         arms.close()
         notifier.stop()
@@ -93,7 +91,7 @@ def test_arms_commands_decode_to_the_intended_values(dbc, tmp_path):
     want = {0: 20.0 / 8, 1: 25.0, 2: 50.0, 3: 75.0, 4: 100.0}  # turns: 1/8 turret turn x 20; (e - 0.1) / 0.004
     got = {}
     seen = set()
-    for msg in rec.frames:
+    for msg in frames:
         if msg.is_remote_frame:  # position polls, and the watchdog's feed whenever its period comes round
             assert msg.arbitration_id & 0x1F in (cs.GET_ENCODER_ESTIMATES, cs.GET_VBUS_VOLTAGE)
             continue
@@ -144,9 +142,8 @@ def test_arming_sends_the_documented_mode_and_state(dbc):
 
 def test_every_frame_is_logged_in_a_format_python_can_reads(tmp_path):
     log = tmp_path / "arms.log"
-    arms = arms_create(
-        {"channel": f"log-{time.monotonic_ns()}", "simulate_axes": True, "sim_time_scale": 50.0, "can_log": str(log)}
-    )
+    arms = sim_arms_create({"channel": f"log-{time.monotonic_ns()}", "sim_time_scale": 50.0, "can_log": str(log)}, None)
+    bring_up(arms)
     arms.set(ArmsSet(rotation_rad=0.3, extensions_m=[0.3] * 4))
     arms.close()
     frames = list(can.LogReader(str(log)))

@@ -1,8 +1,9 @@
 """One behavioural suite per driver Protocol, run against every backend and through Zenoh.
 
-Backends: the sim backends in-process; odrive_can on simulated ODrive axes
-(python-can virtual bus); sounddevice with a stand-in device; and the Zenoh
-proxies in front of the sim backends served by driver services.
+Backends: the sim backends in-process; odrive_can_sim (the odrive_can backend
+on simulated ODrive axes, python-can virtual bus); sounddevice with a stand-in
+device; and the Zenoh proxies in front of the sim backends served by driver
+services. Every backend's lifecycle is checked here too.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from drivers.service import handlers
 from drivers.world.client import WorldClient
 from drivers.world.service import serve_world
 from roomhear_svc import registry, transport
+from roomhear_svc.contracts.lifecycle import LifecycleState, NotActive, bring_up
 from roomhear_svc.contracts.messages import ArmsSet, BaseMove, MeasureRequest
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.estimation.toa import direct_index, pick
@@ -33,7 +35,7 @@ from tests.services import free_port
 
 ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 WORLD = {"room": ROOM, "seed": 2, "start": [1.0, 2.5], "heading_deg": 180.0}
-CAN_SIM = {"simulate_axes": True, "sim_time_scale": 50.0}
+CAN_SIM = {"sim_time_scale": 50.0}
 
 
 @contextmanager
@@ -48,6 +50,7 @@ def zenoh_rig(kind: str) -> Iterator[tuple[object, object]]:
         wsvc = serve_world(srv, "t", world)
         st.callback(wsvc.close)
         backend = registry.create(kind, "sim", {} if kind != "audio" else {"fidelity": "rir"}, WorldClient(srv, "t"))
+        bring_up(backend)
         dsvc = transport.Service(srv, "t", kind)
         for verb, h in handlers(kind, backend, threading.Lock()).items():
             dsvc.serve(verb, h)
@@ -64,18 +67,17 @@ def backend(kind: str, name: str) -> Iterator[tuple[object, object]]:
             yield got
         return
     world = create_world(WORLD)
-    if name == "odrive_can":
-        b = registry.create(kind, name, {**CAN_SIM, "channel": f"{kind}-{time.monotonic_ns()}"}, world)
-        try:
-            yield b, world
-        finally:
-            b.close()
-        return
-    yield registry.create(kind, name, {"fidelity": "rir"} if kind == "audio" else {}, world), world
+    opts = {**CAN_SIM, "channel": f"{kind}-{time.monotonic_ns()}"} if name == "odrive_can_sim" else {}
+    b = registry.create(kind, name, {"fidelity": "rir"} if kind == "audio" else opts, world)
+    bring_up(b)
+    try:
+        yield b, world
+    finally:
+        b.close()
 
 
 # --- Base --------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["sim", "odrive_can", "zenoh"])
+@pytest.mark.parametrize("name", ["sim", "odrive_can_sim", "zenoh"])
 def test_base_contract(name):
     with backend("base", name) as (base, world):
         assert isinstance(base, Base)
@@ -102,7 +104,7 @@ def test_base_refuses_a_step_that_is_too_long():
 
 
 # --- Arms --------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["sim", "odrive_can", "zenoh"])
+@pytest.mark.parametrize("name", ["sim", "odrive_can_sim", "zenoh"])
 def test_arms_contract(name):
     with backend("arms", name) as (arms, world):
         assert isinstance(arms, Arms)
@@ -139,6 +141,14 @@ class FakeDevice:
         self.xrun = xrun
         self.played = 0
 
+    def query_devices(self, device=None):
+        if device not in (None, "stand-in"):
+            raise ValueError(f"No input/output device matching {device!r}")  # as PortAudio says it
+        return {"name": "stand-in", "max_input_channels": 5, "max_output_channels": 2}
+
+    def stop(self):
+        self.stopped = True  # sounddevice.stop(): whatever plays, silenced
+
     def get_status(self):
         return self.xrun  # PortAudio's CallbackFlags are truthy when an xrun happened
 
@@ -162,7 +172,9 @@ def sounddevice_backend():
     rirs = render_rirs(room, src, src + mics, 48_000, 0.05, "fast")
     dev = FakeDevice(rirs, latency=317, fs=48_000)
     opts = SoundDeviceOptions(sweep=SweepConfig(fs_hz=48_000, duration_s=0.5))
-    return SoundDeviceAudio(opts, sd=dev), rirs, mics
+    audio = SoundDeviceAudio(opts, sd=dev)
+    bring_up(audio)
+    return audio, rirs, mics
 
 
 @pytest.mark.parametrize("name", ["sim", "zenoh", "sounddevice"])
@@ -283,3 +295,116 @@ def test_a_trace_logs_each_query_in_causal_order_across_sessions(tmp_path, monke
     worker = {e: name for _, e, k, name in lines if k.endswith("worker")}
     assert inline["in"] == inline["start"]  # answered in the thread Zenoh handed it to
     assert worker["in"] != worker["start"] == "echo/worker"  # queued for the verb's own thread
+
+
+# --- Lifecycle: every backend --------------------------------------------------------------
+def _command(kind: str, b):
+    if kind == "base":
+        return b.move(BaseMove(dx_m=0.1, dy_m=0.0))
+    if kind == "arms":
+        return b.set(ArmsSet(rotation_rad=0.2, extensions_m=[0.2] * 4))
+    return b.measure(MeasureRequest(rir_length_s=0.05, mics_m=[[0.3, 0], [0, 0.3], [-0.3, 0], [0, -0.3]]))
+
+
+@contextmanager
+def lifecycle_subject(kind: str, name: str) -> Iterator[tuple[object, object]]:
+    """(backend, probe): ``probe()`` is what the backend has done to the world or the hardware so far."""
+    if name == "sounddevice":
+        b, _, _ = sounddevice_backend()
+        b.close()
+        b = SoundDeviceAudio(b.o, sd=b.sd)
+        yield b, lambda: b.sd.played
+        return
+    if name == "odrive_can":  # the hardware backend, on simulated axes it knows nothing of
+        from sim.odrive import SimulatedODrives
+
+        channel = f"lc-{kind}-{time.monotonic_ns()}"
+        nodes = [5, 6] if kind == "base" else [0, 1, 2, 3, 4]
+        axes = SimulatedODrives(nodes, channel, time_scale=50.0)
+        try:
+            b = registry.create(kind, name, {"channel": channel})
+            yield b, lambda: [(ax.state, round(ax.sample(axes.now())[0], 6)) for ax in axes.axes.values()]
+            b.close()
+        finally:
+            axes.close()
+        return
+    world = create_world(WORLD)
+    opts = {"fidelity": "rir"} if kind == "audio" else ({**CAN_SIM, "channel": f"lc-{time.monotonic_ns()}"}
+                                                         if name == "odrive_can_sim" else {})  # fmt: skip
+    b = registry.create(kind, name, opts, world)
+    yield b, lambda: (world.pose.tolist(), world.rotation_rad, list(world.extensions_m), world.renders)
+    b.close()
+
+
+@pytest.mark.parametrize(
+    ("kind", "name"),
+    [("base", "sim"), ("base", "odrive_can"), ("base", "odrive_can_sim"), ("arms", "sim"), ("arms", "odrive_can"),
+     ("arms", "odrive_can_sim"), ("audio", "sim"), ("audio", "sounddevice")],
+)  # fmt: skip
+def test_every_backend_follows_the_lifecycle_and_refuses_commands_until_active(kind, name):
+    with lifecycle_subject(kind, name) as (b, probe):
+        S = LifecycleState
+        assert b.lifecycle == S.UNCONFIGURED
+        before = probe()
+        with pytest.raises(NotActive, match="unconfigured"):
+            _command(kind, b)
+        b.configure()  # the bus or device open, nothing armed
+        assert b.lifecycle == S.INACTIVE
+        with pytest.raises(NotActive, match="inactive"):
+            _command(kind, b)
+        assert probe() == before  # built and configured: nothing moved, nothing played
+        with pytest.raises(NotActive, match="configure"):
+            b.configure()
+        b.activate()
+        assert b.lifecycle == S.ACTIVE
+        _command(kind, b)
+        moved = probe()
+        assert moved != before
+        b.halt()
+        assert b.lifecycle == S.ESTOPPED
+        with pytest.raises(NotActive, match="estopped"):
+            _command(kind, b)
+        assert probe() == moved
+        b.recover()
+        assert b.lifecycle == S.ACTIVE
+        _command(kind, b)
+        b.deactivate()
+        assert b.lifecycle == S.INACTIVE
+        settled = probe()
+        with pytest.raises(NotActive, match="inactive"):
+            _command(kind, b)
+        assert probe() == settled
+        b.close()
+        assert b.lifecycle == S.UNCONFIGURED
+        b.close()  # closing twice is harmless
+
+
+def test_the_hardware_backends_leave_the_motors_idle_until_activated_and_after_deactivation():
+    from sim.odrive import CLOSED_LOOP, IDLE, SimulatedODrives
+
+    channel = f"lc-idle-{time.monotonic_ns()}"
+    axes = SimulatedODrives([0, 1, 2, 3, 4], channel, time_scale=50.0)
+    try:
+        arms = registry.create("arms", "odrive_can", {"channel": channel})
+        arms.configure()
+        time.sleep(0.05)
+        assert {ax.state for ax in axes.axes.values()} == {IDLE}  # configured: the bus is open, no motor energised
+        arms.activate()
+        assert {ax.state for ax in axes.axes.values()} == {CLOSED_LOOP}
+        arms.deactivate()
+        deadline = time.monotonic() + 2.0
+        while {ax.state for ax in axes.axes.values()} != {IDLE}:
+            assert time.monotonic() < deadline, "the axes were not set idle"
+            time.sleep(0.005)
+        arms.close()
+    finally:
+        axes.close()
+
+
+def test_only_simulated_backends_are_given_the_world():
+    with pytest.raises(ValueError, match="needs a world"):
+        registry.create("arms", "odrive_can_sim", {})
+    for name in registry.available("arms") + registry.available("base") + registry.available("audio"):
+        for kind in ("arms", "base", "audio"):
+            if name in registry.available(kind):
+                assert registry.wants_world(registry.load(kind, name)) == name.endswith("sim"), (kind, name)

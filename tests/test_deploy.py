@@ -28,6 +28,11 @@ def test_rig_files_validate(path):
             from drivers.base.backends.odrive_can import BaseCanOptions
 
             (BaseCanOptions if kind == "base" else ArmsCanOptions)(**section.options)
+        if section.backend == "odrive_can_sim":
+            from drivers.arms.backends.odrive_can_sim import ArmsCanSimOptions
+            from drivers.base.backends.odrive_can_sim import BaseCanSimOptions
+
+            (BaseCanSimOptions if kind == "base" else ArmsCanSimOptions)(**section.options)
         if section.backend == "sounddevice":
             from drivers.audio.backends.sounddevice import SoundDeviceOptions
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from drivers.arms.backends.odrive_can import ArmsCanOptions, ArmsODrive
+from drivers.arms.backends.odrive_can import ArmsCanOptions
+from drivers.arms.backends.odrive_can_sim import ArmsCanSimOptions, SimulatedArmsODrive
 from drivers.audio.backends.sim import SimAudio, SimAudioOptions
 from drivers.audio.quality import RecordingFault, check_recording
 from drivers.base.backends.odrive_can import BaseCanOptions
@@ -19,6 +20,7 @@ from drivers.can import cansimple as cs
 from drivers.can.odrive import AxisFault, ODriveBus
 from drivers.service import Safety, handlers
 from roomhear_svc import transport
+from roomhear_svc.contracts.lifecycle import bring_up
 from roomhear_svc.contracts.messages import ArmsSet, MeasureRequest
 from roomhear_svc.up import BACKOFF_S, MAX_RESTARTS, Supervisor
 from sim.odrive import SimulatedODrives
@@ -30,8 +32,9 @@ ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 
 def test_an_emergency_stop_halts_moving_can_axes_within_100ms_and_latches_until_rearmed():
     """Real time (time scale 1): the extensions take 2.5 s for 0.4 m; the stop comes 0.4 s in."""
-    opts = ArmsCanOptions(channel=f"estop-{time.monotonic_ns()}", simulate_axes=True, sim_time_scale=1.0)
-    arms = ArmsODrive(opts)
+    opts = ArmsCanSimOptions(channel=f"estop-{time.monotonic_ns()}", sim_time_scale=1.0)
+    arms = SimulatedArmsODrive(opts)
+    bring_up(arms)
     lock = threading.Lock()
     safety = Safety("arms", "t", arms)
     verbs = handlers("arms", arms, lock, safety)
@@ -123,7 +126,9 @@ def test_speed_limits_are_enforced_by_the_driver_options(options, field):
 def sim_audio(faults: dict[int, str]) -> tuple[SimAudio, object]:
     world = create_world({"room": ROOM, "start": [2.0, 2.0], "seed": 1, "engine": "fast"})
     world.set_arms(0.0, np.full(4, 0.3))
-    return SimAudio(world, SimAudioOptions(fidelity="sweep", faults=faults)), world
+    audio = SimAudio(world, SimAudioOptions(fidelity="sweep", faults=faults))
+    bring_up(audio)
+    return audio, world
 
 
 @pytest.mark.parametrize("kind", ["clipped", "silent", "xrun"])

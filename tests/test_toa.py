@@ -1,6 +1,7 @@
 import numpy as np
 
 from drivers.audio.backends.sim import SimAudio, SimAudioOptions
+from roomhear_svc.contracts.lifecycle import bring_up
 from roomhear_svc.contracts.messages import MeasureRequest
 from roomhear_svc.estimation.toa import direct_index, pick, refine
 from sim.acoustics import _pulses, render_rirs
@@ -54,6 +55,7 @@ def test_direct_path_is_found_from_geometry_through_the_sweep_chain(room65):
     world = World(WorldConfig(room=room65, start=(2.0, 2.0), heading_rad=0.3, engine="pra"))
     world.set_arms(0.2, np.array([0.12, 0.25, 0.37, 0.5]))
     audio = SimAudio(world, SimAudioOptions(fidelity="sweep", snr_db=40.0))
+    bring_up(audio)
     meas = audio.measure(MeasureRequest(rir_length_s=0.05))
     true_mics = world.mic_positions()
     for m in range(4):

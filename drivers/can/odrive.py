@@ -294,19 +294,10 @@ class CanBusOptions(BaseModel):
         0.1, gt=0, le=1.0, description="feed the ODrives' watchdogs this often (None: no feeding)"
     )
     can_log: str | None = Field(None, description="log every frame: .log (candump) or .asc (Vector)")
-    simulate_axes: bool = Field(False, description="run simulated ODrive axes on the bus in this process")
-    sim_time_scale: float = Field(1.0, gt=0)
-    sim_heartbeat_period_s: float = Field(0.1, gt=0)
-    sim_watchdog_timeout_s: float | None = Field(
-        None, gt=0, description="simulated axes: the firmware watchdog (axis.config.watchdog_timeout)"
-    )
 
 
-def armed_bus(opts: CanBusOptions, node_ids: list[int], vel: dict[int, float] | None = None) -> ODriveBus:
-    """Open the bus the options describe, wait for every axis' heartbeat, arm them all.
-
-    ``vel``: trajectory speed per node where it differs from ``traj_vel_turns_s``.
-    """
+def open_bus(opts: CanBusOptions, node_ids: list[int]) -> ODriveBus:
+    """Open the bus the options describe and wait for every axis' heartbeat; nothing is armed."""
     bus = ODriveBus(
         opts.interface,
         opts.channel,
@@ -317,15 +308,24 @@ def armed_bus(opts: CanBusOptions, node_ids: list[int], vel: dict[int, float] | 
         opts.heartbeat_timeout_s,
         opts.watchdog_feed_s,
     )
-    speeds = {n: (vel or {}).get(n, opts.traj_vel_turns_s) for n in node_ids}
     try:
         bus.wait_heartbeats(5.0)
-        for n in node_ids:
-            bus.arm_and_wait(n, speeds[n], opts.traj_accel_turns_s2, 2.0, opts.current_limit_a)
     except Exception:
         bus.close()
         raise
     return bus
+
+
+def arm_all(bus: ODriveBus, opts: CanBusOptions, vel: dict[int, float]) -> None:
+    """Closed-loop position control on every axis (``vel``: each one's trajectory speed)."""
+    for n, v in vel.items():
+        bus.arm_and_wait(n, v, opts.traj_accel_turns_s2, 2.0, opts.current_limit_a)
+
+
+def disarm_all(bus: ODriveBus) -> None:
+    """Every axis idle: the motors let go (the arms' lead screws and the wheels hold by friction)."""
+    for n in bus.status:
+        bus.send(n, cs.SET_AXIS_STATE, cs.set_axis_state(cs.AXIS_STATE_IDLE))
 
 
 class _Callback(can.Listener):

@@ -253,6 +253,7 @@ class SafetyState(Message):
     estopped: bool
     halt_s: float | None = None
     detail: str = ""
+    backend: str | None = Field(None, description="a driver's backend lifecycle state (contracts.lifecycle)")
 
 
 class Ack(Message):

@@ -3,23 +3,22 @@
 rotation_rad = 2 pi * turret_turns / turret_gear_ratio
 extension_m  = extension_zero_m + extension_turns * lead_m_per_turn
 
-With ``simulate_axes = true`` (rig ``sim-can.toml``) simulated ODrive axes run on
-the same python-can bus inside this process and are tied to the simulated
-world: each setpoint moves the world's arms, and one the world refuses (an
-arm would touch a wall) comes back as MAX_ENDSTOP_PRESSED before the axis moves.
+Lifecycle: ``configure`` opens the bus and waits for every axis' heartbeat,
+``activate`` arms them, ``deactivate`` sets them idle. Against simulated axes
+(rig ``sim-can.toml``) this same class runs under ``odrive_can_sim``.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 from typing import Any
 
 from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import AxisFault, CanBusOptions, armed_bus, check_speed
-from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, ArmsSet, ArmsState
+from drivers.can.odrive import AxisFault, CanBusOptions, ODriveBus, arm_all, check_speed, disarm_all, open_bus
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
+from roomhear_svc.contracts.messages import EXTENSION_MIN_M, ArmsSet, ArmsState
 
 
 class ArmsCanOptions(CanBusOptions):
@@ -49,23 +48,42 @@ class ArmsCanOptions(CanBusOptions):
         return self
 
 
-class ArmsODrive:
-    def __init__(self, opts: ArmsCanOptions, world: Any = None) -> None:
+class ArmsODrive(LifecycleBackend):
+    def __init__(self, opts: ArmsCanOptions) -> None:
         self.o = opts
         self.nodes = [opts.turret_node, *opts.extension_nodes]
-        self.sim = None
-        if opts.simulate_axes:
-            from sim.odrive import simulated_from
-
-            self._world = world
-            self._settled = {n: 0.0 for n in self.nodes}
-            self._sim_lock = threading.Lock()
-            hooks = {"on_setpoint": self._world_follows} if world is not None else {}
-            self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
         self.vel = {n: opts.traj_vel_turns_s for n in opts.extension_nodes} | {
             opts.turret_node: opts.turret_traj_vel_turns_s
         }
-        self.bus = armed_bus(opts, self.nodes, self.vel)
+        self._bus: ODriveBus | None = None
+
+    @property
+    def bus(self) -> ODriveBus:
+        if self._bus is None:
+            raise RuntimeError("the arms' CAN bus is not open: configure the backend first")
+        return self._bus
+
+    # --- the lifecycle -------------------------------------------------------------------
+    def on_configure(self) -> None:
+        self._bus = open_bus(self.o, self.nodes)
+
+    def on_activate(self) -> None:
+        arm_all(self.bus, self.o, self.vel)
+
+    def on_deactivate(self) -> None:
+        disarm_all(self.bus)
+
+    def on_halt(self) -> None:
+        """Emergency stop (from any thread, even while ``set`` runs)."""
+        self.bus.halt()
+
+    def on_recover(self) -> None:
+        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
+
+    def on_close(self) -> None:
+        if self._bus is not None:
+            self._bus.close()
+            self._bus = None
 
     # --- unit conversion -------------------------------------------------------------
     def _turns(self, rotation_rad: float, extensions_m: list[float]) -> dict[int, float]:
@@ -83,6 +101,16 @@ class ArmsODrive:
 
     # --- the Arms protocol -------------------------------------------------------------
     def set(self, cmd: ArmsSet) -> ArmsState:
+        self.require_active("set")
+        try:
+            st = self._set(cmd)
+        except AxisFault:
+            self.mark_fault()
+            raise
+        self.mark_clear()
+        return st
+
+    def _set(self, cmd: ArmsSet) -> ArmsState:
         for n in self.nodes:  # a limit switch from the last move is cleared by the next command
             hb = self.bus.heartbeat(n)
             if hb.axis_error & ~(cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED | cs.AXIS_ERROR_MIN_ENDSTOP_PRESSED):
@@ -113,31 +141,6 @@ class ArmsODrive:
         for n, p in self._read().items():
             self.bus.send(n, cs.SET_INPUT_POS, cs.set_input_pos(p))
 
-    def halt(self) -> None:
-        """Emergency stop (from any thread, even while ``set`` runs)."""
-        self.bus.halt()
 
-    def rearm(self) -> None:
-        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
-
-    def close(self) -> None:
-        self.bus.close()
-        if self.sim is not None:
-            self.sim.close()
-
-    # --- simulated world glue (only with simulate_axes) ---------------------------------
-    def _world_follows(self, node: int, _start: float, target: float) -> int:
-        """The world's arms take each new target at once; one it refuses trips the axis' limit switch."""
-        with self._sim_lock:
-            trial = dict(self._settled)
-            trial[node] = target
-            st = self._state_from(trial)
-            ext = [min(max(e, EXTENSION_MIN_M), EXTENSION_MAX_M) for e in st.extensions_m]
-            if not self._world.set_arms(st.rotation_rad, ext):
-                return cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED
-            self._settled = trial
-            return 0
-
-
-def create(options: dict[str, Any], world: Any = None) -> ArmsODrive:
-    return ArmsODrive(ArmsCanOptions(**options), world)
+def create(options: dict[str, Any]) -> ArmsODrive:
+    return ArmsODrive(ArmsCanOptions(**options))

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 from typing import Any
 
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import ArmsSet, ArmsState
 from sim.world import World
 
 
-class SimArms:
+class SimArms(LifecycleBackend):
+    """The lifecycle's transitions have nothing to open or arm; commands still need ``active``."""
+
     def __init__(self, world: World) -> None:
         self.world = world
 
     def set(self, cmd: ArmsSet) -> ArmsState:
+        self.require_active("set")
         ok = self.world.set_arms(cmd.rotation_rad, cmd.extensions_m)  # type: ignore[arg-type]
         st = self._state(fresh=False)
         return st if ok else st.model_copy(update={"ok": False, "detail": "an arm would touch a wall; not moved"})

@@ -32,6 +32,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.audio.quality import check_recording
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.measurement.sweep import Sweep, SweepConfig, convolve, deconvolve
 from sim.world import World, mic_offsets
@@ -99,7 +100,7 @@ def in_idle_thread(name: str, work: Callable[[], None]) -> threading.Thread:
     return t
 
 
-class SimAudio:
+class SimAudio(LifecycleBackend):
     def __init__(self, world: World, options: SimAudioOptions) -> None:
         self.world = world
         self.options = options
@@ -115,6 +116,7 @@ class SimAudio:
         return self._sweeps[cfg]
 
     def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
+        self.require_active("measure")
         w = self.world
         opts = self.options
         fs = w.fs_hz
@@ -201,7 +203,7 @@ class SimAudio:
         in_idle_thread("sim-audio/noise", draw)
         self._ahead = (key, shape, fut)
 
-    def halt(self) -> None:
+    def on_halt(self) -> None:
         """A simulated sweep takes no time: nothing is playing to silence."""
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.audio.quality import RecordingFault, check_recording
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.estimation.toa import refine
 from roomhear_svc.measurement.sweep import Sweep, SweepConfig, deconvolve
@@ -41,18 +42,24 @@ class SoundDeviceOptions(BaseModel):
     max_latency_s: float = Field(0.2, gt=0, le=2.0)
 
 
-class SoundDeviceAudio:
+class SoundDeviceAudio(LifecycleBackend):
     def __init__(self, opts: SoundDeviceOptions, sd: Any = None) -> None:
-        if sd is None:
-            import sounddevice  # noqa: PLC0415  (PortAudio is only needed on a rig)
-
-            sd = sounddevice
         self.sd = sd
         self.o = opts
         self.sweep = Sweep(opts.sweep)
         self.seq = 0
 
+    def on_configure(self) -> None:
+        """Load PortAudio (only a rig needs it) and find the device."""
+        if self.sd is None:
+            import sounddevice  # noqa: PLC0415
+
+            self.sd = sounddevice
+        if hasattr(self.sd, "query_devices"):
+            self.sd.query_devices(self.o.device)  # an unknown device fails here, before anything plays
+
     def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
+        self.require_active("measure")
         if req.mics_m is None:
             raise ValueError("mics_m: a real audio device needs the microphone positions from the arms' state")
         o, sweep = self.o, self.sweep
@@ -104,10 +111,10 @@ class SoundDeviceAudio:
             averages=req.averages,
         )
 
-    def halt(self) -> None:
+    def on_halt(self) -> None:
         """Emergency stop: silence the loudspeaker now (the blocking playrec returns, and is refused)."""
         self.sd.stop()
 
 
-def create(options: dict[str, Any], _world: Any = None) -> SoundDeviceAudio:
+def create(options: dict[str, Any]) -> SoundDeviceAudio:
     return SoundDeviceAudio(SoundDeviceOptions(**options))

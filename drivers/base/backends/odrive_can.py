@@ -5,16 +5,15 @@ A relative move is turn-drive-turn; wheel turns from the geometry
 from the wheel encoders. A drive that ends short of its target (the wheels
 stopped: a bumper, a wall) is reported as contact.
 
-With ``simulate_axes = true`` the simulated wheels are tied to the simulated
-world: a straight segment is asked of the world first, and the wheels are
-retargeted to what it allows.
+Lifecycle: ``configure`` opens the bus and waits for both wheels' heartbeats,
+``activate`` arms them, ``deactivate`` sets them idle. Against simulated axes
+(rig ``sim-can.toml``) this same class runs under ``odrive_can_sim``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import threading
 import uuid
 from typing import Any
 
@@ -22,7 +21,8 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import CanBusOptions, armed_bus, check_speed
+from drivers.can.odrive import AxisFault, CanBusOptions, ODriveBus, arm_all, check_speed, disarm_all, open_bus
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
 
 
@@ -48,23 +48,43 @@ class BaseCanOptions(CanBusOptions):
         return self
 
 
-class BaseODrive:
-    def __init__(self, opts: BaseCanOptions, world: Any = None) -> None:
+class BaseODrive(LifecycleBackend):
+    def __init__(self, opts: BaseCanOptions) -> None:
         self.o = opts
         self.nodes = [opts.left_node, opts.right_node]
         self.turns_per_m = opts.wheel_gear_ratio / (2 * math.pi * opts.wheel_radius_m)
-        self.sim = None
-        if opts.simulate_axes:
-            from sim.odrive import simulated_from
-
-            self._world = world
-            self._pending: dict[int, tuple[float, float]] = {}
-            self._sim_lock = threading.Lock()
-            hooks = {"on_setpoint": self._world_moves} if world is not None else {}
-            self.sim = simulated_from(opts.model_dump(), self.nodes, **hooks)
-        self.bus = armed_bus(opts, self.nodes)
+        self.vel = dict.fromkeys(self.nodes, opts.traj_vel_turns_s)
+        self._bus: ODriveBus | None = None
         self.odometry = np.zeros(3)
         self.frame_id = f"odrive-{uuid.uuid4().hex}"  # integrated here: a new process, a new frame
+
+    @property
+    def bus(self) -> ODriveBus:
+        if self._bus is None:
+            raise RuntimeError("the base's CAN bus is not open: configure the backend first")
+        return self._bus
+
+    # --- the lifecycle -------------------------------------------------------------------
+    def on_configure(self) -> None:
+        self._bus = open_bus(self.o, self.nodes)
+
+    def on_activate(self) -> None:
+        arm_all(self.bus, self.o, self.vel)
+
+    def on_deactivate(self) -> None:
+        disarm_all(self.bus)
+
+    def on_halt(self) -> None:
+        """Emergency stop (from any thread, even while ``move`` runs)."""
+        self.bus.halt()
+
+    def on_recover(self) -> None:
+        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
+
+    def on_close(self) -> None:
+        if self._bus is not None:
+            self._bus.close()
+            self._bus = None
 
     def _wheels(self) -> tuple[float, float]:
         """Wheel travel in metres (forward positive) from the encoders."""
@@ -97,6 +117,16 @@ class BaseODrive:
         self.odometry += np.array([d * math.cos(th), d * math.sin(th), dth])
 
     def move(self, cmd: BaseMove) -> BaseMoveResult:
+        self.require_active("move")
+        try:
+            out = self._move(cmd)
+        except AxisFault:
+            self.mark_fault()
+            raise
+        self.mark_clear()
+        return out
+
+    def _move(self, cmd: BaseMove) -> BaseMoveResult:
         dist = math.hypot(cmd.dx_m, cmd.dy_m)
         face = math.atan2(cmd.dy_m, cmd.dx_m) if dist > 0 else 0.0
         half = self.o.track_m / 2
@@ -121,45 +151,6 @@ class BaseODrive:
         for n in self.nodes:
             self.bus.send(n, cs.SET_INPUT_POS, cs.set_input_pos(self.bus.estimates(n)[0]))
 
-    def halt(self) -> None:
-        """Emergency stop (from any thread, even while ``move`` runs)."""
-        self.bus.halt()
 
-    def rearm(self) -> None:
-        self.bus.rearm(
-            dict.fromkeys(self.nodes, self.o.traj_vel_turns_s), self.o.traj_accel_turns_s2, self.o.current_limit_a
-        )
-
-    def close(self) -> None:
-        self.bus.close()
-        if self.sim is not None:
-            self.sim.close()
-
-    # --- simulated world glue (only with simulate_axes) ---------------------------------
-    def _world_moves(self, node: int, start: float, target: float) -> None:
-        """Both wheels' setpoints make one segment: ask the world, then stop the wheels where it allows."""
-        with self._sim_lock:
-            sign = self.o.left_sign if node == self.o.left_node else 1.0
-            self._pending[node] = (start * sign / self.turns_per_m, target * sign / self.turns_per_m)
-            if len(self._pending) < 2:
-                return
-            (l0, l1), (r0, r1) = self._pending[self.o.left_node], self._pending[self.o.right_node]
-            self._pending = {}
-            dl, dr = l1 - l0, r1 - r0
-            tol = 1e-4 * (abs(dl) + abs(dr)) + 1e-6  # setpoints travel as float32
-            if abs(dl) + abs(dr) < 1e-6:
-                return
-            if abs(dl - dr) < tol:  # straight
-                dl = dr = (dl + dr) / 2
-                out = self._world.move(dl, 0.0, 0.0) if abs(dl) > 0 else None
-                if out is not None and out.contact:
-                    assert self.sim is not None  # a world is only ever given with the simulated axes
-                    got = out.travelled_m * math.copysign(1.0, dl)
-                    self.sim.retarget(self.o.left_node, (l0 + got) * self.turns_per_m * self.o.left_sign)
-                    self.sim.retarget(self.o.right_node, (r0 + got) * self.turns_per_m)
-            elif abs(dl + dr) < tol:  # turn on the spot
-                self._world.move(0.0, 0.0, (dr - dl) / self.o.track_m)
-
-
-def create(options: dict[str, Any], world: Any = None) -> BaseODrive:
-    return BaseODrive(BaseCanOptions(**options), world)
+def create(options: dict[str, Any]) -> BaseODrive:
+    return BaseODrive(BaseCanOptions(**options))

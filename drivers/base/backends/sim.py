@@ -4,15 +4,19 @@ from __future__ import annotations
 
 from typing import Any
 
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
 from sim.world import World
 
 
-class SimBase:
+class SimBase(LifecycleBackend):
+    """The lifecycle's transitions have nothing to open or arm; commands still need ``active``."""
+
     def __init__(self, world: World) -> None:
         self.world = world
 
     def move(self, cmd: BaseMove) -> BaseMoveResult:
+        self.require_active("move")
         out = self.world.move(cmd.dx_m, cmd.dy_m, cmd.dtheta_rad)
         return BaseMoveResult(odometry=Pose2D.of(out.odometry), travelled_m=out.travelled_m, contact=out.contact)
 
