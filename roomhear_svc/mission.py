@@ -27,6 +27,7 @@ from roomhear_svc.contracts.messages import (
     Pose2D,
     finish_move,
 )
+from roomhear_svc.contracts.planner import Cluster, Confirmation, MapSnapshot, MapWall, MissionResult
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation import noise
@@ -39,8 +40,6 @@ from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, 
 from roomhear_svc.registry import make_planner
 from roomhear_svc.runtime import background_executor
 
-SCHEMA = "roomhear.mission/2"
-MAP_SCHEMA = "roomhear.map/2"
 NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging (see TrilaterationParams)
 
 
@@ -280,9 +279,9 @@ def run_mission(
             if observer:
                 observer(planner, log)
     elapsed = time.process_time() - t_start
-    out = build_result(planner, cfg, action, log.counters, log.trajectory, elapsed, truth, log.observations)
-    out["c_m_s"] = scans.prm.c_m_s
-    return out
+    return build_result(
+        planner, cfg, action, log.counters, log.trajectory, elapsed, truth, log.observations, scans.prm.c_m_s
+    )
 
 
 def vertical_estimate(observations: list[Any], cfg: MissionConfig | None = None) -> dict[str, float | None]:
@@ -300,6 +299,13 @@ def vertical_estimate(observations: list[Any], cfg: MissionConfig | None = None)
     return {"height_m": v.height_m, "mic_height_m": v.floor_m, "height_spread_m": v.spread_m}
 
 
+def map_walls(planner: Planner) -> list[MapWall]:
+    return [
+        MapWall(**c.wall.to_dict(), confirmations=[Confirmation(stop=s, **w.to_dict()) for s, w in c.views])
+        for c in planner.map.confirmed
+    ]
+
+
 def build_result(
     planner: Planner,
     cfg: MissionConfig,
@@ -309,49 +315,48 @@ def build_result(
     compute_s: float,
     truth: Any,
     observations: list[Any] | None = None,
+    c_m_s: float | None = None,
 ) -> dict[str, Any]:
+    """The mission's result (``contracts.planner.MissionResult``), as the JSON object it is on the wire."""
     m = planner.map
     poly = m.polygon
-    vertical = vertical_estimate(observations or [], cfg)
-    out: dict[str, Any] = {
-        "schema": SCHEMA,
-        "success": end.success,
-        "reason": end.reason,
-        "planner": cfg.planner,
-        "seed": cfg.seed,
-        "stops": len(m.stops),
-        "measurements": k.measurements,
-        "path_length_m": k.path_length_m,
-        "contacts": k.contacts,
-        "rig_time_s": k.rig_time_s,
-        "compute_time_s": compute_s,
-        "corners": poly.corners.tolist() if poly is not None else [],
-        "dimensions": poly.sides.tolist() if poly is not None else [],
-        "area_m2": poly.area if poly is not None else None,
-        **vertical,
-        "walls": [
-            {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]} for c in m.confirmed
-        ],
-        "trajectory": trajectory,
-        "stop_poses": [p.tolist() for p in m.stops],
-        "clusters": [{"stop": s, "position": p.tolist(), "support": n} for s, p, n in m.clusters],
-        "config": cfg.model_dump(mode="json"),
-    }
-    if truth is not None:
-        add_truth(out, truth)
-    return out
+    out = MissionResult(
+        success=end.success,
+        reason=end.reason,
+        planner=cfg.planner,
+        seed=cfg.seed,
+        stops=len(m.stops),
+        measurements=k.measurements,
+        path_length_m=k.path_length_m,
+        contacts=k.contacts,
+        rig_time_s=k.rig_time_s,
+        compute_time_s=compute_s,
+        corners=poly.corners.tolist() if poly is not None else [],
+        dimensions=poly.sides.tolist() if poly is not None else [],
+        area_m2=poly.area if poly is not None else None,
+        **vertical_estimate(observations or [], cfg),
+        walls=map_walls(planner),
+        trajectory=trajectory,
+        stop_poses=[p.tolist() for p in m.stops],
+        clusters=[Cluster(stop=s, position=p.tolist(), support=n) for s, p, n in m.clusters],
+        config=cfg.model_dump(mode="json"),
+        c_m_s=c_m_s,
+    ).model_dump(mode="json", by_alias=True)
+    return add_truth(out, truth) if truth is not None else out
 
 
 def add_truth(result: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
     """Attach the simulator's truth and the errors against it to a result (reports only)."""
     corners = np.asarray(truth["corners_start_frame"], dtype=float)
     heights = {k: truth.get(k) for k in ("height_m", "mic_height_m")}
-    result["truth"] = {"corners": corners.tolist(), "start": list(truth["start_pose"]), **heights}
-    result["errors"] = errors(np.asarray(result["corners"]) if result["corners"] else None, corners)
+    errs = errors(np.asarray(result["corners"]) if result["corners"] else None, corners)
     for k, name in (("height_m", "height_cm"), ("mic_height_m", "mic_height_cm")):
         got, true = result.get(k), heights[k]
-        result["errors"][name] = abs(got - true) * 100 if got is not None and true is not None else None
-    return result
+        errs[name] = abs(got - true) * 100 if got is not None and true is not None else None
+    the_truth = {"corners": corners.tolist(), "start": list(truth["start_pose"]), **heights}
+    return MissionResult.model_validate({**result, "truth": the_truth, "errors": errs}).model_dump(
+        mode="json", by_alias=True
+    )
 
 
 def map_snapshot(
@@ -361,21 +366,17 @@ def map_snapshot(
     mission_id: str,
     observations: list[Any] | None = None,
     status: MissionStatus = MissionStatus.RUNNING,
-) -> dict[str, Any]:
-    """The map as ``roomhear/<robot>/map`` answers it (``roomhear.map/2``)."""
-    m = planner.map
-    poly = m.polygon
-    return {
-        "schema": MAP_SCHEMA,
-        "height_m": vertical_estimate(observations or [])["height_m"],
-        "mission_id": mission_id,
-        "status": status,
-        "stops": len(m.stops),
-        "measurements": k.measurements,
-        "walls": [
-            {**c.wall.to_dict(), "confirmations": [{"stop": s, **w.to_dict()} for s, w in c.views]} for c in m.confirmed
-        ],
-        "corners": poly.corners.tolist() if poly is not None else [],
-        "dimensions": poly.sides.tolist() if poly is not None else [],
-        "trajectory": [list(p) for p in trajectory],
-    }
+) -> MapSnapshot:
+    """The map as ``roomhear/<robot>/map`` answers it."""
+    poly = planner.map.polygon
+    return MapSnapshot(
+        height_m=vertical_estimate(observations or [])["height_m"],
+        mission_id=mission_id,
+        status=status,
+        stops=len(planner.map.stops),
+        measurements=k.measurements,
+        walls=map_walls(planner),
+        corners=poly.corners.tolist() if poly is not None else [],
+        dimensions=poly.sides.tolist() if poly is not None else [],
+        trajectory=[list(p) for p in trajectory],
+    )

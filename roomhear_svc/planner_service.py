@@ -39,6 +39,7 @@ from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
+from roomhear_svc.contracts.planner import MapSnapshot, MissionResult, Progress, ResultReply, StartReply
 from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation.array import DirectPath
 from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore, UnreadableJournal
@@ -50,18 +51,7 @@ from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
 
 log = logging.getLogger("roomhear.planner")
 
-IDLE_MAP: dict[str, Any] = {
-    "schema": "roomhear.map/2",
-    "height_m": None,
-    "mission_id": None,
-    "status": "idle",
-    "walls": [],
-    "corners": [],
-    "dimensions": [],
-    "trajectory": [],
-    "stops": 0,
-    "measurements": 0,
-}
+IDLE_MAP = MapSnapshot(status="idle", stops=0, measurements=0, walls=[], corners=[], dimensions=[], trajectory=[])
 
 
 class PlannerService:
@@ -85,8 +75,9 @@ class PlannerService:
         self._thread: threading.Thread | None = None
         self._mission_id: str | None = None
         self._paused: str | None = None
-        self._snapshot: dict[str, Any] | None = self.store.latest()  # survives a restart
-        self._map_json = json.dumps(self._snapshot or IDLE_MAP).encode()
+        latest = self.store.latest()  # survives a restart
+        self._snapshot: MapSnapshot | None = MapSnapshot.model_validate(latest) if latest else None
+        self._map_json = (self._snapshot or IDLE_MAP).wire()
         latched = self.store.latched(robot)
         self._latch_writer = ThreadPoolExecutor(1, thread_name_prefix="latch")
         self._identity_checked = threading.Event()
@@ -122,7 +113,7 @@ class PlannerService:
             self._mission_id = mid
             self._thread = threading.Thread(target=self._run, args=(mid, cfg), name=f"mission-{mid}", daemon=True)
             self._thread.start()
-        return json.dumps({"mission_id": mid}).encode()
+        return StartReply(mission_id=mid).model_dump_json().encode()
 
     def _result(self, payload: bytes) -> bytes:
         req = ResultRequest.model_validate_json(payload) if payload else ResultRequest()
@@ -133,20 +124,21 @@ class PlannerService:
         with self._lock:
             starting = self._mission_id == mid and self._thread is not None and self._thread.is_alive()
         if got is None and starting:  # started, its first map not stored yet
-            return json.dumps({"mission_id": mid, "status": MissionStatus.RUNNING, "result": None}).encode()
+            return ResultReply(mission_id=mid, status=MissionStatus.RUNNING, result=None).model_dump_json().encode()
         if got is None:
             raise transport.RemoteError("not_found", f"no mission {mid!r}", "mission_id")
         snap, result = got
-        status = snap["status"]
+        status = MissionStatus(snap["status"])
         with self._lock:
             live = self._snapshot
             ending = self._mission_id == mid and self._thread is not None and self._thread.is_alive()
         if ending and status not in RESUMABLE:
             status = MissionStatus.RUNNING  # the last map is stored, the result is being: not over until both are
-        paused = live and live.get("mission_id") == mid and live.get("status") == MissionStatus.PAUSED
+        paused = live is not None and live.mission_id == mid and live.status == MissionStatus.PAUSED
         if status == MissionStatus.RUNNING and paused:
             status = MissionStatus.PAUSED  # a pause is not stored: it ends when the fault does
-        return json.dumps({"mission_id": mid, "status": status, "result": result}).encode()
+        done = MissionResult.model_validate(result) if result is not None else None
+        return ResultReply(mission_id=mid, status=status, result=done).model_dump_json(by_alias=True).encode()
 
     def _map(self, payload: bytes) -> bytes:
         """Any payload: reading moves nothing. ``{"mission_id"}``: that mission's stored map (an
@@ -156,7 +148,7 @@ class PlannerService:
             got = self.store.get(mid)
             if got is None:
                 raise transport.RemoteError("not_found", f"no mission {mid!r}", "mission_id")
-            return json.dumps(got[0]).encode()
+            return MapSnapshot.model_validate(got[0]).wire()
         with self._lock:
             return self._map_json
 
@@ -189,7 +181,7 @@ class PlannerService:
         with self._lock:
             self._paused = why
             snap = self._snapshot
-        if snap is not None and snap.get("status") == MissionStatus.RUNNING:
+        if snap is not None and snap.status == MissionStatus.RUNNING:
             self._publish(snap)
 
     def _on_resume(self) -> None:
@@ -249,8 +241,9 @@ class PlannerService:
 
     def _abandon(self, mid: str, why: str) -> None:
         got = self.store.get(mid)
-        snap = {**(got[0] if got else {}), "status": ABANDONED, "error": f"abandoned: {why}"}
-        self.store.save(mid, snap)
+        last = MapSnapshot.model_validate(got[0]) if got else IDLE_MAP.model_copy(update={"mission_id": mid})
+        snap = last.model_copy(update={"status": ABANDONED, "error": f"abandoned: {why}"})
+        self.store.save(mid, snap.stored())
         log.warning("mission %s abandoned, not resumed: %s", mid, why)
         self._publish(snap)
 
@@ -264,7 +257,7 @@ class PlannerService:
         resumed = past is not None
         if past is None:
             first = map_snapshot(planner, [], Counters(), mid)
-            self.store.begin(mid, cfg.model_dump(mode="json"), first, {"rig": self.rig_id, "frame": None})
+            self.store.begin(mid, cfg.model_dump(mode="json"), first.stored(), {"rig": self.rig_id, "frame": None})
             self._publish(first)
 
         def state_of(lg: MissionLog) -> dict[str, Any]:
@@ -282,7 +275,7 @@ class PlannerService:
         def observe(p: Planner, lg: MissionLog) -> None:  # the map, its state and what made it, at once
             snap = map_snapshot(p, lg.trajectory, lg.counters, mid, lg.observations)
             new = (len(lg.observations) - 1, lg.observations[-1])
-            self.store.save(mid, snap, state=state_of(lg), observation=new)
+            self.store.save(mid, snap.stored(), state=state_of(lg), observation=new)
             self._publish(snap)
 
         journey = past or MissionLog()
@@ -306,14 +299,15 @@ class PlannerService:
             done = Counters(measurements=result["measurements"])
             status = MissionStatus.ended(result["success"])
             snap = map_snapshot(planner, result["trajectory"], done, mid, status=status)
-            snap["height_m"] = result["height_m"]
-            self.store.save(mid, snap, result)
+            snap = snap.model_copy(update={"height_m": result["height_m"]})
+            self.store.save(mid, snap.stored(), result)
         except MissionAborted as exc:
             if not self.watch.closed:
                 self._fail(mid, planner, exc)
                 return
-            snap = {**(self._snapshot or {}), "status": MissionStatus.INTERRUPTED}  # resumed when it starts again
-            self.store.save(mid, snap)
+            last = self._snapshot or IDLE_MAP.model_copy(update={"mission_id": mid})
+            snap = last.model_copy(update={"status": MissionStatus.INTERRUPTED})  # resumed when it starts again
+            self.store.save(mid, snap.stored())
             log.info("mission %s interrupted; it resumes when the planner starts", mid)
         except Exception as exc:  # a driver fault ends the mission; the map so far is kept
             log.exception("mission %s failed", mid)
@@ -322,31 +316,36 @@ class PlannerService:
         self._publish(snap)
 
     def _fail(self, mid: str, planner: Planner, exc: Exception) -> None:
-        snap = map_snapshot(planner, [], Counters(), mid, status=MissionStatus.FAILED)
-        snap["error"] = f"{type(exc).__name__}: {exc}"
         with self._lock:
-            old = self._snapshot or {}
-        snap["trajectory"] = old.get("trajectory", [])
-        snap["measurements"] = old.get("measurements", 0)
-        self.store.save(mid, snap)
+            old = self._snapshot
+        snap = map_snapshot(planner, [], Counters(), mid, status=MissionStatus.FAILED).model_copy(
+            update={
+                "error": f"{type(exc).__name__}: {exc}",
+                "trajectory": old.trajectory if old is not None else [],
+                "measurements": old.measurements if old is not None else 0,
+            }
+        )
+        self.store.save(mid, snap.stored())
         self._publish(snap)
 
-    def _publish(self, snap: dict[str, Any]) -> None:
+    def _publish(self, snap: MapSnapshot) -> None:
         with self._lock:
-            if self._paused and snap.get("status") == MissionStatus.RUNNING:
-                snap = {**snap, "status": MissionStatus.PAUSED, "paused_reason": self._paused}
+            if self._paused and snap.status == MissionStatus.RUNNING:
+                snap = snap.model_copy(update={"status": MissionStatus.PAUSED, "paused_reason": self._paused})
             else:
-                snap = {k: v for k, v in snap.items() if k != "paused_reason"} | (
-                    {"status": MissionStatus.RUNNING} if snap.get("status") == MissionStatus.PAUSED else {}
-                )
+                back = {"status": MissionStatus.RUNNING} if snap.status == MissionStatus.PAUSED else {}
+                snap = snap.model_copy(update={"paused_reason": None, **back})
             self._snapshot = snap
-            self._map_json = json.dumps(snap).encode()
-        self.progress.put(
-            json.dumps(
-                {k: snap[k] for k in ("mission_id", "status", "stops", "measurements")}
-                | {"walls": len(snap["walls"]), "paused_reason": snap.get("paused_reason")}
-            ).encode()
+            self._map_json = snap.wire()
+        news = Progress(
+            mission_id=snap.mission_id,
+            status=snap.status,
+            stops=snap.stops,
+            measurements=snap.measurements,
+            walls=len(snap.walls),
+            paused_reason=snap.paused_reason,
         )
+        self.progress.put(news.model_dump_json().encode())
 
     def wait(self, timeout_s: float | None = None) -> None:
         t = self._thread

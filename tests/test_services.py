@@ -163,6 +163,7 @@ def test_up_publishes_states_answers_map_and_stops_cleanly_on_sigterm(tmp_path):
 
 def test_the_map_survives_a_restart_of_the_planner_service(tmp_path):
     from roomhear_svc import transport
+    from roomhear_svc.contracts.planner import MapSnapshot, MissionResult
     from roomhear_svc.mapstore import MapStore
     from roomhear_svc.planner_service import PlannerService
     from tests.services import free_port
@@ -175,13 +176,22 @@ def test_the_map_survives_a_restart_of_the_planner_service(tmp_path):
         "status": "success",
         "stops": 3,
         "measurements": 9,
-        "walls": [{"point": [1.0, 0.0], "normal": [1.0, 0.0], "offset_m": 1.0}],
-        "corners": [[1, 1]],
+        "walls": [
+            {"point": [1.0, 0.0], "normal": [1.0, 0.0], "offset_m": 1.0, "spread_m": 0.0, "support": 3,
+             "confirmations": []}
+        ],
+        "corners": [[1.0, 1.0]],
         "dimensions": [2.0],
-        "trajectory": [[0, 0, 0]],
-    }
+        "trajectory": [[0.0, 0.0, 0.0]],
+    }  # fmt: skip
+    snap = MapSnapshot.model_validate(snap).stored()  # as a planner stores it
+    result = MissionResult(
+        success=True, reason="closed", planner="fast", seed=1, stops=3, measurements=9, path_length_m=1.0,
+        contacts=0, rig_time_s=60.0, compute_time_s=1.0, corners=[[1.0, 1.0]], dimensions=[2.0], area_m2=None,
+        walls=[], trajectory=[], stop_poses=[], clusters=[], config={"seed": 1},
+    ).model_dump(mode="json", by_alias=True)  # fmt: skip
     store.begin("m1", {"seed": 1}, {**snap, "status": "running"})
-    store.save("m1", snap, {"schema": "roomhear.mission/2", "success": True})
+    store.save("m1", snap, result)
     store.close()
     ep = f"tcp/127.0.0.1:{free_port()}"
     with (
