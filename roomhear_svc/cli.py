@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -308,6 +309,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     from roomhear_svc.contracts.rig import load_rig
     from roomhear_svc.up import default_rig, up
 
+    logging.basicConfig(level=logging.INFO, format="roomhear up: %(message)s")
     rig_path = args.rig or default_rig()
     rig = load_rig(rig_path)
     wopts, aopts = world_options(args)

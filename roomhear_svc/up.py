@@ -16,6 +16,7 @@ it, so a world that dies cannot come back as the same world, and ``up`` stops.
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import socket
 import subprocess
@@ -93,8 +94,11 @@ def child_commands(
     return cmds
 
 
+_log = logging.getLogger("roomhear.up")
+
+
 def log(msg: str) -> None:
-    print(f"roomhear up: {msg}", file=sys.stderr, flush=True)
+    _log.warning("%s", msg)  # every line of the supervisor is news: a child died, restarted, or up gave up
 
 
 def up(
