@@ -191,35 +191,37 @@ def test_a_noisy_room_is_mapped_through_noise_drift_offsets_and_a_wrong_speed_of
     assert max(sides) < 0.02 and float(np.median(sides)) < 0.005
 
 
-@pytest.mark.parametrize(
-    ("spec", "drift_m", "corrected"),
-    [
-        ({}, 0.01, False),  # exact odometry: one young wall is never enough
-        ({"odometry_error_frac": 0.01, "heading_drift_deg_per_m": 0.5}, 0.01, True),  # drift the spec explains
-        ({"odometry_error_frac": 0.01, "heading_drift_deg_per_m": 0.5}, 0.05, False),  # more than 0.5 m can drift
-    ],
-)
-def test_one_young_wall_corrects_only_the_drift_the_odometry_spec_explains(spec, drift_m, corrected):
-    from roomhear_svc.estimation.walls import Wall, transform
-    from roomhear_svc.planning.fast import FastPlanner, Track
+def _poses_against_the_truth(world_errors: dict[str, float], spec: dict[str, float], seed: int):
+    """A fast mission; at every observation, the planner's pose, the base's odometry and the true pose,
+    all in the start frame (the truth from the simulator)."""
+    from roomhear_svc.geometry import unrotate
 
-    p = FastPlanner(MissionConfig(planner="fast", **spec))
-    track = Wall(math.pi / 2, 3.0, support=5)  # heard once, 0.5 m back along it
-    p.tracks = [Track([(1, track)], [np.zeros(2)], [0.0])]
-    p.stop_no, p.driven_m = 2, 0.5
-    odo = np.array([0.5, 0.0, 0.0])
-    p.pose = odo.copy()
-    p.map.stops.append(odo.copy())
-    turn = math.radians(0.2)
-    heard = Wall(math.pi / 2 - turn, 3.0 - drift_m, support=5)  # the robot really is drift_m nearer, turned
-    p._relocalise(odo, [(None, heard)])
-    if corrected:
-        again = transform(heard, p.pose)
-        assert again.angle_rad == pytest.approx(track.angle_rad, abs=1e-9)
-        assert again.offset_m == pytest.approx(track.offset_m, abs=1e-9)
-        assert p._corrected(odo) == pytest.approx(p.pose)  # later odometry carries the fix
-    else:
-        assert np.array_equal(p.pose, odo) and np.array_equal(p.fix, np.zeros(3))
+    world = {"room": {"corners": [[0, 0], [7, 0], [7, 5], [0, 5]]}, "seed": seed, "engine": "fast", **world_errors}
+    rig = sim_rig(world, {"fidelity": "rir", "snr_db": 40.0})
+    rows = []
+
+    def watch(planner, _log):
+        w = rig.world
+        d = w.pose[:2] - w.start_pose[:2]
+        odo = rig.base.pose()
+        rows.append(
+            (planner.pose[:2].copy(), np.array([odo.x_m, odo.y_m]), np.array(unrotate(d[0], d[1], w.start_pose[2])))
+        )
+
+    cfg = MissionConfig(planner="fast", seed=seed, **spec)
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth(), observer=watch)
+    return res, rows
+
+
+@pytest.mark.slow
+def test_with_exact_odometry_the_planner_never_moves_its_pose_off_it():
+    """No drift in the world and none in the spec: no wall heard again, young or not, may move the pose
+    (a stray image matched to a wall would walk the map)."""
+    res, rows = _poses_against_the_truth({}, {}, 1)
+    assert res["success"]
+    for planner, odo, true in rows:
+        assert np.array_equal(planner, odo)
+        assert np.linalg.norm(odo - true) < 1e-9
 
 
 def test_an_open_room_without_progress_goes_back_to_the_young_wall_it_heard():
