@@ -38,7 +38,6 @@ from roomhear_svc.evaluation import errors
 from roomhear_svc.geometry import unrotate
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult
 from roomhear_svc.registry import make_planner
-from roomhear_svc.runtime import background_executor
 
 NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging (see TrilaterationParams)
 
@@ -127,9 +126,8 @@ class ScanPipeline:
 
     On a rig the arms turn and the sweep plays meanwhile; over services the audio driver computes
     in its own process. The next acquisition starts after the direct paths have updated c, so every
-    step sees what the one-at-a-time order would have shown it. The analysis runs below normal
-    priority (``background_executor``): nothing waits for it until the stop ends, and the
-    acquisition's hops must not wait behind it. The two executors live as long as the mission.
+    step sees what the one-at-a-time order would have shown it. The two executors live as long as
+    the mission.
     ``prm`` carries the stop parameters as the direct paths refine them (c, the prefilter).
     """
 
@@ -139,7 +137,7 @@ class ScanPipeline:
 
     def __enter__(self) -> ScanPipeline:
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="acquire")
-        self.ana = background_executor("analyse")
+        self.ana = ThreadPoolExecutor(1, thread_name_prefix="analyse")
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -13,10 +13,9 @@ reaching it (``roomhear/**``, an empty payload) is answered ``not_a_command`` an
 its handler never runs. Reads answer wildcards. An exploratory ``get`` can then
 never move a motor, start a mission or release a latch.
 
-Query handlers run in Zenoh's callback threads only when they are brief and
-never wait on Zenoh (the simulated world's, ``inline``); otherwise the callback
-only queues the query, and a worker thread per queryable answers it, so a slow
-driver cannot block the session and one driver's commands run in order.
+Zenoh's callback only queues a query, and a worker thread per queryable
+answers it, so a slow handler cannot block the session (nor one that waits on
+Zenoh deadlock it) and one driver's commands run in order.
 (Workers wait on a Python queue, not on Zenoh's channel receivers, which
 would have to poll for signals and contend for the GIL.)
 
@@ -227,24 +226,12 @@ class Service:
         self._shm: ShmProvider | None = None
         self._shm_failed = False
 
-    def serve(
-        self, verb: str, handler: Handler, key_expr: str | None = None, inline: bool = False, command: bool = False
-    ) -> None:
-        """Answer ``verb`` with ``handler``. ``inline``: in Zenoh's own callback thread, one thread
-        wake-up less a query, for handlers that are brief and never wait on Zenoh themselves.
-        ``command``: the verb changes something, so it acts only on an exact-key query with a JSON
-        object (``command_refusal``)."""
+    def serve(self, verb: str, handler: Handler, key_expr: str | None = None, command: bool = False) -> None:
+        """Answer ``verb`` with ``handler``, on a worker thread of the verb's own. ``command``: the verb
+        changes something, so it acts only on an exact-key query with a JSON object (``command_refusal``)."""
         k = key_expr or key(self.robot, self.name, verb)
         if command:
             handler = _Command(k, handler)
-        if inline:
-
-            def now(q: Any) -> None:
-                trace("in", k)
-                self._answer(q, handler)
-
-            self._queryables.append((self.session.declare_queryable(k, now), None))
-            return
         inbox: queue.Queue[Any] = queue.Queue()
 
         def later(q: Any) -> None:
@@ -309,8 +296,7 @@ class Service:
         self._stop.set()
         for q, inbox in self._queryables:
             q.undeclare()
-            if inbox is not None:
-                inbox.put(None)
+            inbox.put(None)
         for t in self._threads:
             t.join(5.0)
         if self._token is not None:

@@ -275,25 +275,21 @@ def test_a_call_nobody_serves_fails_at_once_and_says_so():
 
 def test_a_trace_logs_each_query_in_causal_order_across_sessions(tmp_path, monkeypatch):
     """``ROOMHEAR_TRACE``: the caller's ``ask`` before the service's ``in``, its handler's ``start`` and
-    ``end``, then the caller's ``answered``, for worker-thread and inline verbs; unset, nothing is written."""
+    ``end`` on the verb's own thread, then the caller's ``answered``; unset, nothing is written."""
     with echo_peers() as (svc, cli):
         svc.serve("worker", lambda _: b"{}")
-        svc.serve("inline", lambda _: b"{}", inline=True)
         time.sleep(0.3)
         transport.call(cli, "roomhear/t/echo/worker")  # not traced: the variable is unset
         monkeypatch.setenv(transport.TRACE_ENV, str(tmp_path))
-        for verb in ("worker", "inline", "worker"):
-            transport.call(cli, f"roomhear/t/echo/{verb}")
+        for _ in range(2):
+            transport.call(cli, "roomhear/t/echo/worker")
     (log,) = tmp_path.glob("*.trace")  # both sessions are this process's
     lines = [ln.split(" ", 3) for ln in log.read_text().splitlines()]
     times = [int(t) for t, *_ in lines]
     assert times == sorted(times)
-    events = [(e, k.rsplit("/", 1)[-1]) for _, e, k, _ in lines]
-    one = ["ask", "in", "start", "end", "answered"]
-    assert events == [(e, v) for v in ("worker", "inline", "worker") for e in one]
-    inline = {e: name for _, e, k, name in lines if k.endswith("inline")}
-    worker = {e: name for _, e, k, name in lines if k.endswith("worker")}
-    assert inline["in"] == inline["start"]  # answered in the thread Zenoh handed it to
+    events = [e for _, e, _, _ in lines]
+    assert events == ["ask", "in", "start", "end", "answered"] * 2
+    worker = {e: name for _, e, k, name in lines}
     assert worker["in"] != worker["start"] == "echo/worker"  # queued for the verb's own thread
 
 

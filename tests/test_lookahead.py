@@ -23,13 +23,12 @@ def test_noise_drawn_ahead_is_the_noise_each_sweep_would_draw():
     """The same sweeps, one device drawing ahead and one not: equal RIRs bit for bit, including after
     a sweep the device did not hear (its seed was not the one drawn) and an averaged request."""
 
-    def rig():
-        r = sim_rig(WORLD, {"fidelity": "sweep", "snr_db": 20.0})
+    def rig(draw_ahead: bool):
+        r = sim_rig(WORLD, {"fidelity": "sweep", "snr_db": 20.0, "draw_ahead": draw_ahead})
         r.world.set_arms(0.2, np.full(4, 0.4))
         return r
 
-    ahead, plain = rig(), rig()
-    plain.audio._draw_ahead = lambda *_: None  # type: ignore[method-assign]
+    ahead, plain = rig(True), rig(False)
     req = MeasureRequest(rir_length_s=0.05)
     heard: dict[str, list[np.ndarray]] = {"ahead": [], "plain": []}
     for step in ["sweep", "sweep", "arms", "sweep", "unheard", "sweep", "averaged", "sweep"]:
@@ -39,8 +38,7 @@ def test_noise_drawn_ahead_is_the_noise_each_sweep_would_draw():
             elif step == "unheard":
                 r.world.render_measurement(0.05)  # a sweep outside this device: the next seed moves on
             else:
-                if r.audio._ahead is not None:  # let the idle thread finish, however busy the machine
-                    r.audio._ahead[2].result(timeout=30.0)
+                r.audio.wait_ahead(30.0)  # let the idle thread finish, however busy the machine
                 m = r.audio.measure(req.model_copy(update={"averages": 3}) if step == "averaged" else req)
                 heard[name].append(m.rirs)
     assert len(heard["ahead"]) == 6
@@ -55,13 +53,12 @@ def test_a_sweep_whose_noise_is_not_ready_draws_its_own(monkeypatch):
     import drivers.audio.backends.sim as sim_audio
 
     monkeypatch.setattr(sim_audio, "in_idle_thread", lambda name, work: None)  # the thread never runs
-    rigs = [sim_rig(WORLD, {"fidelity": "sweep", "snr_db": 20.0}) for _ in range(2)]
-    rigs[1].audio._draw_ahead = lambda *_: None  # type: ignore[method-assign]
+    rigs = [sim_rig(WORLD, {"fidelity": "sweep", "snr_db": 20.0, "draw_ahead": d}) for d in (True, False)]
     req = MeasureRequest(rir_length_s=0.05)
     for _ in range(3):
         a, b = (r.audio.measure(req) for r in rigs)
         assert np.array_equal(a.rirs, b.rirs)
-    assert rigs[0].audio._ahead is not None and not rigs[0].audio._ahead[2].done()
+    assert not rigs[0].audio.wait_ahead(0.1)  # asked for, never drawn
     assert rigs[0].audio.drawn_ahead == 0
 
 

@@ -95,11 +95,9 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
         with lock:
             return json.dumps(world.truth()).encode()
 
-    # Inline, in Zenoh's callback thread: the world's verbs are brief and never wait on Zenoh, and
-    # each sweep asks it twice (set_arms, render), so a thread wake-up less each time counts.
     # move, set_arms and render change the world (render: its sweep count, which seeds the noise).
     for verb, h in (("move", move), ("set_arms", set_arms), ("state", state), ("render", render), ("truth", truth)):
-        svc.serve(verb, h, inline=True, command=verb in ("move", "set_arms", "render"))
+        svc.serve(verb, h, command=verb in ("move", "set_arms", "render"))
     svc.alive()
     return svc
 

@@ -48,6 +48,7 @@ class SimAudioOptions(BaseModel):
     sweep: SweepConfig | None = Field(
         None, description="the sweep played; default: the default sweep at the world's rate"
     )
+    draw_ahead: bool = Field(True, description="draw the next sweep's noise between requests, at idle priority")
     faults: dict[int, Literal["clipped", "silent", "xrun"]] = Field(
         {}, description="attempt number (1 = the first measure call) -> the fault its recording suffers"
     )
@@ -84,10 +85,9 @@ def in_idle_thread(name: str, work: Callable[[], None]) -> threading.Thread:
     """Start ``work`` on a daemon thread that runs only on a CPU with nothing else to do (Linux ``SCHED_IDLE``).
 
     For work done ahead of need: on the two cores of a laptop or CI machine it must not delay
-    the messages of the sweep in hand, which a normal-priority thread did (an arm move over
-    the services took 4.3 ms instead of 2.9). Only for work that holds the GIL little (numpy's
-    draws release it): a thread holding it at idle priority would stall its whole process.
-    Elsewhere than Linux the thread keeps its normal priority.
+    the messages of the sweep in hand (docs/performance.md). Only for work that holds the GIL
+    little (numpy's draws release it): a thread holding it at idle priority would stall its
+    whole process. Elsewhere than Linux the thread keeps its normal priority.
     """
 
     def run() -> None:
@@ -160,7 +160,7 @@ class SimAudio(LifecycleBackend):
             assert total is not None
             # Deconvolution is linear: the mean of the recordings gives the mean of their RIRs.
             rirs = deconvolve(total if sweeps == 1 else total / sweeps, sweep, n)
-            if sigma is not None:
+            if sigma is not None and opts.draw_ahead:
                 self._draw_ahead(got.noise_keys[-1], clean.shape)
         self.seq += 1
         return Measurement(
@@ -182,14 +182,23 @@ class SimAudio(LifecycleBackend):
             return ahead[2].result()
         return white(key, shape)
 
+    def wait_ahead(self, timeout_s: float) -> bool:
+        """Wait until the noise being drawn ahead is ready (True; False: none is, or not in time), for a
+        caller that wants it used however busy the machine is: a sweep never waits for it."""
+        ahead = self._ahead
+        if ahead is None:
+            return False
+        with contextlib.suppress(TimeoutError):
+            ahead[2].result(timeout=timeout_s)
+        return ahead[2].done()
+
     def _draw_ahead(self, last: list[int], shape: tuple[int, ...]) -> None:
         """Draw the next sweep's recording noise, at idle priority, while the device waits for it.
 
         The world numbers its sweeps, so the next one's seed is the last one's plus one
-        (if it is not, ``_noise`` draws afresh: the same bits either way). The noise is a
-        fifth of a simulated sweep (5 ms of 23 here); through the services it is drawn
-        while the messages of the next arm move travel, off the sweep's critical path.
-        In one process the mission's own work fills that time, so little is gained there.
+        (if it is not, ``_noise`` draws afresh: the same bits either way). Through the
+        services it is drawn while the messages of the next arm move travel, off the
+        sweep's critical path; docs/performance.md has what that gains.
         """
         key = (*last[:-1], last[-1] + 1)
         fut: Future[np.ndarray] = Future()
