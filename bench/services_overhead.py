@@ -1,10 +1,13 @@
-"""Wall time of one mission through the Zenoh services divided by the same mission in one process.
+"""One mission through the Zenoh services and in one process: identical results, and their wall times.
 
 The same room, start and seed both ways (6 x 5 m, planner paper); the services
 run as `roomhear up` starts them (world, three drivers, planner, each its own
 process, on loopback); start-up is not counted. Run:
 
-    python bench/services_overhead.py [--fidelity sweep|rir] [--repeat N]
+    python bench/services_overhead.py [--fidelity sweep|rir] [--repeat N] [--record]
+
+The ratio of the two is no longer a target (docs/performance.md): the overhead
+is a nearly fixed few milliseconds a sweep (``bench/hop_trace.py``).
 
 ``--repeat N`` runs N pairs and reports each pair's ratio and their median: on a
 shared virtual machine the same CPU-bound work varies by tens of per cent from
@@ -31,6 +34,9 @@ from roomhear_svc.mission import run_mission  # noqa: E402
 from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from record import record  # noqa: E402  (bench/record.py, beside this script)
+
 
 def main() -> None:
     keep_freed_buffers()  # as every roomhear process does, so both sides run alike
@@ -39,7 +45,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rig", default=None, help="rig file (default deploy/rigs/sim.toml)")
     ap.add_argument("--repeat", type=int, default=1, help="pairs to run (each side first in every other one)")
+    ap.add_argument("--record", action="store_true", help="write the figures to docs/benchmarks.md")
     args = ap.parse_args()
+    lines: list[str] = []
     world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed)
     ratios = []
@@ -65,16 +73,20 @@ def main() -> None:
             (remote, t_remote), (local, t_local) = through_the_services(), in_one_process()
         same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
         if k == 0:
-            print(
+            lines.append(
                 f"mission: 6 x 5 m, planner paper, fidelity {args.fidelity}, {local['stops']} stops, "
                 f"{local['measurements']} sweeps"
             )
         ratios.append(t_remote / t_local)
-        print(
+        lines.append(
             f"  run {k + 1}: in one process {t_local:6.1f} s, through the services {t_remote:6.1f} s, "
             f"ratio {ratios[-1]:.2f}; identical results: {same}"
         )
-    print(f"  ratio: {statistics.median(ratios):.2f} (median of {len(ratios)}; target <= 1.2)")
+        print("\n".join(lines[-2:] if k == 0 else lines[-1:]))
+    lines.append(f"  ratio: {statistics.median(ratios):.2f} (median of {len(ratios)}; no target)")
+    print(lines[-1])
+    if args.record:
+        record("services_overhead", "\n".join(lines))
 
 
 if __name__ == "__main__":
