@@ -7,12 +7,15 @@ same name, so the file always holds the last run of each benchmark.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import io
 import os
 import platform
 import re
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
@@ -43,3 +46,23 @@ def record(name: str, text: str, command: str | None = None) -> None:
     pattern = re.compile(rf"^## {re.escape(name)}\n.*?(?=^## |\Z)", re.S | re.M)
     doc = pattern.sub(lambda _: block + "\n", doc) if pattern.search(doc) else doc.rstrip() + "\n\n" + block
     DOC.write_text(doc)
+
+
+def main_recorded(name: str, main: Callable[[], None]) -> None:
+    """Run a benchmark's ``main``; with ``--record`` among the arguments (taken out before ``main`` reads
+    them), what it prints becomes the block ``name``."""
+    if "--record" not in sys.argv[1:]:
+        main()
+        return
+    sys.argv.remove("--record")
+    command = "python " + " ".join(sys.argv) + " --record"
+    printed = io.StringIO()
+
+    class Tee(io.TextIOBase):
+        def write(self, text: str) -> int:
+            sys.__stdout__.write(text)
+            return printed.write(text)
+
+    with contextlib.redirect_stdout(Tee()):
+        main()
+    record(name, printed.getvalue(), command)

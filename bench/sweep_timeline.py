@@ -90,4 +90,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from record import main_recorded  # bench/record.py, beside this script
+
+    main_recorded("sweep_timeline", main)

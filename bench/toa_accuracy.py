@@ -12,6 +12,8 @@ Run: python bench/toa_accuracy.py [--layouts N]
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 from scipy import signal
@@ -85,4 +87,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from record import main_recorded  # bench/record.py, beside this script
+
+    main_recorded("toa_accuracy", main)
