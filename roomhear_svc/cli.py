@@ -286,6 +286,29 @@ def cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    """A Foxglove WebSocket server streaming the robot at ``--connect`` while it runs (docs/ros2.md)."""
+    import signal
+    import threading
+
+    from roomhear_svc import transport
+    from roomhear_svc.ros2.live import LiveView
+
+    if not 0 <= args.port <= 65535:
+        raise CliError(f"--port: must be in [0, 65535], got {args.port}")
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with (
+        transport.session(transport.config("client", [args.connect])) as s,
+        LiveView(s, args.robot, port=args.port) as v,
+    ):
+        print(f"roomhear view: ws://127.0.0.1:{v.port} (Foxglove or Lichtblick; layout deploy/foxglove/roomhear.json)")
+        stop.wait()
+    return 0
+
+
 def cmd_locate(args: argparse.Namespace) -> int:
     """Single-stop estimation from recorded RIRs (roomhear.locate/2)."""
     from roomhear_svc.locate import load_npz, locate
@@ -475,13 +498,19 @@ def add_sim_commands(sub: Any) -> None:
 
 
 def add_ros2_commands(sub: Any) -> None:
-    """``replay`` and ``urdf`` (docs/ros2.md)."""
+    """``replay``, ``view`` and ``urdf`` (docs/ros2.md)."""
     rp = sub.add_parser("replay", help="a recorded mission re-run on its recording (docs/ros2.md)")
     rp.add_argument("dir", help="the recording's folder (roomhear mission --record)")
     rp.add_argument("--reanalyse", action="store_true", help="run the estimation and the planner on it")
     rp.add_argument("--planner", help="planner name (default: the recorded mission's)")
     rp.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     rp.set_defaults(func=cmd_replay)
+
+    vw = sub.add_parser("view", help="a live view of a running robot in Foxglove (docs/ros2.md)")
+    vw.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")
+    vw.add_argument("--robot", default="rh1")
+    vw.add_argument("--port", type=int, default=8765, help="the Foxglove WebSocket server's port")
+    vw.set_defaults(func=cmd_view)
 
     ur = sub.add_parser("urdf", help="the rig as a URDF (its joints are /joint_states')")
     ur.add_argument("--mic-height", type=float, default=0.5, help="the array's plane above the floor, m")

@@ -135,3 +135,113 @@ def test_the_urdf_has_the_joints_joint_states_names_with_the_arms_limits(tmp_pat
     for j in joints.values():  # a tree: every joint's links exist
         assert j.find("parent").get("link") in links and j.find("child").get("link") in links
     assert main(["urdf", "--mic-height", "-1"]) == 2 and "--mic-height" in capsys.readouterr().err
+
+
+# --- the live view ---------------------------------------------------------------------------
+def _frames(ws, until: float) -> list:
+    import time
+
+    out = []
+    while time.monotonic() < until:
+        try:
+            out.append(ws.recv(timeout=max(0.01, until - time.monotonic())))
+        except TimeoutError:
+            break
+    return out
+
+
+def test_the_live_view_streams_the_robot_as_ros2_cdr_to_a_foxglove_client_and_its_estop_halts_a_driver():
+    """A Foxglove client (subprotocol foxglove.sdk.v1) sees every topic advertised with its ROS 2 message
+    definition, gets the base's pose as nav_msgs/Odometry (CDR) and, subscribing late, the room the map
+    read gave; publishing on /roomhear/estop trips a driver's latch as `roomhear estop` does."""
+    import struct
+    import time
+
+    from websockets.sync.client import connect
+
+    from drivers.service import Safety
+    from roomhear_svc import transport
+    from roomhear_svc.contracts import keys
+    from roomhear_svc.contracts.lifecycle import bring_up
+    from roomhear_svc.contracts.messages import Pose2D
+    from roomhear_svc.contracts.planner import MapSnapshot
+    from roomhear_svc.registry import create
+    from roomhear_svc.ros2.live import LIVE, LiveView
+    from tests.services import free_port
+
+    room = [[-1.0, -2.0], [5.0, -2.0], [5.0, 3.0], [-1.0, 3.0]]
+    snap = MapSnapshot(status="success", stops=3, measurements=30, walls=[], corners=room,
+                       dimensions=[6.0, 5.0, 6.0, 5.0], trajectory=[])  # fmt: skip
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = convert.typestore()
+    with (
+        transport.session(transport.config("router", listen=[ep])),
+        transport.session(transport.config("client", [ep])) as s,
+    ):
+        planner = s.declare_queryable(keys.map_("rh1"), lambda q: q.reply(q.key_expr, snap.wire()))
+        world = create("world", "sim", WORLD)
+        arms = create("arms", "sim", {}, world)
+        bring_up(arms)
+        safety = Safety("arms", "rh1", arms)
+        estop_sub = s.declare_subscriber(keys.estop("rh1"), safety.on_estop)
+        time.sleep(0.2)
+        try:
+            with (
+                LiveView(s, "rh1", port=0) as view,
+                connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws,
+            ):
+                hello = [json.loads(f) for f in _frames(ws, time.monotonic() + 1.5) if isinstance(f, str)]
+                chans = {c["topic"]: c for h in hello if h["op"] == "advertise" for c in h["channels"]}
+                assert set(chans) == set(LIVE)
+                assert chans["/odom"]["schemaEncoding"] == "ros2msg" and chans["/odom"]["encoding"] == "cdr"
+                assert chans["/odom"]["schema"] == store.generate_msgdef("nav_msgs/msg/Odometry", ros_version=2)[0]
+                sub = [
+                    {"id": 1, "channelId": chans["/odom"]["id"]},
+                    {"id": 2, "channelId": chans["/roomhear/room"]["id"]},
+                ]
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": sub}))
+                time.sleep(0.3)
+                s.put(keys.verb("rh1", "base", "state"), Pose2D(x_m=1.5, y_m=-0.5, heading_rad=0.3).model_dump_json())
+                got = {}
+                for f in _frames(ws, time.monotonic() + 2.0):
+                    if isinstance(f, bytes) and f[0] == 1:
+                        (sid,) = struct.unpack_from("<I", f, 1)
+                        got[sid] = f[13:]  # opcode, subscription id, log time (ns)
+                    if len(got) == 2:
+                        break
+                odom = store.deserialize_cdr(got[1], "nav_msgs/msg/Odometry")
+                assert (odom.pose.pose.position.x, odom.pose.pose.position.y) == pytest.approx((1.5, -0.5))
+                assert (odom.header.frame_id, odom.child_frame_id) == ("odom", "base_link")
+                poly = store.deserialize_cdr(got[2], "geometry_msgs/msg/PolygonStamped")
+                flat = [c for p in poly.polygon.points for c in (p.x, p.y)]
+                assert flat == pytest.approx(np.ravel(room))  # latched: sent to a viewer that subscribed late
+                assert not safety.tripped.is_set()
+                estop = {"id": 9, "topic": "/roomhear/estop", "encoding": "json", "schemaName": "std_msgs/msg/Empty"}
+                ws.send(json.dumps({"op": "advertise", "channels": [estop]}))
+                time.sleep(0.3)
+                ws.send(b"\x01" + struct.pack("<I", 9) + b"{}")
+                deadline = time.monotonic() + 3.0
+                while not safety.tripped.is_set():
+                    assert time.monotonic() < deadline, "the viewer's estop did not reach the driver"
+                    time.sleep(0.01)
+                assert view.estops == 1
+                time.sleep(0.2)
+                assert arms.lifecycle == "estopped"  # halted by its latch's halter thread
+        finally:
+            estop_sub.undeclare()
+            planner.undeclare()
+            safety.close()
+
+
+def test_the_foxglove_layout_shows_only_topics_the_live_view_streams():
+    import re
+
+    from roomhear_svc.ros2.live import LIVE
+
+    layout = json.loads((Path(__file__).resolve().parent.parent / "deploy" / "foxglove" / "roomhear.json").read_text())
+    panels = layout["configById"]
+    assert {p.split("!")[0] for p in panels} == {"3D", "Plot", "RosOut"}
+    used = set(panels["3D!roomhear"]["topics"]) | {
+        re.match(r"(/[^.]+)", p["value"])[1] for p in panels["Plot!roomhear"]["paths"]
+    }
+    assert used <= set(LIVE) and "/rosout" in LIVE

@@ -1,0 +1,161 @@
+"""The live view: a Foxglove WebSocket server streaming a robot's state as ROS 2 messages while it runs.
+
+``roomhear view --connect EP [--port 8765]``. It listens to the robot over Zenoh (the base's and the
+arms' state publications, the planner's progress, the map read) and logs what it hears through
+``convert``, the same conversion layer recordings use, on foxglove-sdk channels: ROS 2 message
+definitions (``ros2msg``) and CDR payloads, so Foxglove or Lichtblick shows them as it shows a ROS 2 bag.
+The room, ``/map`` and the joints are sent again to a viewer that subscribes later (a Foxglove server
+keeps no history), and the map is read once at start, so an idle robot shows its last map.
+
+The viewer may publish on ``/roomhear/estop`` (any encoding, any payload): that is an emergency
+stop, the same sample ``roomhear estop`` puts on ``roomhear/<robot>/estop``. A viewer cannot re-arm.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from typing import Any
+
+import foxglove
+from foxglove.websocket import Capability, ServerListener
+
+from roomhear_svc.contracts import keys
+from roomhear_svc.contracts.messages import ArmsState, Pose2D
+from roomhear_svc.contracts.planner import MapSnapshot, Progress
+from roomhear_svc.ros2 import convert
+
+log = logging.getLogger("roomhear.view")
+ESTOP_TOPIC = "/roomhear/estop"
+LIVE = [t for t in convert.TOPICS if t not in ("/roomhear/calls", "/roomhear/rirs")]
+LATCHED = ("/roomhear/room", "/map", "/joint_states", "/tf", "/odom")
+
+
+class LiveView:
+    """Zenoh in, Foxglove out. ``port=0``: the system picks a free one (``self.port``)."""
+
+    def __init__(self, session: Any, robot: str, host: str = "127.0.0.1", port: int = 8765) -> None:
+        self.s, self.robot = session, robot
+        self._lock = threading.Lock()
+        self._last: dict[str, bytes] = {}  # topic -> its last message (CDR), for late subscribers
+        self._corners: list[list[float]] | None = None
+        self.estops = 0
+        store = convert.typestore()
+        self.ctx = foxglove.Context()
+        self.channels = {}
+        for topic in LIVE:
+            msgtype = convert.TOPICS[topic]
+            text, _ = store.generate_msgdef(msgtype, ros_version=2)
+            schema = foxglove.Schema(name=msgtype, encoding="ros2msg", data=text.encode())
+            self.channels[topic] = foxglove.Channel(topic, schema=schema, message_encoding="cdr", context=self.ctx)
+        self._by_id = {ch.id(): topic for topic, ch in self.channels.items()}
+        self.server = foxglove.start_server(
+            name=f"roomhear {robot}",
+            host=host,
+            port=port,
+            capabilities=[Capability.ClientPublish],
+            supported_encodings=["json", "cdr"],
+            server_listener=_Listener(self),
+            context=self.ctx,
+        )
+        self.port = self.server.port
+        self._subs = [
+            session.declare_subscriber(keys.verb(robot, "base", "state"), self._on_pose),
+            session.declare_subscriber(keys.verb(robot, "arms", "state"), self._on_arms),
+            session.declare_subscriber(keys.verb(robot, "planner", "progress"), self._on_progress),
+        ]
+        threading.Thread(target=self._read_map, name="view/map", daemon=True).start()
+
+    # --- Zenoh in ------------------------------------------------------------------------
+    def _log(self, topic: str, make: Any) -> None:
+        ns = time.time_ns()
+        data = convert.cdr(make(ns))
+        with self._lock:
+            if topic in LATCHED:
+                self._last[topic] = data
+        self.channels[topic].log(data, log_time=ns)
+
+    def _on_pose(self, sample: Any) -> None:
+        a = Pose2D.model_validate_json(sample.payload.to_bytes()).as_array()
+        self._log("/tf", lambda ns: convert.tf(ns, a))
+        self._log("/odom", lambda ns: convert.odometry(ns, a))
+
+    def _on_arms(self, sample: Any) -> None:
+        st = ArmsState.model_validate_json(sample.payload.to_bytes())
+        self._log("/joint_states", lambda ns: convert.joint_state(ns, st.rotation_rad, st.extensions_m))
+
+    def _on_progress(self, sample: Any) -> None:
+        p = Progress.model_validate_json(sample.payload.to_bytes())
+        line = f"{p.status}: {p.stops} stops, {p.measurements} sweeps, {p.walls} walls" + (
+            f" (paused: {p.paused_reason})" if p.paused_reason else ""
+        )
+        self._log("/rosout", lambda ns: convert.log(ns, line))
+        threading.Thread(target=self._read_map, name="view/map", daemon=True).start()  # not in Zenoh's thread
+
+    def _read_map(self) -> None:
+        try:
+            for reply in self.s.get(keys.map_(self.robot), timeout=5.0):
+                if reply.ok is not None:
+                    self.show_map(MapSnapshot.model_validate_json(reply.ok.payload.to_bytes()))
+                    return
+        except Exception as exc:  # a viewer that cannot read the map shows the rest
+            log.warning("map: %s", exc)
+
+    def show_map(self, snap: MapSnapshot) -> None:
+        """The room polygon (empty while open) and ``/map`` once it is closed, each when it changes."""
+        with self._lock:
+            if snap.corners == self._corners:
+                return
+            self._corners = snap.corners
+        corners = snap.corners
+        self._log("/roomhear/room", lambda ns: convert.room(ns, corners))
+        if corners:
+            self._log("/map", lambda ns: convert.occupancy(ns, corners))
+
+    # --- Foxglove in -----------------------------------------------------------------------
+    def on_subscribe(self, channel_id: int) -> None:
+        topic = self._by_id.get(channel_id)
+        with self._lock:
+            data = self._last.get(topic) if topic else None
+        if topic is not None and data is not None:
+            self.channels[topic].log(data, log_time=time.time_ns())  # latched, as ROS 2's transient local
+
+    def on_estop(self) -> None:
+        self.estops += 1
+        log.warning("emergency stop from the viewer")
+        self.s.put(keys.estop(self.robot), json.dumps({"from": "viewer"}).encode())
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.server.stop()
+
+    def __enter__(self) -> LiveView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _Listener(ServerListener):
+    """foxglove-sdk's server callbacks, handed to the view."""
+
+    def __init__(self, view: LiveView) -> None:
+        self.view = view
+        self._estop_channels: set[tuple[int, int]] = set()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.view.on_subscribe(channel.id)
+
+    def on_client_advertise(self, client: Any, channel: Any) -> None:
+        if channel.topic == ESTOP_TOPIC:
+            self._estop_channels.add((client.id, channel.id))
+
+    def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
+        self._estop_channels.discard((client.id, client_channel_id))
+
+    def on_message_data(self, client: Any, client_channel_id: int, data: bytes) -> None:
+        if (client.id, client_channel_id) in self._estop_channels:
+            self.view.on_estop()
