@@ -17,7 +17,10 @@ rules no backend may skip:
 - Commands (every verb but the reads in ``READS``) act only on an exact-key
   query with a JSON object (``transport.command_refusal``).
 - Recordings: a measurement whose recording is clipped, silent or hit by an
-  xrun is repeated up to the rig's ``max_attempts``, then reported.
+  xrun is repeated up to the rig's ``max_attempts``, then reported. Each
+  measurement's RIRs are also published on ``audio/rirs`` (the reply's JSON as
+  the attachment, the samples as the payload), so a recorder or a viewer hears
+  them without asking.
 """
 
 from __future__ import annotations
@@ -141,9 +144,15 @@ class Safety:
 
 
 def handlers(
-    kind: str, backend: Any, lock: threading.Lock, safety: Safety | None = None, max_attempts: int = 1
+    kind: str,
+    backend: Any,
+    lock: threading.Lock,
+    safety: Safety | None = None,
+    max_attempts: int = 1,
+    publish_rirs: Callable[[bytes, bytes], None] | None = None,
 ) -> dict[str, Callable[[bytes], bytes | transport.Answer]]:
-    """The verbs of one driver. Every request is validated before the backend sees it."""
+    """The verbs of one driver. Every request is validated before the backend sees it.
+    ``publish_rirs(head, samples)``: the audio driver's publication of every measurement."""
 
     def locked(f: Callable[[bytes], Any], moves: bool = False) -> Callable[[bytes], bytes | transport.Answer]:
         def run(p: bytes) -> bytes | transport.Answer:
@@ -166,10 +175,14 @@ def handlers(
         req = MeasureRequest.model_validate_json(p)
         for attempt in range(1, max_attempts + 1):
             try:
-                return transport.Answer(*MeasurementWire.encode(backend.measure(req)))
+                ans = transport.Answer(*MeasurementWire.encode(backend.measure(req)))
             except RecordingFault as exc:
                 logging.getLogger("roomhear.driver.audio").warning("attempt %d/%d: %s", attempt, max_attempts, exc)
                 last = exc
+                continue
+            if publish_rirs is not None and ans.data is not None:
+                publish_rirs(ans.payload, ans.data)
+            return ans
         raise transport.RemoteError("recording_fault", f"{last} ({max_attempts} attempts)", "recording")
 
     def empty(p: bytes) -> None:
@@ -256,7 +269,9 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
             with lock:
                 if not safety.tripped.is_set():
                     backend.activate()
-        for verb, h in handlers(kind, backend, lock, safety, section.max_attempts).items():
+        rirs_pub = svc.publisher("rirs") if kind == "audio" else None
+        publish = (lambda head, data: rirs_pub.put(data, attachment=head)) if rirs_pub is not None else None
+        for verb, h in handlers(kind, backend, lock, safety, section.max_attempts, publish).items():
             svc.serve(verb, h, command=verb not in READS)
         svc.serve("rearm", safety.rearm(lock), command=True)
         svc.serve("safety", safety.state)

@@ -309,6 +309,29 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    """The robot at ``--connect`` heard into a rosbag2 directory until Ctrl-C, or its mission's end."""
+    import signal
+    import threading
+
+    from roomhear_svc import transport
+    from roomhear_svc.ros2.live import ServiceRecorder
+
+    if Path(args.out).exists():
+        raise CliError(f"--out: {args.out} exists; a recording is never written over (give a new folder)")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with transport.session(transport.config("client", [args.connect])) as s:
+        with ServiceRecorder(s, args.robot, args.out, rirs=args.rirs == "on") as rec:
+            print(f"roomhear record: recording {args.robot} into {args.out}")
+            while not stop.wait(0.2):
+                if args.until_end and rec.tap.ended.is_set():
+                    break
+        print(f"roomhear record: wrote {args.out} ({rec.tap.rirs_heard} measurements' RIRs)")
+    return 0
+
+
 def cmd_locate(args: argparse.Namespace) -> int:
     """Single-stop estimation from recorded RIRs (roomhear.locate/2)."""
     from roomhear_svc.locate import load_npz, locate
@@ -498,13 +521,21 @@ def add_sim_commands(sub: Any) -> None:
 
 
 def add_ros2_commands(sub: Any) -> None:
-    """``replay``, ``view`` and ``urdf`` (docs/ros2.md)."""
+    """``replay``, ``record``, ``view`` and ``urdf`` (docs/ros2.md)."""
     rp = sub.add_parser("replay", help="a recorded mission re-run on its recording (docs/ros2.md)")
     rp.add_argument("dir", help="the recording's folder (roomhear mission --record)")
     rp.add_argument("--reanalyse", action="store_true", help="run the estimation and the planner on it")
     rp.add_argument("--planner", help="planner name (default: the recorded mission's)")
     rp.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     rp.set_defaults(func=cmd_replay)
+
+    rc = sub.add_parser("record", help="a running robot's topics into a ROS 2 bag (docs/ros2.md)")
+    rc.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")
+    rc.add_argument("--out", required=True, help="a new folder for the rosbag2 recording")
+    rc.add_argument("--robot", default="rh1")
+    rc.add_argument("--rirs", choices=["on", "off"], default="on", help="the RIR samples too (float32)")
+    rc.add_argument("--until-end", action="store_true", help="stop when the mission ends (default: Ctrl-C)")
+    rc.set_defaults(func=cmd_record)
 
     vw = sub.add_parser("view", help="a live view of a running robot in Foxglove (docs/ros2.md)")
     vw.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")

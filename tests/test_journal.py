@@ -85,4 +85,3 @@ def test_an_older_versions_pickled_row_is_refused_by_mission_and_never_unpickled
 def test_a_row_of_another_schema_type_field_or_dtype_is_refused_saying_so(doc):
     with pytest.raises(journal.UnreadableObservation):
         journal.loads(json.dumps(doc).encode())
-

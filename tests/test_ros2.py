@@ -241,7 +241,7 @@ def test_the_foxglove_layout_shows_only_topics_the_live_view_streams():
     layout = json.loads((Path(__file__).resolve().parent.parent / "deploy" / "foxglove" / "roomhear.json").read_text())
     panels = layout["configById"]
     assert {p.split("!")[0] for p in panels} == {"3D", "Plot", "RosOut"}
-    used = set(panels["3D!roomhear"]["topics"]) | {
-        re.match(r"(/[^.]+)", p["value"])[1] for p in panels["Plot!roomhear"]["paths"]
-    }
+    plotted = [p["value"] for k, v in panels.items() if k.startswith("Plot!") for p in v["paths"]]
+    assert "/roomhear/rirs.samples" in plotted  # the RIR plot
+    used = set(panels["3D!roomhear"]["topics"]) | {re.match(r"(/[^.]+)", v)[1] for v in plotted}
     assert used <= set(LIVE) and "/rosout" in LIVE

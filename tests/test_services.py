@@ -206,3 +206,31 @@ def test_the_map_survives_a_restart_of_the_planner_service(tmp_path):
             assert res["status"] == "success" and res["result"]["success"] is True
         finally:
             svc.close()
+
+
+def test_a_mission_recorded_beside_the_services_holds_its_topics_and_every_measurement(tmp_path):
+    """`roomhear record`: nothing but what the services publish; every measurement's RIRs (the audio
+    driver publishes them), the room's last polygon the result's corners; a replay is refused by name."""
+    from roomhear_svc.ros2.bag import Recording
+    from roomhear_svc.ros2.live import ServiceRecorder
+    from tests.test_ros2 import mcap_messages
+
+    folder = tmp_path / "bag"
+    with (
+        services(WORLD, AUDIO) as ep,
+        transport.session(transport.config("client", [ep])) as s,
+        ServiceRecorder(s, "rh1", folder) as rec,
+    ):
+        time.sleep(0.5)
+        res = run_remote(ep, MissionConfig(seed=5, planner="fast"))
+        assert rec.tap.ended.wait(10.0)  # the last progress says it ended
+        time.sleep(0.5)  # the map read that follows it
+    got = mcap_messages(folder)
+    assert {"/tf", "/odom", "/joint_states", "/roomhear/rirs", "/rosout", "/roomhear/room", "/map"} <= set(got)
+    assert len(got["/roomhear/rirs"]) == res["measurements"]
+    last = got["/roomhear/rirs"][-1][1]
+    assert last.samples_per_microphone * 4 == len(last.samples) and last.sample_rate == 96000
+    corners = np.array([[p.x, p.y] for p in got["/roomhear/room"][-1][1].polygon.points])
+    assert corners == pytest.approx(np.array(res["corners"]), abs=1e-6)
+    with pytest.raises(ValueError, match="recorded beside services"):
+        Recording(folder)

@@ -43,7 +43,8 @@ class ReplayDiverged(RuntimeError):
 
 
 class BagRecorder:
-    """Writes a mission, as it runs, into a new rosbag2 directory (``rirs=False``: no samples, no replay)."""
+    """Writes a mission, as it runs, into a new rosbag2 directory (``rirs=False``: no samples, no replay).
+    ``cfg=None``: a recording beside services, which sees the topics but not the driver calls."""
 
     def __init__(self, path: str | Path, cfg: Any, rirs: bool = True) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -64,7 +65,8 @@ class BagRecorder:
         self.n_rirs = 0
         self.arms_state: ArmsState | None = None
         self._corners: list[list[float]] | None = None
-        self.call("mission", "config", cfg.model_dump(mode="json"), {"rirs": rirs})
+        if cfg is not None:
+            self.call("mission", "config", cfg.model_dump(mode="json"), {"rirs": rirs})
 
     def write(self, topic: str, make: Callable[[int], Any]) -> None:
         with self._lock:
@@ -204,6 +206,11 @@ class Recording:
             files = ", ".join(p.name for p in sorted(self.path.glob("*.mcap"))) or "no .mcap file"
             last = f"after {len(self.calls)} calls" if self.calls else "before any roomhear call"
             raise ValueError(f"replay: {self.path} ({files}) cannot be read {last}: {exc}") from None
+        if not self.calls and self.counts:
+            raise ValueError(
+                f"replay: {self.path} was recorded beside services (roomhear record): it holds the topics, not "
+                "the driver calls a replay answers from; record with roomhear mission --record to replay"
+            )
         if not self.calls or self.calls[0]["verb"] != "config" or self.calls[0].get("schema") != SCHEMA:
             raise ValueError(f"replay: {self.path} holds no roomhear mission ({SCHEMA} calls)")
         self.config: dict[str, Any] = self.calls[0]["request"]

@@ -1,11 +1,13 @@
-"""The live view: a Foxglove WebSocket server streaming a robot's state as ROS 2 messages while it runs.
+"""The live view and the recorder beside services: a robot heard over Zenoh, as ROS 2 messages.
 
-``roomhear view --connect EP [--port 8765]``. It listens to the robot over Zenoh (the base's and the
-arms' state publications, the planner's progress, the map read) and logs what it hears through
-``convert``, the same conversion layer recordings use, on foxglove-sdk channels: ROS 2 message
+``roomhear view --connect EP [--port 8765]``: a Foxglove WebSocket server. It listens to the robot
+over Zenoh (``Tap``: the base's and the arms' state, the RIRs, the planner's progress, the map) and
+logs what it hears through ``convert``, the conversion layer recordings use, on foxglove-sdk channels: ROS 2 message
 definitions (``ros2msg``) and CDR payloads, so Foxglove or Lichtblick shows them as it shows a ROS 2 bag.
 The room, ``/map`` and the joints are sent again to a viewer that subscribes later (a Foxglove server
 keeps no history), and the map is read once at start, so an idle robot shows its last map.
+
+``roomhear record --connect EP --out DIR``: the same topics into a rosbag2 directory (``ServiceRecorder``).
 
 The viewer may publish on ``/roomhear/estop`` (any encoding, any payload): that is an emergency
 stop, the same sample ``roomhear estop`` puts on ``roomhear/<robot>/estop``. A viewer cannot re-arm.
@@ -17,20 +19,105 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import foxglove
 from foxglove.websocket import Capability, ServerListener
 
 from roomhear_svc.contracts import keys
-from roomhear_svc.contracts.messages import ArmsState, Pose2D
+from roomhear_svc.contracts.messages import ArmsState, MeasurementWire, Pose2D
 from roomhear_svc.contracts.planner import MapSnapshot, Progress
+from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.ros2 import convert
 
 log = logging.getLogger("roomhear.view")
 ESTOP_TOPIC = "/roomhear/estop"
-LIVE = [t for t in convert.TOPICS if t not in ("/roomhear/calls", "/roomhear/rirs")]
+LIVE = [t for t in convert.TOPICS if t != "/roomhear/calls"]
 LATCHED = ("/roomhear/room", "/map", "/joint_states", "/tf", "/odom")
+
+
+class Tap:
+    """A robot heard over Zenoh, as ROS 2 messages: ``emit(topic, make)`` for each, ``make(ns)`` building it.
+
+    The base's and the arms' state publications, the audio driver's RIRs (with the arms' last state),
+    the planner's progress and, at start and after every progress, the map (the room and ``/map``, when
+    they change). ``rirs=False``: the samples are not subscribed to at all.
+    """
+
+    def __init__(self, session: Any, robot: str, emit: Callable[[str, Callable[[int], Any]], None],
+                 rirs: bool = True) -> None:  # fmt: skip
+        self.s, self.robot, self.emit = session, robot, emit
+        self._lock = threading.Lock()
+        self._corners: list[list[float]] | None = None
+        self.arms: ArmsState | None = None
+        self.rirs_heard = 0
+        self.ended = threading.Event()  # a progress said a mission ended (success, failed, abandoned)
+        subs = [
+            (keys.verb(robot, "base", "state"), self._on_pose),
+            (keys.verb(robot, "arms", "state"), self._on_arms),
+            (keys.verb(robot, "planner", "progress"), self._on_progress),
+        ]
+        if rirs:
+            subs.append((keys.verb(robot, "audio", "rirs"), self._on_rirs))
+        self._subs = [session.declare_subscriber(k, f) for k, f in subs]
+        self._maps = threading.Thread(target=self._read_map, name="tap/map", daemon=True)
+        self._maps.start()
+
+    def _on_pose(self, sample: Any) -> None:
+        a = Pose2D.model_validate_json(sample.payload.to_bytes()).as_array()
+        self.emit("/tf", lambda ns: convert.tf(ns, a))
+        self.emit("/odom", lambda ns: convert.odometry(ns, a))
+
+    def _on_arms(self, sample: Any) -> None:
+        st = ArmsState.model_validate_json(sample.payload.to_bytes())
+        self.arms = st
+        self.emit("/joint_states", lambda ns: convert.joint_state(ns, st.rotation_rad, st.extensions_m))
+
+    def _on_rirs(self, sample: Any) -> None:
+        if sample.attachment is None:
+            return
+        m = MeasurementWire.decode(sample.attachment.to_bytes(), sample.payload.to_bytes())
+        st = self.arms
+        rot, ext = (st.rotation_rad, st.extensions_m) if st is not None else (0.0, [])
+        self.rirs_heard += 1
+        self.emit("/roomhear/rirs", lambda ns: convert.rirs(ns, m, rot, ext))
+
+    def _on_progress(self, sample: Any) -> None:
+        p = Progress.model_validate_json(sample.payload.to_bytes())
+        if p.status != "idle" and not MissionStatus(p.status).resumable:
+            self.ended.set()
+        line = f"{p.status}: {p.stops} stops, {p.measurements} sweeps, {p.walls} walls" + (
+            f" (paused: {p.paused_reason})" if p.paused_reason else ""
+        )
+        self.emit("/rosout", lambda ns: convert.log(ns, line))
+        threading.Thread(target=self._read_map, name="tap/map", daemon=True).start()  # not in Zenoh's thread
+
+    def _read_map(self) -> None:
+        try:
+            for reply in self.s.get(keys.map_(self.robot), timeout=5.0):
+                if reply.ok is not None:
+                    self.show_map(MapSnapshot.model_validate_json(reply.ok.payload.to_bytes()))
+                    return
+        except Exception as exc:  # a tap that cannot read the map passes on the rest
+            log.warning("map: %s", exc)
+
+    def show_map(self, snap: MapSnapshot) -> None:
+        """The room polygon (empty while open) and ``/map`` once it is closed, each when it changes."""
+        with self._lock:
+            if snap.corners == self._corners:
+                return
+            self._corners = snap.corners
+        corners = snap.corners
+        self.emit("/roomhear/room", lambda ns: convert.room(ns, corners))
+        if corners:
+            self.emit("/map", lambda ns: convert.occupancy(ns, corners))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._maps.join(6.0)
 
 
 class LiveView:
@@ -40,7 +127,6 @@ class LiveView:
         self.s, self.robot = session, robot
         self._lock = threading.Lock()
         self._last: dict[str, bytes] = {}  # topic -> its last message (CDR), for late subscribers
-        self._corners: list[list[float]] | None = None
         self.estops = 0
         store = convert.typestore()
         self.ctx = foxglove.Context()
@@ -61,58 +147,15 @@ class LiveView:
             context=self.ctx,
         )
         self.port = self.server.port
-        self._subs = [
-            session.declare_subscriber(keys.verb(robot, "base", "state"), self._on_pose),
-            session.declare_subscriber(keys.verb(robot, "arms", "state"), self._on_arms),
-            session.declare_subscriber(keys.verb(robot, "planner", "progress"), self._on_progress),
-        ]
-        threading.Thread(target=self._read_map, name="view/map", daemon=True).start()
+        self.tap = Tap(session, robot, self._log)
 
-    # --- Zenoh in ------------------------------------------------------------------------
-    def _log(self, topic: str, make: Any) -> None:
+    def _log(self, topic: str, make: Callable[[int], Any]) -> None:
         ns = time.time_ns()
         data = convert.cdr(make(ns))
         with self._lock:
             if topic in LATCHED:
                 self._last[topic] = data
         self.channels[topic].log(data, log_time=ns)
-
-    def _on_pose(self, sample: Any) -> None:
-        a = Pose2D.model_validate_json(sample.payload.to_bytes()).as_array()
-        self._log("/tf", lambda ns: convert.tf(ns, a))
-        self._log("/odom", lambda ns: convert.odometry(ns, a))
-
-    def _on_arms(self, sample: Any) -> None:
-        st = ArmsState.model_validate_json(sample.payload.to_bytes())
-        self._log("/joint_states", lambda ns: convert.joint_state(ns, st.rotation_rad, st.extensions_m))
-
-    def _on_progress(self, sample: Any) -> None:
-        p = Progress.model_validate_json(sample.payload.to_bytes())
-        line = f"{p.status}: {p.stops} stops, {p.measurements} sweeps, {p.walls} walls" + (
-            f" (paused: {p.paused_reason})" if p.paused_reason else ""
-        )
-        self._log("/rosout", lambda ns: convert.log(ns, line))
-        threading.Thread(target=self._read_map, name="view/map", daemon=True).start()  # not in Zenoh's thread
-
-    def _read_map(self) -> None:
-        try:
-            for reply in self.s.get(keys.map_(self.robot), timeout=5.0):
-                if reply.ok is not None:
-                    self.show_map(MapSnapshot.model_validate_json(reply.ok.payload.to_bytes()))
-                    return
-        except Exception as exc:  # a viewer that cannot read the map shows the rest
-            log.warning("map: %s", exc)
-
-    def show_map(self, snap: MapSnapshot) -> None:
-        """The room polygon (empty while open) and ``/map`` once it is closed, each when it changes."""
-        with self._lock:
-            if snap.corners == self._corners:
-                return
-            self._corners = snap.corners
-        corners = snap.corners
-        self._log("/roomhear/room", lambda ns: convert.room(ns, corners))
-        if corners:
-            self._log("/map", lambda ns: convert.occupancy(ns, corners))
 
     # --- Foxglove in -----------------------------------------------------------------------
     def on_subscribe(self, channel_id: int) -> None:
@@ -128,11 +171,34 @@ class LiveView:
         self.s.put(keys.estop(self.robot), json.dumps({"from": "viewer"}).encode())
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
+        self.tap.close()
         self.server.stop()
 
     def __enter__(self) -> LiveView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class ServiceRecorder:
+    """``roomhear record``: a robot's topics, heard beside its services, into a new rosbag2 directory.
+
+    It holds what the live view shows (and the RIRs as float32 unless ``rirs=False``), not the driver
+    calls a replay needs: those only a mission run with ``--record`` sees.
+    """
+
+    def __init__(self, session: Any, robot: str, path: str | Path, rirs: bool = True) -> None:
+        from roomhear_svc.ros2.bag import BagRecorder
+
+        self.bag = BagRecorder(path, None, rirs)
+        self.tap = Tap(session, robot, self.bag.write, rirs)
+
+    def close(self) -> None:
+        self.tap.close()
+        self.bag.close()
+
+    def __enter__(self) -> ServiceRecorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
