@@ -139,3 +139,17 @@ def test_no_function_of_ours_is_longer_than_a_screen():
                     if n > 80:
                         long.append((str(path.relative_to(ROOT)), node.name, n))
     assert long == []
+
+
+def test_diagnostics_go_through_logging_outside_the_cli():
+    """A rig's logs can be filtered by component only if nothing but the CLI prints to a stream itself."""
+    bad = []
+    for package in OURS:
+        for path in (ROOT / package).rglob("*.py"):
+            if path == ROOT / "roomhear_svc" / "cli.py":
+                continue
+            for node in ast.walk(ast.parse(path.read_text())):
+                is_print = isinstance(node, ast.Call) and getattr(node.func, "id", None) == "print"
+                if is_print and any(k.arg == "file" for k in node.keywords):
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert bad == []
