@@ -118,6 +118,28 @@ def round_trips(mode: str, n: int = 200) -> None:
             server.wait()
 
 
+def publish_cost(n: int = 2000) -> None:
+    """The audio driver's ``audio/rirs`` publication when nobody subscribes: what every sweep pays for it."""
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sk.getsockname()[1]}"
+    with (
+        transport.session(transport.config("router", listen=[endpoint])),
+        transport.session(_zenoh("peer", endpoint)) as s,
+    ):
+        pub = s.declare_publisher("roomhear/bench/audio/rirs")
+        time.sleep(0.3)
+        data, head = bytes(RIR_BYTES), b"{}" * 80
+        took = []
+        for _ in range(n):
+            t = time.perf_counter_ns()
+            pub.put(data, attachment=head)
+            took.append(time.perf_counter_ns() - t)
+        took.sort()
+        med, p90 = took[n // 2] / 1e3, took[int(0.9 * n)] / 1e3
+        print(f"  a publication of {RIR_BYTES // 1000} kB, no subscriber: {med:5.1f} us (median), p90 {p90:.1f} us")
+
+
 def main() -> None:
     if len(sys.argv) == 4 and sys.argv[1] == "--serve":
         _serve(sys.argv[2], sys.argv[3])
@@ -127,6 +149,7 @@ def main() -> None:
     print("Zenoh, a query to a service process and its reply:")
     round_trips("client")
     round_trips("peer")
+    publish_cost()
 
 
 if __name__ == "__main__":
