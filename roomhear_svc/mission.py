@@ -377,4 +377,6 @@ def map_snapshot(
         corners=poly.corners.tolist() if poly is not None else [],
         dimensions=poly.sides.tolist() if poly is not None else [],
         trajectory=[list(p) for p in trajectory],
+        stop_poses=[p.tolist() for p in planner.map.stops],
+        images=[p.tolist() for _, p, _ in planner.map.clusters],
     )

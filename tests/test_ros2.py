@@ -75,6 +75,18 @@ def test_every_topic_is_in_the_bag_with_its_type_and_the_room_and_rirs_are_what_
     cells = np.asarray(grid.data).reshape(grid.info.height, grid.info.width)
     inside = (cells == 0).sum() * grid.info.resolution**2
     assert inside == pytest.approx(res["area_m2"], rel=0.05) and (cells == 100).any() and (cells == -1).any()
+    marks = {(mk.ns, mk.id): mk for mk in got["/roomhear/markers"][-1][1].markers}
+    assert marks[("", 0)].action == 3  # DELETEALL: each array replaces the last
+    sides = [marks[("walls", i)] for i in range(len(res["walls"]))]
+    ends = np.array([[p.x, p.y] for mk in sides for p in mk.points])
+    assert len(ends) == 2 * len(res["walls"])
+    assert np.min(np.linalg.norm(ends[:, None] - np.array(res["corners"])[None], axis=2), axis=1).max() < 1e-9
+    assert len(marks[("stops", 0)].points) == res["stops"] and len(marks[("image_sources", 0)].points) == len(
+        res["clusters"]
+    )
+    assert {marks[("wall_labels", i)].text for i in range(len(res["walls"]))} == {
+        f"wall {i}: {len(w['confirmations'])} stops, support {w['support']}" for i, w in enumerate(res["walls"])
+    }
     rb = Recording(folder)  # and by rosbags: the same counts
     assert rb.counts == {t: len(m) for t, m in got.items()}
     calls = [(c["driver"], c["verb"]) for c in rb.calls]

@@ -56,6 +56,8 @@ class MapSnapshot(Wire):
     corners: list[list[float]] = Field(description="the room polygon's corners, once closed")
     dimensions: list[float] = Field(description="the polygon's side lengths (m)")
     trajectory: list[list[float]] = Field(description="[x, y, heading] of every pose the robot took")
+    stop_poses: list[list[float]] = Field([], description="[x, y, heading] of every stop")
+    images: list[list[float]] = Field([], description="the image sources heard so far, [x, y] (m)")
     error: str | None = Field(None, description="why a failed or abandoned mission ended")
     paused_reason: str | None = Field(None, description="while paused: a driver lost, an emergency stop")
 

@@ -30,6 +30,7 @@ from roomhear_svc.contracts.messages import (
     Pose2D,
 )
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
+from roomhear_svc.mission import Counters, map_snapshot
 from roomhear_svc.ros2 import convert
 
 SCHEMA = "roomhear.calls/1"
@@ -65,6 +66,7 @@ class BagRecorder:
         self.n_rirs = 0
         self.arms_state: ArmsState | None = None
         self._corners: list[list[float]] | None = None
+        self._marked: tuple[int, int, list[list[float]]] | None = None
         if cfg is not None:
             self.call("mission", "config", cfg.model_dump(mode="json"), {"rirs": rirs})
 
@@ -105,9 +107,17 @@ class BagRecorder:
         self.call("audio", "measure", req.model_dump(mode="json"), meta)
 
     def observer(self, planner: Any, log: Any) -> None:
-        """After every observation: the room (once its corners change), /map once it is closed."""
-        poly = planner.map.polygon
+        """After every observation: the markers (when a stop or a wall is added), the room (once its
+        corners change), /map once it is closed."""
+        m = planner.map
+        poly = m.polygon
         corners = poly.corners.tolist() if poly is not None else []
+        seen = (len(m.stops), len(m.confirmed), corners)
+        if seen != self._marked:
+            self._marked = seen
+            snap = map_snapshot(planner, [], Counters(), "")
+            self.write("/roomhear/markers", lambda ns: convert.markers(ns, snap.walls, corners, snap.stop_poses,
+                                                                       snap.images))  # fmt: skip
         if corners == self._corners:
             return
         self._corners = corners

@@ -27,6 +27,7 @@ TOPICS = {
     "/joint_states": "sensor_msgs/msg/JointState",
     "/roomhear/room": "geometry_msgs/msg/PolygonStamped",
     "/map": "nav_msgs/msg/OccupancyGrid",
+    "/roomhear/markers": "visualization_msgs/msg/MarkerArray",
     "/roomhear/rirs": RIRS_TYPE,
     "/rosout": "rcl_interfaces/msg/Log",
     "/roomhear/calls": "std_msgs/msg/String",
@@ -129,6 +130,72 @@ def occupancy(ns: int, corners: list[list[float]], margin_m: float = 0.5) -> Any
         origin=_pose(lo[0], lo[1], 0.0),
     )
     return _t("nav_msgs/msg/OccupancyGrid")(header=header(ns, "map"), info=info, data=data)
+
+
+WALL_HALF_M = 2.0  # an open room's wall is drawn this far either side of its point
+
+
+def _marker(ns: int, space: str, i: int, kind: str, rgba: tuple[float, float, float, float], **kw: Any) -> Any:
+    m = _t("visualization_msgs/msg/Marker")
+    size = kw.pop("size", 0.05)
+    return m(
+        header=header(ns, "map"),
+        ns=space,
+        id=i,
+        type=getattr(m, kind),
+        action=m.ADD,
+        pose=_pose(0.0, 0.0, 0.0),
+        scale=_t("geometry_msgs/msg/Vector3")(x=size, y=size, z=size),
+        color=_t("std_msgs/msg/ColorRGBA")(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+        lifetime=_t("builtin_interfaces/msg/Duration")(sec=0, nanosec=0),
+        frame_locked=False,
+        points=kw.pop("points", []),
+        colors=[],
+        texture_resource="",
+        texture=_t("sensor_msgs/msg/CompressedImage")(header=header(ns, "map"), format="", data=np.zeros(0, np.uint8)),
+        uv_coordinates=[],
+        text=kw.pop("text", ""),
+        mesh_resource="",
+        mesh_file=_t("visualization_msgs/msg/MeshFile")(filename="", data=np.zeros(0, np.uint8)),
+        mesh_use_embedded_materials=False,
+    )
+
+
+def markers(ns: int, walls: list[Any], corners: list[list[float]], stops: list[list[float]],
+            images: list[list[float]]) -> Any:  # fmt: skip
+    """RViz's and Foxglove's view of the map: each wall (its line, or the room's side once it is closed)
+    with its confirmations, the stops, the image sources heard. A DELETEALL first: each array replaces
+    the last."""
+    pt = _t("geometry_msgs/msg/Point")
+    m = _t("visualization_msgs/msg/Marker")
+    clear = _marker(ns, "", 0, "CUBE", (0.0, 0.0, 0.0, 0.0))
+    clear.action = m.DELETEALL
+    out = [clear]
+    closed = len(corners) >= 3
+    for i, w in enumerate(walls):
+        p, n = np.asarray(w.point, dtype=float), np.asarray(w.normal, dtype=float)
+        t = np.array([-n[1], n[0]])
+        ends = [p - WALL_HALF_M * t, p + WALL_HALF_M * t]
+        if closed:  # the side between the two corners on this wall's line
+            c = np.asarray(corners, dtype=float)
+            on = c[np.abs((c - p) @ n) < 1e-3]
+            ends = list(on[:2]) if len(on) >= 2 else ends
+        views = len(w.confirmations)
+        green = min(1.0, views / 3)
+        line = [pt(x=float(e[0]), y=float(e[1]), z=0.0) for e in ends]
+        out.append(_marker(ns, "walls", i, "LINE_LIST", (1.0 - green, green, 0.2, 1.0), points=line, size=0.04))
+        mid = (ends[0] + ends[1]) / 2
+        label = _marker(ns, "wall_labels", i, "TEXT_VIEW_FACING", (1.0, 1.0, 1.0, 1.0), size=0.15,
+                        text=f"wall {i}: {views} stops, support {w.support}")  # fmt: skip
+        label.pose = _pose(mid[0], mid[1], 0.0)
+        out.append(label)
+    if stops:
+        places = [pt(x=float(s[0]), y=float(s[1]), z=0.0) for s in stops]
+        out.append(_marker(ns, "stops", 0, "SPHERE_LIST", (0.2, 0.4, 1.0, 1.0), points=places, size=0.12))
+    if images:
+        heard = [pt(x=float(q[0]), y=float(q[1]), z=0.0) for q in images]
+        out.append(_marker(ns, "image_sources", 0, "POINTS", (0.7, 0.2, 0.8, 1.0), points=heard, size=0.08))
+    return _t("visualization_msgs/msg/MarkerArray")(markers=out)
 
 
 def rirs(ns: int, m: Any, rotation_rad: float, extensions_m: list[float]) -> Any:

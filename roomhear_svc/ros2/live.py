@@ -35,7 +35,7 @@ from roomhear_svc.ros2 import convert
 log = logging.getLogger("roomhear.view")
 ESTOP_TOPIC = "/roomhear/estop"
 LIVE = [t for t in convert.TOPICS if t != "/roomhear/calls"]
-LATCHED = ("/roomhear/room", "/map", "/joint_states", "/tf", "/odom")
+LATCHED = ("/roomhear/room", "/map", "/roomhear/markers", "/joint_states", "/tf", "/odom")
 
 
 class Tap:
@@ -51,6 +51,7 @@ class Tap:
         self.s, self.robot, self.emit = session, robot, emit
         self._lock = threading.Lock()
         self._corners: list[list[float]] | None = None
+        self._marked: tuple[int, int, list[list[float]]] | None = None
         self.arms: ArmsState | None = None
         self.rirs_heard = 0
         self.ended = threading.Event()  # a progress said a mission ended (success, failed, abandoned)
@@ -105,11 +106,19 @@ class Tap:
 
     def show_map(self, snap: MapSnapshot) -> None:
         """The room polygon (empty while open) and ``/map`` once it is closed, each when it changes."""
+        seen = (len(snap.stop_poses), len(snap.walls), snap.corners)
         with self._lock:
-            if snap.corners == self._corners:
+            if seen == self._marked:
                 return
+            self._marked = seen
+            fresh_room = snap.corners != self._corners
             self._corners = snap.corners
         corners = snap.corners
+        self.emit(
+            "/roomhear/markers", lambda ns: convert.markers(ns, snap.walls, corners, snap.stop_poses, snap.images)
+        )
+        if not fresh_room:
+            return
         self.emit("/roomhear/room", lambda ns: convert.room(ns, corners))
         if corners:
             self.emit("/map", lambda ns: convert.occupancy(ns, corners))
