@@ -255,8 +255,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from roomhear_svc.mission import run_mission
     from roomhear_svc.ros2.bag import Recording, ReplayDiverged
 
+    if args.serve is not None:
+        return _serve_recording(args)
     if not args.reanalyse:
-        raise CliError("replay: say what to do with the recording (--reanalyse)")
+        raise CliError("replay: say what to do with the recording (--reanalyse, or --serve PORT)")
     rec = Recording(args.dir)
     cfg = MissionConfig.model_validate(rec.config | ({"planner": args.planner} if args.planner else {}))
     base, arms, audio = rec.backends()
@@ -269,6 +271,30 @@ def cmd_replay(args: argparse.Namespace) -> int:
         Path(args.out).write_text(json.dumps(res, indent=1))
         print(f"wrote {args.out}")
     return 0 if res["success"] else 1
+
+
+def _serve_recording(args: argparse.Namespace) -> int:
+    """``replay --serve``: the recording played to the live view's server, then held until Ctrl-C."""
+    import signal
+    import threading
+
+    from roomhear_svc.ros2.live import LiveView
+
+    if not 0 <= args.serve <= 65535:
+        raise CliError(f"--serve: a port in [0, 65535], got {args.serve}")
+    if args.speed < 0:
+        raise CliError(f"--speed: must be >= 0 (0: at once), got {args.speed}")
+    if not (Path(args.dir) / "metadata.yaml").exists():
+        raise CliError(f"replay: {args.dir} is not a rosbag2 recording (no metadata.yaml)")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with LiveView(None, "replay", port=args.serve) as view:
+        print(f"roomhear replay: serving {args.dir} on ws://127.0.0.1:{view.port}")
+        sent = view.play(args.dir, args.speed, stop)
+        print(f"roomhear replay: {sent} messages played; the last map stays up until Ctrl-C")
+        stop.wait()
+    return 0
 
 
 def cmd_urdf(args: argparse.Namespace) -> int:
@@ -527,6 +553,8 @@ def add_ros2_commands(sub: Any) -> None:
     rp.add_argument("--reanalyse", action="store_true", help="run the estimation and the planner on it")
     rp.add_argument("--planner", help="planner name (default: the recorded mission's)")
     rp.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
+    rp.add_argument("--serve", type=int, metavar="PORT", help="play it to a Foxglove viewer on this port instead")
+    rp.add_argument("--speed", type=float, default=1.0, help="with --serve: times the recorded pace (0: at once)")
     rp.set_defaults(func=cmd_replay)
 
     rc = sub.add_parser("record", help="a running robot's topics into a ROS 2 bag (docs/ros2.md)")

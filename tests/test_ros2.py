@@ -257,3 +257,36 @@ def test_the_foxglove_layout_shows_only_topics_the_live_view_streams():
     assert "/roomhear/rirs.samples" in plotted  # the RIR plot
     used = set(panels["3D!roomhear"]["topics"]) | {re.match(r"(/[^.]+)", v)[1] for v in plotted}
     assert used <= set(LIVE) and "/rosout" in LIVE
+
+
+def test_a_recording_served_to_a_viewer_ends_on_its_last_map_and_a_viewers_estop_stops_nothing(recorded):
+    """`replay --serve`: the recording's topics through the live view's server, the latched ones held for
+    a viewer that connects after the end; with no robot behind it, an estop is only reported."""
+    import struct
+    import time
+
+    from websockets.sync.client import connect
+
+    from roomhear_svc.ros2.live import LiveView
+
+    folder, res, _ = recorded
+    store = convert.typestore()
+    with LiveView(None, "replay", port=0) as view:
+        sent = view.play(folder, speed=0)
+        assert sent == sum(n for t, n in Recording(folder).counts.items() if t != "/roomhear/calls")
+        with connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            hello = [json.loads(f) for f in _frames(ws, time.monotonic() + 1.0) if isinstance(f, str)]
+            chans = {c["topic"]: c["id"] for h in hello if h["op"] == "advertise" for c in h["channels"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chans["/roomhear/room"]}]}))
+            frames = [f for f in _frames(ws, time.monotonic() + 1.5) if isinstance(f, bytes) and f[0] == 1]
+            poly = store.deserialize_cdr(frames[0][13:], "geometry_msgs/msg/PolygonStamped")
+            flat = [c for p in poly.polygon.points for c in (p.x, p.y)]
+            assert flat == pytest.approx(np.ravel(res["corners"]), abs=1e-6)
+            estop = {"id": 9, "topic": "/roomhear/estop", "encoding": "json", "schemaName": "std_msgs/msg/Empty"}
+            ws.send(json.dumps({"op": "advertise", "channels": [estop]}))
+            time.sleep(0.3)
+            ws.send(b"\x01" + struct.pack("<I", 9) + b"{}")
+            deadline = time.monotonic() + 3.0
+            while view.estops == 0:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)

@@ -130,7 +130,8 @@ class Tap:
 
 
 class LiveView:
-    """Zenoh in, Foxglove out. ``port=0``: the system picks a free one (``self.port``)."""
+    """Zenoh in, Foxglove out. ``port=0``: the system picks a free one (``self.port``). ``session=None``:
+    no robot (``play`` feeds it a recording; a viewer's estop then has nothing to stop, and says so)."""
 
     def __init__(self, session: Any, robot: str, host: str = "127.0.0.1", port: int = 8765) -> None:
         self.s, self.robot = session, robot
@@ -156,15 +157,35 @@ class LiveView:
             context=self.ctx,
         )
         self.port = self.server.port
-        self.tap = Tap(session, robot, self._log)
+        self.tap = Tap(session, robot, self._log) if session is not None else None
 
     def _log(self, topic: str, make: Callable[[int], Any]) -> None:
         ns = time.time_ns()
-        data = convert.cdr(make(ns))
+        self.log_cdr(topic, convert.cdr(make(ns)), ns)
+
+    def log_cdr(self, topic: str, data: bytes, ns: int) -> None:
         with self._lock:
             if topic in LATCHED:
                 self._last[topic] = data
         self.channels[topic].log(data, log_time=ns)
+
+    def play(self, folder: str | Path, speed: float = 1.0, stop: threading.Event | None = None) -> int:
+        """A recording's topics at their recorded pace (``speed`` times; 0: at once), stamped now."""
+        from rosbags.highlevel import AnyReader
+
+        stop = stop or threading.Event()
+        sent, first, t0 = 0, None, time.monotonic()
+        with AnyReader([Path(folder)], default_typestore=convert.typestore()) as reader:
+            for conn, ns, raw in reader.messages():
+                if conn.topic not in self.channels:
+                    continue  # /roomhear/calls: the driver calls, for replay only
+                first = ns if first is None else first
+                wait = (ns - first) / 1e9 / speed - (time.monotonic() - t0) if speed > 0 else 0.0
+                if stop.wait(max(wait, 0.0)):
+                    break
+                self.log_cdr(conn.topic, bytes(raw), time.time_ns())
+                sent += 1
+        return sent
 
     # --- Foxglove in -----------------------------------------------------------------------
     def on_subscribe(self, channel_id: int) -> None:
@@ -176,11 +197,15 @@ class LiveView:
 
     def on_estop(self) -> None:
         self.estops += 1
+        if self.s is None:
+            log.warning("emergency stop from the viewer: this is a replay, there is no robot to stop")
+            return
         log.warning("emergency stop from the viewer")
         self.s.put(keys.estop(self.robot), json.dumps({"from": "viewer"}).encode())
 
     def close(self) -> None:
-        self.tap.close()
+        if self.tap is not None:
+            self.tap.close()
         self.server.stop()
 
     def __enter__(self) -> LiveView:
