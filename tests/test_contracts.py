@@ -141,10 +141,13 @@ class FakeDevice:
         self.xrun = xrun
         self.played = 0
 
-    def query_devices(self, device=None):
-        if device not in (None, "stand-in"):
-            raise ValueError(f"No input/output device matching {device!r}")  # as PortAudio says it
-        return {"name": "stand-in", "max_input_channels": 5, "max_output_channels": 2}
+    DEVICES = (
+        {"name": "stand-in", "max_input_channels": 5, "max_output_channels": 2},
+        {"name": "HDMI out", "max_input_channels": 0, "max_output_channels": 8},
+    )
+
+    def query_devices(self, device=None, kind=None):  # sounddevice's: every device, or the default's
+        return self.DEVICES[0] if kind is not None else list(self.DEVICES)
 
     def stop(self):
         self.stopped = True  # sounddevice.stop(): whatever plays, silenced
@@ -404,3 +407,25 @@ def test_only_simulated_backends_are_given_the_world():
         for kind in ("arms", "base", "audio"):
             if name in registry.available(kind):
                 assert registry.wants_world(registry.load(kind, name)) == name.endswith("sim"), (kind, name)
+
+
+@pytest.mark.parametrize(
+    ("options", "error"),
+    [
+        ({"device": "USB Audio"}, r"device: no audio device named 'USB Audio' \(there are: 'stand-in', 'HDMI out'\)"),
+        ({"device": "HDMI out"}, r"mic_channels: channel 4 is past the device's 0 input channels"),
+        ({"device": 5}, r"device: no audio device named 5"),
+        (
+            {"mic_channels": [1, 2, 3, 7]},
+            r"mic_channels: channel 7 is past the device's 5 input channels \(allowed: 0-4\)",
+        ),
+        ({"output_channel": 2}, r"output_channel: channel 2 is past the device's 2 output channels"),
+    ],
+)
+def test_a_sound_card_that_is_not_there_or_too_narrow_is_named_before_anything_plays(options, error):
+    _, rirs, _ = sounddevice_backend()
+    dev = FakeDevice(rirs, latency=317, fs=48_000)
+    audio = SoundDeviceAudio(SoundDeviceOptions(sweep=SweepConfig(fs_hz=48_000, duration_s=0.5), **options), sd=dev)
+    with pytest.raises(ValueError, match=error):
+        audio.configure()
+    assert audio.lifecycle == LifecycleState.UNCONFIGURED and dev.played == 0

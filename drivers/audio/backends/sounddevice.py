@@ -50,13 +50,41 @@ class SoundDeviceAudio(LifecycleBackend):
         self.seq = 0
 
     def on_configure(self) -> None:
-        """Load PortAudio (only a rig needs it) and find the device."""
+        """Load PortAudio (only a rig needs it), find the device and check the channel map against it,
+        before anything plays."""
         if self.sd is None:
             import sounddevice  # noqa: PLC0415
 
             self.sd = sounddevice
-        if hasattr(self.sd, "query_devices"):
-            self.sd.query_devices(self.o.device)  # an unknown device fails here, before anything plays
+        ins, outs = self._channels()
+        o = self.o
+        for name, chans, have, way in (
+            ("mic_channels", o.mic_channels, ins, "input"),
+            ("loopback_input_channel", [o.loopback_input_channel], ins, "input"),
+            ("output_channel", [o.output_channel], outs, "output"),
+            ("loopback_output_channel", [o.loopback_output_channel], outs, "output"),
+        ):
+            if max(chans) >= have:
+                raise ValueError(
+                    f"{name}: channel {max(chans)} is past the device's {have} {way} channels (allowed: 0-{have - 1})"
+                )
+
+    def _channels(self) -> tuple[int, int]:
+        """The device's input and output channel counts; a device that is not there, named clearly."""
+        sd, want = self.sd, self.o.device
+        if want is None:
+            i, o = sd.query_devices(kind="input"), sd.query_devices(kind="output")
+            return int(i["max_input_channels"]), int(o["max_output_channels"])
+        devices = list(sd.query_devices())
+        if isinstance(want, int):
+            found = [devices[want]] if 0 <= want < len(devices) else []
+        else:
+            found = [d for d in devices if d["name"] == want] or [d for d in devices if want in d["name"]]
+        if len(found) != 1:
+            names = ", ".join(repr(d["name"]) for d in devices) or "none"
+            how = "no audio device" if not found else f"{len(found)} audio devices"
+            raise ValueError(f"device: {how} named {want!r} (there are: {names})")
+        return int(found[0]["max_input_channels"]), int(found[0]["max_output_channels"])
 
     def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
         self.require_active("measure")
