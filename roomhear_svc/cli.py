@@ -358,6 +358,39 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ros2_bridge(args: argparse.Namespace) -> int:
+    """The robot at ``--connect`` published on the ROS 2 Zenoh network at ``--ros-connect`` (docs/ros2.md)."""
+    import signal
+    import threading
+
+    from roomhear_svc import transport
+    from roomhear_svc.ros2.bridge import DISTROS, Ros2Bridge, ros_config
+    from roomhear_svc.ros2.live import Tap
+
+    if args.distro not in DISTROS:
+        raise CliError(f"--distro: one of {', '.join(DISTROS)}, got {args.distro!r}")
+    if not 0 <= args.domain <= 232:
+        raise CliError(f"--domain: ROS_DOMAIN_ID must be in [0, 232], got {args.domain}")
+    if args.ros_connect == args.connect:
+        raise CliError("--ros-connect: give the ROS 2 network's router, not the robot's (--connect)")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with (
+        transport.session(transport.config("client", [args.connect])) as robot,
+        transport.session(ros_config(args.ros_connect)) as ros,
+    ):
+        bridge = Ros2Bridge(ros, args.domain, args.distro)
+        tap = Tap(robot, args.robot, bridge.emit)
+        print(
+            f"roomhear ros2-bridge: {args.robot} on ROS 2 domain {args.domain} ({args.distro}) via {args.ros_connect}"
+        )
+        stop.wait()
+        tap.close()
+        bridge.close()
+    return 0
+
+
 def cmd_locate(args: argparse.Namespace) -> int:
     """Single-stop estimation from recorded RIRs (roomhear.locate/2)."""
     from roomhear_svc.locate import load_npz, locate
@@ -547,7 +580,7 @@ def add_sim_commands(sub: Any) -> None:
 
 
 def add_ros2_commands(sub: Any) -> None:
-    """``replay``, ``record``, ``view`` and ``urdf`` (docs/ros2.md)."""
+    """``replay``, ``record``, ``view``, ``ros2-bridge`` and ``urdf`` (docs/ros2.md)."""
     rp = sub.add_parser("replay", help="a recorded mission re-run on its recording (docs/ros2.md)")
     rp.add_argument("dir", help="the recording's folder (roomhear mission --record)")
     rp.add_argument("--reanalyse", action="store_true", help="run the estimation and the planner on it")
@@ -564,6 +597,14 @@ def add_ros2_commands(sub: Any) -> None:
     rc.add_argument("--rirs", choices=["on", "off"], default="on", help="the RIR samples too (float32)")
     rc.add_argument("--until-end", action="store_true", help="stop when the mission ends (default: Ctrl-C)")
     rc.set_defaults(func=cmd_record)
+
+    br = sub.add_parser("ros2-bridge", help="a running robot's topics on a ROS 2 network using rmw_zenoh")
+    br.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")
+    br.add_argument("--ros-connect", required=True, help="the ROS 2 side's Zenoh router (rmw_zenohd)")
+    br.add_argument("--robot", default="rh1")
+    br.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID")
+    br.add_argument("--distro", default="jazzy", help="jazzy (type hashes) or humble (none)")
+    br.set_defaults(func=cmd_ros2_bridge)
 
     vw = sub.add_parser("view", help="a live view of a running robot in Foxglove (docs/ros2.md)")
     vw.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")

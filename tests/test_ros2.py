@@ -290,3 +290,99 @@ def test_a_recording_served_to_a_viewer_ends_on_its_last_map_and_a_viewers_estop
             while view.estops == 0:
                 assert time.monotonic() < deadline
                 time.sleep(0.01)
+
+
+# --- the ROS 2 bridge --------------------------------------------------------------------------
+def test_the_bridge_publishes_as_rmw_zenoh_does_and_a_late_ros2_subscriber_still_gets_the_map():
+    """An rmw_zenoh subscriber emulated from rmw_zenoh's design document (docs/design.md): the data key
+    `<domain>/<topic>/<dds type>/<RIHS01 hash>`, the 33-byte attachment, the NN and MP liveliness tokens,
+    and /map transient-local: a subscriber that joins after it was published still receives it. Two
+    Zenoh networks side by side on one machine: the robot's and the ROS 2 one's (each its own router)."""
+    import struct
+    import time
+
+    import zenoh.ext
+    from rosbags.typesys import Stores, get_typestore
+
+    from roomhear_svc import transport
+    from roomhear_svc.contracts import keys
+    from roomhear_svc.contracts.messages import Pose2D
+    from roomhear_svc.contracts.planner import MapSnapshot
+    from roomhear_svc.ros2.bridge import Ros2Bridge, ros_config
+    from roomhear_svc.ros2.live import Tap
+    from tests.services import free_port
+
+    jazzy = get_typestore(Stores.ROS2_JAZZY)
+    assert jazzy.hash_rihs01("std_msgs/msg/String") == (  # the value rmw_zenoh's design document quotes
+        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+    )
+    grid_hash = jazzy.hash_rihs01("nav_msgs/msg/OccupancyGrid")
+    map_key = f"0/map/nav_msgs::msg::dds_::OccupancyGrid_/{grid_hash}"  # written from the design document
+    odom_key = f"0/odom/nav_msgs::msg::dds_::Odometry_/{jazzy.hash_rihs01('nav_msgs/msg/Odometry')}"
+    room = [[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]
+    snap = MapSnapshot(status="success", stops=2, measurements=20, walls=[], corners=room,
+                       dimensions=[4.0, 3.0, 4.0, 3.0], trajectory=[])  # fmt: skip
+    robot_ep, ros_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    with (
+        transport.session(transport.config("router", listen=[robot_ep])),
+        transport.session(transport.config("router", listen=[ros_ep])),
+        transport.session(transport.config("client", [robot_ep])) as robot,
+        transport.session(transport.config("client", [robot_ep])) as bridge_side,
+        transport.session(ros_config(ros_ep)) as ros,
+        transport.session(ros_config(ros_ep)) as ros_user,
+    ):
+        planner = robot.declare_queryable(keys.map_("rh1"), lambda q: q.reply(q.key_expr, snap.wire()))
+        odom: list = []
+        early = ros_user.declare_subscriber(odom_key, lambda s: odom.append(s))
+        time.sleep(0.3)
+        bridge = Ros2Bridge(ros, domain=0, distro="jazzy")
+        tap = Tap(bridge_side, "rh1", bridge.emit)
+        try:
+            time.sleep(1.0)  # the map read at start, published on /map
+            robot.put(keys.verb("rh1", "base", "state"), Pose2D(x_m=0.5, y_m=1.0, heading_rad=0.1).model_dump_json())
+            deadline = time.monotonic() + 3.0
+            while not odom and time.monotonic() < deadline:
+                time.sleep(0.02)
+            (sample,) = odom[:1]
+            att = sample.attachment.to_bytes()
+            assert len(att) == 33
+            seq, stamp, gid_len = struct.unpack_from("<qqB", att)
+            assert seq >= 1 and abs(stamp - time.time_ns()) < 5e9 and gid_len == 16
+            msg = jazzy.deserialize_cdr(sample.payload.to_bytes(), "nav_msgs/msg/Odometry")
+            assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == pytest.approx((0.5, 1.0))
+
+            got: list = []  # a late joiner: it subscribes after /map was published
+            late = zenoh.ext.declare_advanced_subscriber(
+                ros_user, map_key, lambda s: got.append(s),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+            )  # fmt: skip
+            deadline = time.monotonic() + 5.0
+            while not got and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert got, "a late subscriber did not get the latched /map"
+            grid = jazzy.deserialize_cdr(got[0].payload.to_bytes(), "nav_msgs/msg/OccupancyGrid")
+            assert grid.info.resolution == pytest.approx(0.05) and (grid.data == 0).sum() > 0
+
+            tokens = [str(r.ok.key_expr) for r in ros_user.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
+            zid = str(ros.info.zid())
+            assert f"@ros2_lv/0/{zid}/0/0/NN/%/%/roomhear" in tokens
+            mp = [t.split("/") for t in tokens if "/MP/" in t]
+            by_topic = {p[9]: p for p in mp}
+            assert by_topic["%map"][10:12] == ["nav_msgs::msg::dds_::OccupancyGrid_", grid_hash]
+            assert by_topic["%map"][12].split(":")[1] == "1"  # durability: transient local
+            assert by_topic["%odom"][12].split(":")[1] == ""  # volatile, the default
+            late.undeclare()
+        finally:
+            tap.close()
+            bridge.close()
+            early.undeclare()
+            planner.undeclare()
+
+
+def test_the_bridge_refuses_an_unknown_distro_or_domain_and_says_humble_has_no_type_hashes():
+    from roomhear_svc.ros2.bridge import dds_type, type_hash
+
+    assert dds_type("nav_msgs/msg/OccupancyGrid") == "nav_msgs::msg::dds_::OccupancyGrid_"
+    assert type_hash("nav_msgs/msg/OccupancyGrid", "humble") == "TypeHashNotSupported"
+    with pytest.raises(ValueError, match="--distro: one of jazzy, humble, got 'rolling'"):
+        type_hash("nav_msgs/msg/OccupancyGrid", "rolling")
