@@ -255,3 +255,47 @@ def test_a_driver_lost_just_before_its_query_goes_out_pauses_the_call_and_repeat
             q.undeclare()
             with contextlib.suppress(zenoh.ZError):  # already undeclared if the test failed early
                 tokens["audio"].undeclare()
+
+
+def test_the_live_view_shows_a_running_mission_and_its_estop_halts_every_driver(tmp_path, undisturbed):
+    """issue 18's live test: a Foxglove client (foxglove.sdk.v1) decodes the room and the markers of a
+    mission running through the services; its /roomhear/estop halts every driver and pauses the mission,
+    which ends as if undisturbed once re-armed."""
+    import struct
+
+    from websockets.sync.client import connect
+
+    from roomhear_svc.ros2 import convert
+    from roomhear_svc.ros2.live import LiveView
+    from tests.test_ros2 import _frames
+
+    store = convert.typestore()
+    with running_with_client(tmp_path) as (ep, s), LiveView(s, "rh1", port=0) as view:
+        prog = Progress(s)
+        with connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            hello = [json.loads(f) for f in _frames(ws, time.monotonic() + 1.0) if isinstance(f, str)]
+            chans = {c["topic"]: c["id"] for h in hello if h["op"] == "advertise" for c in h["channels"]}
+            subs = [{"id": 1, "channelId": chans["/roomhear/room"]}, {"id": 2, "channelId": chans["/roomhear/markers"]}]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            estop = {"id": 9, "topic": "/roomhear/estop", "encoding": "json", "schemaName": "std_msgs/msg/Empty"}
+            ws.send(json.dumps({"op": "advertise", "channels": [estop]}))
+            time.sleep(0.3)
+            t, out = mission_in_thread(ep)
+            prog.wait(lambda e: e["measurements"] >= 3, 60)
+            ws.send(b"\x01" + struct.pack("<I", 9) + b"{}")
+            _, paused = prog.wait(lambda e: e["status"] == "paused", 10)
+            assert "emergency stop" in paused["paused_reason"]
+            for d in ("base", "arms", "audio"):
+                st = json.loads(transport.call(s, f"roomhear/rh1/{d}/safety", b"{}", 5.0))
+                assert st["estopped"] and st["backend"] == "estopped", (d, st)
+            seen = {}  # what the viewer got while the mission ran (it is paused, not over)
+            for f in _frames(ws, time.monotonic() + 1.5):
+                if isinstance(f, bytes) and f[0] == 1:
+                    seen[struct.unpack_from("<I", f, 1)[0]] = f[13:]
+            room = store.deserialize_cdr(seen[1], "geometry_msgs/msg/PolygonStamped")
+            marks = store.deserialize_cdr(seen[2], "visualization_msgs/msg/MarkerArray")
+            assert room.header.frame_id == "map" and marks.markers[0].action == 3
+            assert any(m.ns == "stops" for m in marks.markers)
+            transport.call(s, "roomhear/rh1/rearm", b"{}", 30.0)
+            t.join(180)
+    same_result(out[0], undisturbed)
