@@ -153,8 +153,10 @@ def up(
                         log(f"{name} restarted (pid {procs[name].pid})")
             return 0
         finally:
-            # The world last: a sim driver still running asks it for its state until it stops.
-            for group in ([p for n, p in procs.items() if n != "sim"], [p for n, p in procs.items() if n == "sim"]):
+            # The planner first: its mission must be interrupted (and resume later), not fail on a
+            # driver that went before it. The world last: a sim driver asks it for its state until it stops.
+            order = (["planner"], [n for n in procs if n not in ("planner", "sim")], ["sim"])
+            for group in ([procs[n] for n in names if n in procs] for names in order):
                 for p in group:
                     if p.poll() is None:
                         p.send_signal(signal.SIGTERM)

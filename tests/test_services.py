@@ -221,7 +221,7 @@ def test_a_mission_recorded_beside_the_services_holds_its_topics_and_every_measu
         transport.session(transport.config("client", [ep])) as s,
         ServiceRecorder(s, "rh1", folder) as rec,
     ):
-        time.sleep(0.5)
+        time.sleep(2.0)  # its subscriptions reach the drivers through the router (a loaded CI machine: slowly)
         res = run_remote(ep, MissionConfig(seed=5, planner="fast"))
         assert rec.tap.ended.wait(10.0)  # the last progress says it ended
         time.sleep(0.5)  # the map read that follows it
