@@ -50,6 +50,7 @@ class Tap:
                  rirs: bool = True) -> None:  # fmt: skip
         self.s, self.robot, self.emit = session, robot, emit
         self._lock = threading.Lock()
+        self._reading = threading.Lock()
         self._corners: list[list[float]] | None = None
         self._marked: tuple[int, int, list[list[float]]] | None = None
         self.arms: ArmsState | None = None
@@ -96,13 +97,15 @@ class Tap:
         threading.Thread(target=self._read_map, name="tap/map", daemon=True).start()  # not in Zenoh's thread
 
     def _read_map(self) -> None:
-        try:
-            for reply in self.s.get(keys.map_(self.robot), timeout=5.0):
-                if reply.ok is not None:
-                    self.show_map(MapSnapshot.model_validate_json(reply.ok.payload.to_bytes()))
-                    return
-        except Exception as exc:  # a tap that cannot read the map passes on the rest
-            log.warning("map: %s", exc)
+        """One read at a time: each reads the map as it is when its turn comes, so none shows an older one."""
+        with self._reading:
+            try:
+                for reply in self.s.get(keys.map_(self.robot), timeout=5.0):
+                    if reply.ok is not None:
+                        self.show_map(MapSnapshot.model_validate_json(reply.ok.payload.to_bytes()))
+                        return
+            except Exception as exc:  # a tap that cannot read the map passes on the rest
+                log.warning("map: %s", exc)
 
     def show_map(self, snap: MapSnapshot) -> None:
         """The room polygon (empty while open) and ``/map`` once it is closed, each when it changes."""
