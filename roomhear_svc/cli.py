@@ -249,6 +249,16 @@ def cmd_mission(args: argparse.Namespace) -> int:
     return 0 if res["success"] else 1
 
 
+def _viz(module: str) -> Any:
+    """A module of ``roomhear_svc.ros2``, or a clear error when the ``viz`` extra is not installed."""
+    import importlib
+
+    try:
+        return importlib.import_module(f"roomhear_svc.ros2.{module}")
+    except ModuleNotFoundError as exc:
+        raise CliError(f"{exc.name} is not installed: pip install '.[viz]' (docs/ros2.md)") from None
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     """A recorded mission re-run on its recording: the estimation and the planner, no driver."""
     from roomhear_svc.config import MissionConfig
@@ -278,8 +288,7 @@ def _serve_recording(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from roomhear_svc.ros2.live import LiveView
-
+    LiveView = _viz("live").LiveView
     if not 0 <= args.serve <= 65535:
         raise CliError(f"--serve: a port in [0, 65535], got {args.serve}")
     if args.speed < 0:
@@ -318,8 +327,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     import threading
 
     from roomhear_svc import transport
-    from roomhear_svc.ros2.live import LiveView
 
+    LiveView = _viz("live").LiveView
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port: must be in [0, 65535], got {args.port}")
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
@@ -341,7 +350,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     import threading
 
     from roomhear_svc import transport
-    from roomhear_svc.ros2.live import ServiceRecorder
+
+    ServiceRecorder = _viz("live").ServiceRecorder
 
     if Path(args.out).exists():
         raise CliError(f"--out: {args.out} exists; a recording is never written over (give a new folder)")
@@ -364,8 +374,9 @@ def cmd_ros2_bridge(args: argparse.Namespace) -> int:
     import threading
 
     from roomhear_svc import transport
-    from roomhear_svc.ros2.bridge import DISTROS, Ros2Bridge, ros_config
-    from roomhear_svc.ros2.live import Tap
+
+    bridge_mod, Tap = _viz("bridge"), _viz("live").Tap
+    DISTROS, Ros2Bridge, ros_config = bridge_mod.DISTROS, bridge_mod.Ros2Bridge, bridge_mod.ros_config
 
     if args.distro not in DISTROS:
         raise CliError(f"--distro: one of {', '.join(DISTROS)}, got {args.distro!r}")
