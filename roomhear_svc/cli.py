@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -249,6 +250,16 @@ def cmd_mission(args: argparse.Namespace) -> int:
     return 0 if res["success"] else 1
 
 
+def _stop_on_signals() -> threading.Event:
+    """An event set by Ctrl-C or SIGTERM: what a long-running command waits on to end cleanly."""
+    import signal
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
 def _viz(module: str) -> Any:
     """A module of ``roomhear_svc.ros2``, or a clear error when the ``viz`` extra is not installed."""
     import importlib
@@ -285,9 +296,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _serve_recording(args: argparse.Namespace) -> int:
     """``replay --serve``: the recording played to the live view's server, then held until Ctrl-C."""
-    import signal
-    import threading
-
     LiveView = _viz("live").LiveView
     if not 0 <= args.serve <= 65535:
         raise CliError(f"--serve: a port in [0, 65535], got {args.serve}")
@@ -295,9 +303,7 @@ def _serve_recording(args: argparse.Namespace) -> int:
         raise CliError(f"--speed: must be >= 0 (0: at once), got {args.speed}")
     if not (Path(args.dir) / "metadata.yaml").exists():
         raise CliError(f"replay: {args.dir} is not a rosbag2 recording (no metadata.yaml)")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _stop_on_signals()
     with LiveView(None, "replay", port=args.serve) as view:
         print(f"roomhear replay: serving {args.dir} on ws://127.0.0.1:{view.port}")
         sent = view.play(args.dir, args.speed, stop)
@@ -323,18 +329,13 @@ def cmd_urdf(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """A Foxglove WebSocket server streaming the robot at ``--connect`` while it runs (docs/ros2.md)."""
-    import signal
-    import threading
-
     from roomhear_svc import transport
 
     LiveView = _viz("live").LiveView
     if not 0 <= args.port <= 65535:
         raise CliError(f"--port: must be in [0, 65535], got {args.port}")
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _stop_on_signals()
     with (
         transport.session(transport.config("client", [args.connect])) as s,
         LiveView(s, args.robot, port=args.port) as v,
@@ -346,18 +347,13 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """The robot at ``--connect`` heard into a rosbag2 directory until Ctrl-C, or its mission's end."""
-    import signal
-    import threading
-
     from roomhear_svc import transport
 
     ServiceRecorder = _viz("live").ServiceRecorder
 
     if Path(args.out).exists():
         raise CliError(f"--out: {args.out} exists; a recording is never written over (give a new folder)")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _stop_on_signals()
     with transport.session(transport.config("client", [args.connect])) as s:
         with ServiceRecorder(s, args.robot, args.out, rirs=args.rirs == "on") as rec:
             print(f"roomhear record: recording {args.robot} into {args.out}")
@@ -370,9 +366,6 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_ros2_bridge(args: argparse.Namespace) -> int:
     """The robot at ``--connect`` published on the ROS 2 Zenoh network at ``--ros-connect`` (docs/ros2.md)."""
-    import signal
-    import threading
-
     from roomhear_svc import transport
 
     bridge_mod, Tap = _viz("bridge"), _viz("live").Tap
@@ -384,9 +377,7 @@ def cmd_ros2_bridge(args: argparse.Namespace) -> int:
         raise CliError(f"--domain: ROS_DOMAIN_ID must be in [0, 232], got {args.domain}")
     if args.ros_connect == args.connect:
         raise CliError("--ros-connect: give the ROS 2 network's router, not the robot's (--connect)")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _stop_on_signals()
     with (
         transport.session(transport.config("client", [args.connect])) as robot,
         transport.session(ros_config(args.ros_connect)) as ros,
@@ -434,14 +425,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 def cmd_router(args: argparse.Namespace) -> int:
     """A Zenoh router for a robot (what `roomhear up` hosts in-process), until SIGTERM."""
-    import signal
-    import threading
-
     from roomhear_svc import transport
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _stop_on_signals()
     cfg = transport.config("router", listen=None if args.config else [args.listen], extra=args.config)
     with transport.session(cfg):
         print(f"roomhear router: listening ({args.config or args.listen})", flush=True)
