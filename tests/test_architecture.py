@@ -48,8 +48,9 @@ def test_drivers_use_only_the_contracts_side_of_roomhear_svc():
 
 
 def is_sim_backend(path: str) -> bool:
+    """A sim backend, or what the sim backends of a family share (``drivers/can/odrive_sim.py``)."""
     name = Path(path).name
-    return "/backends/" in path and (name == "sim.py" or name.endswith("_sim.py"))
+    return ("/backends/" in path and name == "sim.py") or name.endswith("_sim.py")
 
 
 def test_only_sim_backends_and_the_world_service_import_the_simulator():
@@ -57,7 +58,7 @@ def test_only_sim_backends_and_the_world_service_import_the_simulator():
     users = {f for f, m in imports("drivers") if m.split(".")[0] == "sim"}
     bad = sorted(f for f in users if not is_sim_backend(f) and not f.startswith("drivers/world/"))
     assert bad == []
-    assert {"drivers/arms/backends/odrive_can_sim.py", "drivers/base/backends/odrive_can_sim.py"} <= users
+    assert "drivers/can/odrive_sim.py" in users  # the simulated ODrive axes the odrive_can_sim backends start
 
 
 def test_keys_are_built_and_parsed_in_one_module():

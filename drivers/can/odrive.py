@@ -18,13 +18,17 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.can import cansimple as cs
+from roomhear_svc.contracts.lifecycle import LifecycleBackend
+
+T = TypeVar("T")
 
 
 class AxisFault(RuntimeError):
@@ -334,3 +338,55 @@ class _Callback(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         self.f(msg)  # type: ignore[operator]
+
+
+class ODriveAxes(LifecycleBackend):
+    """A backend of ODrive axes on one bus, its lifecycle: configure opens the bus and waits for every
+    axis' heartbeat, activate arms them, deactivate sets them idle, halt is the bus' estop, recover
+    clears and re-arms. ``vel``: each node's trajectory speed."""
+
+    def __init__(self, opts: CanBusOptions, vel: dict[int, float], what: str) -> None:
+        self.o = opts
+        self.nodes = list(vel)
+        self.vel = vel
+        self._what = what
+        self._bus: ODriveBus | None = None
+
+    @property
+    def bus(self) -> ODriveBus:
+        if self._bus is None:
+            raise RuntimeError(f"the {self._what}' CAN bus is not open: configure the backend first")
+        return self._bus
+
+    def commanded(self, verb: str, run: Callable[[], T]) -> T:
+        """``run`` as the command ``verb``: refused unless active; an axis fault leaves it in ``fault``,
+        a success after one clears it."""
+        self.require_active(verb)
+        try:
+            out = run()
+        except AxisFault:
+            self.mark_fault()
+            raise
+        self.mark_clear()
+        return out
+
+    def on_configure(self) -> None:
+        self._bus = open_bus(self.o, self.nodes)
+
+    def on_activate(self) -> None:
+        arm_all(self.bus, self.o, self.vel)
+
+    def on_deactivate(self) -> None:
+        disarm_all(self.bus)
+
+    def on_halt(self) -> None:
+        """Emergency stop (from any thread, even while a command runs)."""
+        self.bus.halt()
+
+    def on_recover(self) -> None:
+        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
+
+    def on_close(self) -> None:
+        if self._bus is not None:
+            self._bus.close()
+            self._bus = None

@@ -16,8 +16,7 @@ from typing import Any
 from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import AxisFault, CanBusOptions, ODriveBus, arm_all, check_speed, disarm_all, open_bus
-from roomhear_svc.contracts.lifecycle import LifecycleBackend
+from drivers.can.odrive import AxisFault, CanBusOptions, ODriveAxes, check_speed
 from roomhear_svc.contracts.messages import EXTENSION_MIN_M, ArmsSet, ArmsState
 
 
@@ -48,42 +47,14 @@ class ArmsCanOptions(CanBusOptions):
         return self
 
 
-class ArmsODrive(LifecycleBackend):
+class ArmsODrive(ODriveAxes):
+    o: ArmsCanOptions
+
     def __init__(self, opts: ArmsCanOptions) -> None:
-        self.o = opts
-        self.nodes = [opts.turret_node, *opts.extension_nodes]
-        self.vel = {n: opts.traj_vel_turns_s for n in opts.extension_nodes} | {
-            opts.turret_node: opts.turret_traj_vel_turns_s
-        }
-        self._bus: ODriveBus | None = None
-
-    @property
-    def bus(self) -> ODriveBus:
-        if self._bus is None:
-            raise RuntimeError("the arms' CAN bus is not open: configure the backend first")
-        return self._bus
-
-    # --- the lifecycle -------------------------------------------------------------------
-    def on_configure(self) -> None:
-        self._bus = open_bus(self.o, self.nodes)
-
-    def on_activate(self) -> None:
-        arm_all(self.bus, self.o, self.vel)
-
-    def on_deactivate(self) -> None:
-        disarm_all(self.bus)
-
-    def on_halt(self) -> None:
-        """Emergency stop (from any thread, even while ``set`` runs)."""
-        self.bus.halt()
-
-    def on_recover(self) -> None:
-        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
-
-    def on_close(self) -> None:
-        if self._bus is not None:
-            self._bus.close()
-            self._bus = None
+        vel = {opts.turret_node: opts.turret_traj_vel_turns_s} | dict.fromkeys(
+            opts.extension_nodes, opts.traj_vel_turns_s
+        )
+        super().__init__(opts, vel, "arms")
 
     # --- unit conversion -------------------------------------------------------------
     def _turns(self, rotation_rad: float, extensions_m: list[float]) -> dict[int, float]:
@@ -101,14 +72,7 @@ class ArmsODrive(LifecycleBackend):
 
     # --- the Arms protocol -------------------------------------------------------------
     def set(self, cmd: ArmsSet) -> ArmsState:
-        self.require_active("set")
-        try:
-            st = self._set(cmd)
-        except AxisFault:
-            self.mark_fault()
-            raise
-        self.mark_clear()
-        return st
+        return self.commanded("set", lambda: self._set(cmd))
 
     def _set(self, cmd: ArmsSet) -> ArmsState:
         for n in self.nodes:  # a limit switch from the last move is cleared by the next command

@@ -14,56 +14,29 @@ from typing import Any
 
 from drivers.arms.backends.odrive_can import ArmsCanOptions, ArmsODrive
 from drivers.can import cansimple as cs
-from drivers.can.sim_axes import SimAxesOptions
+from drivers.can.odrive_sim import SimAxesOptions, SimulatedAxes
 from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M
-from sim.odrive import SimulatedODrives
 
 
 class ArmsCanSimOptions(ArmsCanOptions, SimAxesOptions):
     pass
 
 
-class SimulatedArmsODrive(ArmsODrive):
+class SimulatedArmsODrive(SimulatedAxes, ArmsODrive):
     def __init__(self, opts: ArmsCanSimOptions, world: Any = None) -> None:
         super().__init__(opts)
-        self.sim_options = opts
-        self._world = world
+        self.world = world
         self._settled = dict.fromkeys(self.nodes, 0.0)
         self._sim_lock = threading.Lock()
-        self.sim: SimulatedODrives | None = None
 
-    def on_configure(self) -> None:
-        o = self.sim_options
-        self.sim = SimulatedODrives(
-            self.nodes,
-            channel=o.channel,
-            interface=o.interface,
-            time_scale=o.sim_time_scale,
-            heartbeat_period_s=o.sim_heartbeat_period_s,
-            watchdog_timeout_s=o.sim_watchdog_timeout_s,
-            on_setpoint=self._world_follows if self._world is not None else None,
-        )
-        try:
-            super().on_configure()
-        except BaseException:
-            self.sim.close()
-            self.sim = None
-            raise
-
-    def on_close(self) -> None:
-        super().on_close()
-        if self.sim is not None:
-            self.sim.close()
-            self.sim = None
-
-    def _world_follows(self, node: int, _start: float, target: float) -> int:
+    def world_setpoint(self, node: int, start: float, target: float) -> int:
         """The world's arms take each new target at once; one it refuses trips the axis' limit switch."""
         with self._sim_lock:
             trial = dict(self._settled)
             trial[node] = target
             st = self._state_from(trial)
             ext = [min(max(e, EXTENSION_MIN_M), EXTENSION_MAX_M) for e in st.extensions_m]
-            if not self._world.set_arms(st.rotation_rad, ext):
+            if not self.world.set_arms(st.rotation_rad, ext):
                 return cs.AXIS_ERROR_MAX_ENDSTOP_PRESSED
             self._settled = trial
             return 0

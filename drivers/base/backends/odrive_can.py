@@ -21,8 +21,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from drivers.can import cansimple as cs
-from drivers.can.odrive import AxisFault, CanBusOptions, ODriveBus, arm_all, check_speed, disarm_all, open_bus
-from roomhear_svc.contracts.lifecycle import LifecycleBackend
+from drivers.can.odrive import CanBusOptions, ODriveAxes, check_speed
 from roomhear_svc.contracts.messages import BaseMove, BaseMoveResult, Pose2D
 
 
@@ -48,43 +47,14 @@ class BaseCanOptions(CanBusOptions):
         return self
 
 
-class BaseODrive(LifecycleBackend):
+class BaseODrive(ODriveAxes):
+    o: BaseCanOptions
+
     def __init__(self, opts: BaseCanOptions) -> None:
-        self.o = opts
-        self.nodes = [opts.left_node, opts.right_node]
+        super().__init__(opts, dict.fromkeys([opts.left_node, opts.right_node], opts.traj_vel_turns_s), "base")
         self.turns_per_m = opts.wheel_gear_ratio / (2 * math.pi * opts.wheel_radius_m)
-        self.vel = dict.fromkeys(self.nodes, opts.traj_vel_turns_s)
-        self._bus: ODriveBus | None = None
         self.odometry = np.zeros(3)
         self.frame_id = f"odrive-{uuid.uuid4().hex}"  # integrated here: a new process, a new frame
-
-    @property
-    def bus(self) -> ODriveBus:
-        if self._bus is None:
-            raise RuntimeError("the base's CAN bus is not open: configure the backend first")
-        return self._bus
-
-    # --- the lifecycle -------------------------------------------------------------------
-    def on_configure(self) -> None:
-        self._bus = open_bus(self.o, self.nodes)
-
-    def on_activate(self) -> None:
-        arm_all(self.bus, self.o, self.vel)
-
-    def on_deactivate(self) -> None:
-        disarm_all(self.bus)
-
-    def on_halt(self) -> None:
-        """Emergency stop (from any thread, even while ``move`` runs)."""
-        self.bus.halt()
-
-    def on_recover(self) -> None:
-        self.bus.rearm(self.vel, self.o.traj_accel_turns_s2, self.o.current_limit_a)
-
-    def on_close(self) -> None:
-        if self._bus is not None:
-            self._bus.close()
-            self._bus = None
 
     def _wheels(self) -> tuple[float, float]:
         """Wheel travel in metres (forward positive) from the encoders."""
@@ -117,14 +87,7 @@ class BaseODrive(LifecycleBackend):
         self.odometry += np.array([d * math.cos(th), d * math.sin(th), dth])
 
     def move(self, cmd: BaseMove) -> BaseMoveResult:
-        self.require_active("move")
-        try:
-            out = self._move(cmd)
-        except AxisFault:
-            self.mark_fault()
-            raise
-        self.mark_clear()
-        return out
+        return self.commanded("move", lambda: self._move(cmd))
 
     def _move(self, cmd: BaseMove) -> BaseMoveResult:
         dist = math.hypot(cmd.dx_m, cmd.dy_m)
