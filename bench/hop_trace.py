@@ -36,7 +36,7 @@ from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from record import record  # noqa: E402  (bench/record.py, beside this script)
+from record import main_recorded  # noqa: E402  (bench/record.py, beside this script)
 
 # One sweep, in order: (event, verb) and what the time up to the next step is spent on.
 CHAIN = [
@@ -109,7 +109,6 @@ def main() -> None:
     keep_freed_buffers()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--keep", help="write the trace files here (default: a temporary directory)")
-    ap.add_argument("--record", action="store_true", help="write the figures to docs/benchmarks.md")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(args.keep or tmp)
@@ -117,34 +116,29 @@ def main() -> None:
         if any(d.glob("*.trace")):
             ap.error(f"--keep: {d} already holds traces (each process appends to its own file); give an empty one")
         os.environ[transport.TRACE_ENV] = str(d)  # the services inherit it from `up`
-        with running(default_rig(), demo_world(1), demo_audio("sweep"), ":memory:") as ep:
+        with running(default_rig(), demo_world(1), demo_audio("sweep"), ":memory:", announce=False) as ep:
             t = time.perf_counter()
             res = run_remote(ep, MissionConfig(seed=1))
             wall = time.perf_counter() - t
         del os.environ[transport.TRACE_ENV]
         rows = sweeps(load(d, "rh1"))
-    lines = [f"mission through the services: {wall:.1f} s, {res['measurements']} sweeps; {len(rows)} followed whole"]
-    lines.append(f"  {'step':55s} {'median':>7s} {'mean':>7s} {'p90':>7s}  ms")
+    print(f"mission through the services: {wall:.1f} s, {res['measurements']} sweeps; {len(rows)} followed whole")
+    print(f"  {'step':55s} {'median':>7s} {'mean':>7s} {'p90':>7s}  ms")
     total = {"hops": [0.0, 0.0], "inside": [0.0, 0.0]}
     for i, (_, what) in enumerate(CHAIN):
         d_ms = sorted((r[i + 1] - r[i]) / 1e6 for r in rows)
         med, mean, p90 = statistics.median(d_ms), statistics.fmean(d_ms), d_ms[int(0.9 * len(d_ms))]
         total["hops" if i in HOPS else "inside"][0] += med
         total["hops" if i in HOPS else "inside"][1] += mean
-        lines.append(f"  {what:55s} {med:7.2f} {mean:7.2f} {p90:7.2f}")
+        print(f"  {what:55s} {med:7.2f} {mean:7.2f} {p90:7.2f}")
     cycle = [(r[-1] - r[0]) / 1e6 for r in rows]
-    lines.append(
-        f"  {'a sweep, arm move to arm move':55s} {statistics.median(cycle):7.2f} {statistics.fmean(cycle):7.2f}"
-    )
-    lines.append(
+    print(f"  {'a sweep, arm move to arm move':55s} {statistics.median(cycle):7.2f} {statistics.fmean(cycle):7.2f}")
+    print(
         f"  between processes ({len(HOPS)} hops): {total['hops'][0]:.2f} ms a sweep at the medians "
         f"(budget 5), {total['hops'][1]:.2f} at the means; inside them: {total['inside'][0]:.2f} / "
         f"{total['inside'][1]:.2f}"
     )
-    print("\n".join(lines))
-    if args.record:
-        record("hop_trace", "\n".join(lines))
 
 
 if __name__ == "__main__":
-    main()
+    main_recorded("hop_trace", main)

@@ -57,11 +57,11 @@ def main() -> None:
     args = ap.parse_args()
     world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed, planner=args.planner)
-    with running(default_rig(), world, audio, ":memory:") as ep:
+    with running(default_rig(), world, audio, ":memory:", announce=False) as ep:
         t = time.perf_counter()
         alone = run_remote(ep, cfg)
         t_alone = time.perf_counter() - t
-    with running(default_rig(), world, audio, ":memory:") as ep:
+    with running(default_rig(), world, audio, ":memory:", announce=False) as ep:
         stop = threading.Event()
         lats: list[list[float]] = [[] for _ in range(args.clients)]
         errors: list[str] = []

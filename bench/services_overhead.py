@@ -35,7 +35,7 @@ from roomhear_svc.runtime import keep_freed_buffers  # noqa: E402
 from roomhear_svc.up import default_rig, running  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from record import record  # noqa: E402  (bench/record.py, beside this script)
+from record import main_recorded  # noqa: E402  (bench/record.py, beside this script)
 
 
 def main() -> None:
@@ -45,9 +45,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rig", default=None, help="rig file (default deploy/rigs/sim.toml)")
     ap.add_argument("--repeat", type=int, default=1, help="pairs to run (each side first in every other one)")
-    ap.add_argument("--record", action="store_true", help="write the figures to docs/benchmarks.md")
     args = ap.parse_args()
-    lines: list[str] = []
     world, audio = demo_world(args.seed), demo_audio(args.fidelity)
     cfg = MissionConfig(seed=args.seed)
     ratios = []
@@ -59,7 +57,7 @@ def main() -> None:
         return out, time.perf_counter() - t
 
     def through_the_services() -> tuple[dict[str, Any], float]:
-        with running(args.rig or default_rig(), world, audio, ":memory:") as endpoint:
+        with running(args.rig or default_rig(), world, audio, ":memory:", announce=False) as endpoint:
             t = time.perf_counter()
             out = run_remote(endpoint, cfg)
             return out, time.perf_counter() - t
@@ -73,21 +71,17 @@ def main() -> None:
             (remote, t_remote), (local, t_local) = through_the_services(), in_one_process()
         same = remote["corners"] == local["corners"] and remote["measurements"] == local["measurements"]
         if k == 0:
-            lines.append(
+            print(
                 f"mission: 6 x 5 m, planner paper, fidelity {args.fidelity}, {local['stops']} stops, "
                 f"{local['measurements']} sweeps"
             )
         ratios.append(t_remote / t_local)
-        lines.append(
+        print(
             f"  run {k + 1}: in one process {t_local:6.1f} s, through the services {t_remote:6.1f} s, "
             f"ratio {ratios[-1]:.2f}; identical results: {same}"
         )
-        print("\n".join(lines[-2:] if k == 0 else lines[-1:]))
-    lines.append(f"  ratio: {statistics.median(ratios):.2f} (median of {len(ratios)}; no target)")
-    print(lines[-1])
-    if args.record:
-        record("services_overhead", "\n".join(lines))
+    print(f"  ratio: {statistics.median(ratios):.2f} (median of {len(ratios)}; no target)")
 
 
 if __name__ == "__main__":
-    main()
+    main_recorded("services_overhead", main)

@@ -76,7 +76,7 @@ def main() -> None:
     run("in one process", rig.base, rig.arms, rig.audio, cfg)
     z = load_rig(default_rig()).zenoh
     with (
-        running(default_rig(), world, audio, ":memory:") as ep,
+        running(default_rig(), world, audio, ":memory:", announce=False) as ep,
         transport.session(transport.config(z.mode, [ep], z.listen)) as s,
     ):
         if wait_alive(s, "rh1", ["sim", "base", "arms", "audio"], 30.0):

@@ -110,7 +110,10 @@ def up(
     db: str | None = None,
     ready: threading.Event | None = None,
     stop: threading.Event | None = None,
+    announce: bool = True,
 ) -> int:
+    """``announce``: print the endpoint once up and a line once stopped (the ``roomhear up`` command's
+    output; a caller that gets the endpoint itself, as ``running``'s may, can leave them out)."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -125,7 +128,8 @@ def up(
             if missing:
                 log(f"{', '.join(missing)} did not come up")
                 return 1
-            print(f"roomhear up: robot {rig.robot} listening on {endpoint} ({', '.join(procs)})", flush=True)
+            if announce:
+                print(f"roomhear up: robot {rig.robot} listening on {endpoint} ({', '.join(procs)})", flush=True)
             if ready:
                 ready.set()
             sup = {n: Supervisor() for n in procs}
@@ -166,12 +170,18 @@ def up(
                     except subprocess.TimeoutExpired:
                         p.kill()
                         p.wait()
-            print("roomhear up: stopped", flush=True)
+            if announce:
+                print("roomhear up: stopped", flush=True)
 
 
 @contextmanager
 def running(
-    rig_path: str, world: dict[str, Any] | None, audio: dict[str, Any], db: str, endpoint: str | None = None
+    rig_path: str,
+    world: dict[str, Any] | None,
+    audio: dict[str, Any],
+    db: str,
+    endpoint: str | None = None,
+    announce: bool = True,
 ) -> Iterator[str]:
     """`up` in a background thread: yields the endpoint once every service is alive, stops them all after."""
     if endpoint is None:
@@ -182,7 +192,7 @@ def running(
     rc: list[int] = []
     rig = load_rig(rig_path)
     t = threading.Thread(
-        target=lambda: rc.append(up(rig_path, rig, endpoint, world, audio, db, ready, stop)), daemon=True
+        target=lambda: rc.append(up(rig_path, rig, endpoint, world, audio, db, ready, stop, announce)), daemon=True
     )
     t.start()
     try:
