@@ -146,6 +146,7 @@ def test_the_planner_killed_mid_mission_resumes_from_its_database_and_loses_noth
         assert (w["normal"], w["offset_m"]) in final
 
 
+@pytest.mark.timing
 def test_an_emergency_stop_halts_every_driver_pauses_the_mission_until_rearmed(tmp_path, undisturbed):
     with running_with_client(tmp_path) as (ep, s):
         prog = Progress(s)

@@ -30,6 +30,7 @@ from tests.test_contracts import FakeDevice, sounddevice_backend
 ROOM = {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}
 
 
+@pytest.mark.timing
 def test_an_emergency_stop_halts_moving_can_axes_within_100ms_and_latches_until_rearmed():
     """Real time (time scale 1): the extensions take 2.5 s for 0.4 m; the stop comes 0.4 s in."""
     opts = ArmsCanSimOptions(channel=f"estop-{time.monotonic_ns()}", sim_time_scale=1.0)
