@@ -27,7 +27,7 @@ test: $(STAMP)
 check: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q -m "not slow and not services"
+	$(BIN)/python -m pytest -q -m "not slow and not services and not audio_server"
 
 bench: $(STAMP)
 	$(BIN)/python bench/render_speed.py

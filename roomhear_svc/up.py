@@ -11,16 +11,24 @@ minute of health); more than ``MAX_RESTARTS`` deaths within
 ``RESTART_WINDOW_S`` and ``up`` gives up, stops the rest and exits 1. The
 simulated world is the exception: it *is* the room and the robot's place in
 it, so a world that dies cannot come back as the same world, and ``up`` stops.
+
+A rig with ``[sim_audio]`` (deploy/rigs/sim-audio.toml) has a real audio backend
+on a simulated sound card: the world starts first, with a private audio server
+in a folder of its own and the room in the loop, and every child reaches that
+server (``audio_env``); the folder goes when ``up`` stops.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -29,7 +37,8 @@ from pathlib import Path
 from typing import Any
 
 from roomhear_svc import transport
-from roomhear_svc.contracts.rig import RigConfig, load_rig
+from roomhear_svc.contracts.rig import RigConfig, RigError, load_rig
+from roomhear_svc.measurement.sweep import SweepConfig
 from roomhear_svc.transport import wait_alive
 
 SERVICES = ("sim", "base", "arms", "audio", "planner")
@@ -68,8 +77,48 @@ class Supervisor:
         return delay
 
 
+def audio_env(folder: str | Path) -> dict[str, str]:
+    """How a process reaches the private audio server in ``folder`` (the layout of sim.audio_server's:
+    its socket, its client configuration with autospawn off, its cookie)."""
+    f = Path(folder)
+    return {
+        "PULSE_SERVER": f"unix:{f / 'native'}",
+        "PULSE_CLIENTCONFIG": str(f / "client.conf"),
+        "PULSE_COOKIE": str(f / "cookie"),
+    }
+
+
+def sim_audio_plan(
+    rig: RigConfig, world: dict[str, Any] | None, audio: dict[str, Any], folder: str
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The world, the audio driver's options and the sound card of a rig with ``[sim_audio]``.
+
+    The card runs at the world's rate: ``--fs`` if given (it then sets the sweep's), else the
+    rig's sweep's. The world's noise (``--snr``) is the room's to add, not the driver's.
+    """
+    sec = rig.sim_audio
+    if sec is None or world is None:
+        raise RigError("sim_audio: a simulated sound card needs the simulated world (no --no-world)")
+    rig_sweep = dict(rig.audio.options.get("sweep") or {})
+    sweep = SweepConfig(**{**rig_sweep, "fs_hz": world.get("fs_hz", SweepConfig(**rig_sweep).fs_hz)})
+    card = {
+        "folder": folder,
+        "block_frames": sec.block_frames,
+        "rir_length_s": sec.rir_length_s,
+        "snr_db": audio.get("snr_db"),
+        "sweep_amplitude": sweep.amplitude,
+    }
+    return {**world, "fs_hz": sweep.fs_hz}, {"sweep": sweep.model_dump()}, card
+
+
 def child_commands(
-    rig_path: str, rig: RigConfig, endpoint: str, world: dict[str, Any] | None, audio: dict[str, Any], db: str | None
+    rig_path: str,
+    rig: RigConfig,
+    endpoint: str,
+    world: dict[str, Any] | None,
+    audio: dict[str, Any],
+    db: str | None,
+    card: dict[str, Any] | None = None,
 ) -> dict[str, list[str]]:
     py = [sys.executable, "-m", "roomhear_svc.cli"]
     cmds: dict[str, list[str]] = {}
@@ -86,6 +135,7 @@ def child_commands(
             *zenoh_args,
             "--world",
             json.dumps(world),
+            *(["--audio-card", json.dumps(card)] if card else []),
         ]
     for kind in ("base", "arms", "audio"):
         extra = ["--options", json.dumps(audio)] if kind == "audio" and audio else []
@@ -119,59 +169,80 @@ def up(
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     procs: dict[str, subprocess.Popen[bytes]] = {}
+    folder, env, card = None, None, None
+    if rig.sim_audio is not None:
+        folder = tempfile.mkdtemp(prefix="roomhear-audio-")
+        world, audio, card = sim_audio_plan(rig, world, audio, folder)
+        env = {**os.environ, **audio_env(folder)}
     with transport.session(transport.config("router", listen=[endpoint])) as s:
         try:
-            cmds = child_commands(rig_path, rig, endpoint, world, audio, db)
-            for name, cmd in cmds.items():
-                procs[name] = subprocess.Popen(cmd)
-            missing = wait_alive(s, rig.robot, list(procs), 60.0)
-            if missing:
-                log(f"{', '.join(missing)} did not come up")
-                return 1
+            cmds = child_commands(rig_path, rig, endpoint, world, audio, db, card)
+            # A sound card the audio driver opens must be there first: the world brings it.
+            for wave in (["sim"], [n for n in cmds if n != "sim"]) if card else (list(cmds),):
+                for name in wave:
+                    procs[name] = subprocess.Popen(cmds[name], env=env)
+                missing = wait_alive(s, rig.robot, wave, 60.0)
+                if missing:
+                    dead = [f"{n} {describe_exit(procs[n].returncode)}" for n in missing if procs[n].poll() is not None]
+                    log(f"{', '.join(missing)} did not come up" + (f" ({'; '.join(dead)})" if dead else ""))
+                    return 1
             if announce:
                 print(f"roomhear up: robot {rig.robot} listening on {endpoint} ({', '.join(procs)})", flush=True)
             if ready:
                 ready.set()
-            sup = {n: Supervisor() for n in procs}
-            due: dict[str, float] = {}  # child -> when to start it again
-            while not stop.wait(0.1):
-                now = time.monotonic()
-                for name, p in procs.items():
-                    if name in due or p.poll() is None:
-                        continue
-                    how = describe_exit(p.returncode)
-                    if name == "sim":
-                        log(f"the simulated world {how}; it cannot be restarted as the same world: stopping")
-                        return 1
-                    delay = sup[name].died(now)
-                    if delay is None:
-                        log(f"{name} {how}; {MAX_RESTARTS} restarts within {RESTART_WINDOW_S:.0f} s: giving up")
-                        return 1
-                    log(f"{name} {how}; restarting it in {delay:.1f} s (restart {len(sup[name].deaths)})")
-                    due[name] = now + delay
-                for name, at in list(due.items()):
-                    if now >= at:
-                        procs[name] = subprocess.Popen(cmds[name])
-                        sup[name].started = now
-                        del due[name]
-                        log(f"{name} restarted (pid {procs[name].pid})")
-            return 0
+            return supervise(procs, cmds, stop, env)
         finally:
-            # The planner first: its mission must be interrupted (and resume later), not fail on a
-            # driver that went before it. The world last: a sim driver asks it for its state until it stops.
-            order = (["planner"], [n for n in procs if n not in ("planner", "sim")], ["sim"])
-            for group in ([procs[n] for n in names if n in procs] for names in order):
-                for p in group:
-                    if p.poll() is None:
-                        p.send_signal(signal.SIGTERM)
-                for p in group:
-                    try:
-                        p.wait(10)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        p.wait()
+            stop_all(procs)
+            if folder is not None:
+                shutil.rmtree(folder, ignore_errors=True)
             if announce:
                 print("roomhear up: stopped", flush=True)
+
+
+def supervise(
+    procs: dict[str, subprocess.Popen[bytes]], cmds: dict[str, list[str]], stop: threading.Event, env: Any
+) -> int:
+    """Restart children that die (with back-off), until ``stop``; 1 when the world dies or restarts run out."""
+    sup = {n: Supervisor() for n in procs}
+    due: dict[str, float] = {}  # child -> when to start it again
+    while not stop.wait(0.1):
+        now = time.monotonic()
+        for name, p in procs.items():
+            if name in due or p.poll() is None:
+                continue
+            how = describe_exit(p.returncode)
+            if name == "sim":
+                log(f"the simulated world {how}; it cannot be restarted as the same world: stopping")
+                return 1
+            delay = sup[name].died(now)
+            if delay is None:
+                log(f"{name} {how}; {MAX_RESTARTS} restarts within {RESTART_WINDOW_S:.0f} s: giving up")
+                return 1
+            log(f"{name} {how}; restarting it in {delay:.1f} s (restart {len(sup[name].deaths)})")
+            due[name] = now + delay
+        for name, at in list(due.items()):
+            if now >= at:
+                procs[name] = subprocess.Popen(cmds[name], env=env)
+                sup[name].started = now
+                del due[name]
+                log(f"{name} restarted (pid {procs[name].pid})")
+    return 0
+
+
+def stop_all(procs: dict[str, subprocess.Popen[bytes]]) -> None:
+    """The planner first: its mission must be interrupted (and resume later), not fail on a driver
+    that went before it. The world last: a sim driver asks it for its state until it stops."""
+    order = (["planner"], [n for n in procs if n not in ("planner", "sim")], ["sim"])
+    for group in ([procs[n] for n in names if n in procs] for names in order):
+        for p in group:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in group:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 @contextmanager

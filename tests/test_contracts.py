@@ -140,6 +140,7 @@ class FakeDevice:
         self.gain = gain  # the microphone preamps: the room's RIRs are far louder than full scale at unit gain
         self.xrun = xrun
         self.played = 0
+        self.glitch: tuple[str, int, int] | None = None  # ("zero" | "insert", at sample, samples): a buffer lost
 
     DEVICES = (
         {"name": "stand-in", "max_input_channels": 5, "max_output_channels": 2},
@@ -165,6 +166,12 @@ class FakeDevice:
         for m in range(4):
             y = np.convolve(x, self.rirs[m])[: n - self.latency]
             rec[self.latency :, 1 + m] = self.gain * y
+        if self.glitch is not None:
+            how, at, k = self.glitch
+            if how == "zero":  # the samples lost, the rest on time
+                rec[at : at + k] = 0.0
+            else:  # a buffer came late: silence, then everything after it k samples later
+                rec = np.concatenate([rec[:at], np.zeros((k, 5)), rec[at:]])[:n]
         return np.clip(rec, -1.0, 1.0).astype(np.float32)  # a converter cannot go past full scale
 
 

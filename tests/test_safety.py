@@ -14,7 +14,7 @@ from pydantic import ValidationError
 from drivers.arms.backends.odrive_can import ArmsCanOptions
 from drivers.arms.backends.odrive_can_sim import ArmsCanSimOptions, SimulatedArmsODrive
 from drivers.audio.backends.sim import SimAudio, SimAudioOptions
-from drivers.audio.quality import RecordingFault, check_recording
+from drivers.audio.quality import RecordingFault, check_recording, device_xrun
 from drivers.base.backends.odrive_can import BaseCanOptions
 from drivers.can import cansimple as cs
 from drivers.can.odrive import AxisFault, ODriveBus
@@ -163,24 +163,43 @@ def test_the_sounddevice_backend_checks_its_recordings():
     assert audio.measure(req).rirs.shape == (4, 2400)
 
 
-def test_the_sounddevice_backend_averages_sweeps_that_share_one_latency():
+def test_the_sounddevice_backend_averages_sweeps_of_one_stream_that_share_one_latency():
     audio, _, mics = sounddevice_backend()
     dev: FakeDevice = audio.sd
-    one = audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()))
-    three = audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist(), averages=3))
-    assert dev.played == 1 + 3 and three.averages == 3
+    req = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())
+    one = audio.measure(req)
+    three = audio.measure(req.model_copy(update={"averages": 3}))
+    assert dev.played == 1 + 1 and three.averages == 3  # three sweeps, one stream: one latency for them all
     assert np.allclose(three.rirs, one.rirs, rtol=0, atol=1e-6 * np.max(np.abs(one.rirs)))  # a noiseless device
     assert three.t0_s == pytest.approx(one.t0_s, abs=1e-9)
-    drift = dev.playrec
-
-    def later(*a, **k):  # the converters' delay grows by a sample after the first sweep
-        out = drift(*a, **k)
-        dev.latency += 1
-        return out
-
-    dev.playrec = later
+    o = audio.o
+    lead, sweep = int(o.lead_in_s * 48_000), audio.sweep.signal.size
+    period = sweep + 2400 + int(o.max_latency_s * 48_000)
+    # A sample slipped in the silence between two sweeps: the second came back a sample later.
+    dev.glitch = ("insert", lead + period - 1000, 1)
     with pytest.raises(RecordingFault, match="latency moved by \\+1.00 samples between sweeps"):
-        audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist(), averages=2))
+        audio.measure(req.model_copy(update={"averages": 2}))
+
+
+@pytest.mark.parametrize("how", ["zero", "insert"])
+def test_a_buffer_lost_inside_a_sweep_is_found_on_the_loopback_though_the_device_said_nothing(how):
+    audio, _, mics = sounddevice_backend()
+    dev: FakeDevice = audio.sd
+    dev.glitch = (how, int(audio.o.lead_in_s * 48_000) + dev.latency + 12_000, 256)
+    with pytest.raises(RecordingFault, match="xrun: channel 0: the loopback is not the sweep played"):
+        audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()))
+    dev.glitch = None
+    assert audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())).rirs.shape == (4, 2400)
+
+
+def test_only_lost_samples_count_as_an_xrun_in_portaudios_flags():
+    from types import SimpleNamespace
+
+    flags = {"input_overflow": False, "output_underflow": False, "input_underflow": False}
+    assert not device_xrun(SimpleNamespace(**flags))
+    assert not device_xrun(SimpleNamespace(**{**flags, "input_underflow": True}))  # capture padded at its start
+    assert device_xrun(SimpleNamespace(**{**flags, "input_overflow": True}))
+    assert device_xrun(SimpleNamespace(**{**flags, "output_underflow": True}))
 
 
 def test_a_refused_averages_count_renders_nothing():

@@ -48,3 +48,54 @@ def check_recording(rec: np.ndarray, full_scale: float, xrun: bool = False) -> N
         if r < floor:
             level = 20 * np.log10(max(float(r), 1e-300) / full_scale)
             raise RecordingFault("silent", f"RMS {level:.0f} dBFS (below {SILENT_DBFS:.0f} dBFS)", ch)
+
+
+LOOPBACK_RESIDUAL_DB = -35.0  # a wire: -100 dB; a card's converters and filters: -45 dB; 32 samples lost: -30 dB
+LOOPBACK_WINDOW = (64, 2048)  # samples of the loopback's response kept before and after its peak
+
+
+def device_xrun(status: object) -> bool:
+    """Did PortAudio lose samples? Input overflow (capture dropped) or output underflow (a gap played).
+
+    Input underflow alone is not counted: PortAudio sets it when it pads the capture
+    before the first buffer arrives, which ALSA's pulse plugin does on every start. One
+    inside a sweep shifts the capture after it, and ``check_loopback`` sees that.
+    A stand-in device may report a plain bool.
+    """
+    if status is None or isinstance(status, bool):
+        return bool(status)
+    return bool(getattr(status, "input_overflow", False) or getattr(status, "output_underflow", False))
+
+
+def check_loopback(recorded: np.ndarray, played: np.ndarray, max_lag: int) -> None:
+    """Raise RecordingFault unless the loopback channel is the sweep played through one short, fixed
+    response that peaks within ``max_lag`` samples.
+
+    The response is fitted to the whole recording (regularised spectral division), then
+    cut to a window around its peak and convolved with the sweep again. A wire or a
+    card's converters and filters are linear and time-invariant, so that rebuilds the
+    recording to their noise and distortion; a buffer dropped, repeated or shifted
+    anywhere in the sweep does not fit one response, and leaves a residual far above it.
+    """
+    from scipy.fft import irfft, next_fast_len, rfft  # noqa: PLC0415
+
+    n = next_fast_len(recorded.size + played.size, real=True)
+    x, r = rfft(played, n), rfft(recorded, n)
+    power = np.abs(x) ** 2
+    h = irfft(r * np.conj(x) / (power + 1e-8 * float(np.max(power))), n)
+    k = int(np.argmax(np.abs(h[: recorded.size])))
+    if k >= max_lag:
+        raise RecordingFault("xrun", f"the loopback came back after {k} samples, past max_latency_s ({max_lag})", 0)
+    keep = np.arange(k - LOOPBACK_WINDOW[0], k + LOOPBACK_WINDOW[1]) % n
+    cut = np.zeros(n)
+    cut[keep] = h[keep]
+    rebuilt = irfft(rfft(cut) * x, n)[: recorded.size]
+    energy = float(np.sum(recorded**2))
+    ratio_db = 10 * np.log10(max(float(np.sum((recorded - rebuilt) ** 2)), 1e-300) / max(energy, 1e-300))
+    if ratio_db > LOOPBACK_RESIDUAL_DB:
+        raise RecordingFault(
+            "xrun",
+            f"the loopback is not the sweep played through one response (residual {ratio_db:.0f} dB, allowed "
+            f"{LOOPBACK_RESIDUAL_DB:.0f}): a buffer was dropped or repeated",
+            0,
+        )

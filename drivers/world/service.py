@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from roomhear_svc.contracts.messages import MAX_AVERAGES, NDArray, raw
 from roomhear_svc.transport import Answer, Service
+from sim.room_loop import RoomLoopProcess, retune_from
 from sim.world import World
 
 SIM_MAX_MOVE_M = 10.0
@@ -44,14 +45,20 @@ class SimRender(_Strict):
     sweeps: int = Field(1, ge=1, le=MAX_AVERAGES)
 
 
-def serve_world(session: Any, robot: str, world: World) -> Service:
+def serve_world(session: Any, robot: str, world: World, card: RoomLoopProcess | None = None) -> Service:
+    """``card``: the room in the loop of a simulated sound card, told of every move before it is answered."""
     svc = Service(session, robot, "sim")
     lock = threading.Lock()  # one truth: the world's verbs run one at a time
+
+    def moved() -> None:
+        if card is not None:
+            retune_from(card, world)
 
     def move(p: bytes) -> bytes:
         d = SimMove.model_validate_json(p)
         with lock:
             out = world.move(d.dx_m, d.dy_m, d.dtheta_rad)
+            moved()
         return json.dumps(
             {"travelled_m": out.travelled_m, "contact": out.contact, "odometry": out.odometry.tolist()}
         ).encode()
@@ -60,6 +67,7 @@ def serve_world(session: Any, robot: str, world: World) -> Service:
         d = SimArms.model_validate_json(p)
         with lock:
             ok = world.set_arms(d.rotation_rad, np.asarray(d.extensions_m, dtype=float))
+            moved()
             rot, ext = world.arms_state()
         return json.dumps({"ok": ok, "rotation_rad": rot, "extensions_m": ext.tolist()}).encode()
 
@@ -107,11 +115,17 @@ def main(argv: list[str] | None = None) -> int:
 
     ``--mode peer --listen EP`` as the rig's drivers (``roomhear up`` passes the rig's):
     the world answers every sweep, so it links directly with the peers that ask.
+    ``--audio-card JSON`` (a rig's ``[sim_audio]``, from ``roomhear up``): the world also
+    runs a private audio server in ``folder`` and the room in the loop on it.
     """
     import argparse
+    import contextlib
+    import logging
     import signal
 
     from roomhear_svc import transport
+    from sim.audio_server import AudioServerError
+    from sim.room_loop import LoopOptions, simulated_card
     from sim.world import create
 
     ap = argparse.ArgumentParser(prog="roomhear world")
@@ -120,13 +134,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world", required=True, help="world options as JSON (room, start, heading_deg, seed, engine)")
     ap.add_argument("--mode", choices=["client", "peer"], default="client")
     ap.add_argument("--listen", action="append", default=[], help="a peer's own endpoint (tcp/127.0.0.1:0: any port)")
+    ap.add_argument("--audio-card", help="a simulated sound card as JSON: folder and the room loop's options")
     args = ap.parse_args(argv)
     world = create(json.loads(args.world))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with transport.session(transport.config(args.mode, args.connect, args.listen, wait=True)) as s:
-        svc = serve_world(s, args.robot, world)
+    with contextlib.ExitStack() as stack:
+        card = None
+        if args.audio_card:
+            opts = json.loads(args.audio_card)
+            folder, loop = opts.pop("folder"), LoopOptions(**opts, seed=world.config.seed)
+            try:
+                _, card = stack.enter_context(simulated_card(world, folder, loop))
+            except AudioServerError as exc:
+                logging.getLogger("roomhear.world").error("%s", exc)  # up reports the world's exit
+                return 2
+        s = stack.enter_context(transport.session(transport.config(args.mode, args.connect, args.listen, wait=True)))
+        svc = serve_world(s, args.robot, world, card)
         stop.wait()
         svc.close()
     return 0

@@ -10,7 +10,7 @@ import hashlib
 import os
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -56,6 +56,16 @@ class PlannerSection(BaseModel):
     resume: bool = Field(True, description="resume an unfinished mission when the planner starts")
 
 
+class SimAudioSection(BaseModel):
+    """A simulated sound card behind a real audio backend (``sounddevice``): ``roomhear up`` starts a
+    private audio server with the card's virtual devices and the room in the loop, and stops them."""
+
+    model_config = ConfigDict(extra="forbid")
+    server: Literal["pulseaudio"] = "pulseaudio"
+    block_frames: int = Field(512, ge=64, le=8192, description="the room in the loop's block, samples")
+    rir_length_s: float = Field(0.5, ge=0.05, le=2.0, description="how much of each RIR the room plays")
+
+
 class RigConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     robot: str = Field("rh1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
@@ -64,6 +74,7 @@ class RigConfig(BaseModel):
     arms: DriverSection
     audio: DriverSection
     planner: PlannerSection = PlannerSection()
+    sim_audio: SimAudioSection | None = Field(None, description="a simulated sound card (deploy/rigs/sim-audio.toml)")
 
 
 def state_dir(robot: str) -> Path:

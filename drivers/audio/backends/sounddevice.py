@@ -6,8 +6,9 @@ goes out on ``loopback_output_channel``, wired straight back into
 (playback to capture, converters included); ``mic_channels`` are the four
 microphones in arm order. The latency is removed to the sample and its
 fraction goes into ``t0_s``, so sample 0 is the emission. Averaged sweeps
-(``MeasureRequest.averages``) are played one after another and their
-recordings averaged, provided every one came back at the same latency.
+(``MeasureRequest.averages``) are played one after another in one stream and
+their recordings averaged, provided every one came back at the same latency
+and the loopback shows no buffer lost (``drivers.audio.quality``).
 
 ``sounddevice`` is imported only when the backend starts, so this module loads
 (and is tested, with a stand-in device) on machines without PortAudio.
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from drivers.audio.quality import RecordingFault, check_recording
+from drivers.audio.quality import RecordingFault, check_loopback, check_recording, device_xrun
 from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.estimation.toa import refine
@@ -40,6 +41,9 @@ class SoundDeviceOptions(BaseModel):
     loopback_input_channel: int = Field(0, ge=0, le=63)
     mic_channels: list[int] = Field([1, 2, 3, 4], min_length=4, max_length=4)
     max_latency_s: float = Field(0.2, gt=0, le=2.0)
+    lead_in_s: float = Field(
+        0.1, ge=0, le=2.0, description="silence before the first sweep: a stream's start-up glitches land in it"
+    )
 
 
 class SoundDeviceAudio(LifecycleBackend):
@@ -48,6 +52,8 @@ class SoundDeviceAudio(LifecycleBackend):
         self.o = opts
         self.sweep = Sweep(opts.sweep)
         self.seq = 0
+        self.last_latency_samples: float | None = None  # the loopback's, of the last measurement
+        self.sweep_latencies_samples: list[float] = []  # ... of each of its sweeps
 
     def on_configure(self) -> None:
         """Load PortAudio (only a rig needs it), find the device and check the channel map against it,
@@ -96,38 +102,43 @@ class SoundDeviceAudio(LifecycleBackend):
             sweep = Sweep(cfg)
         fs = cfg.fs_hz
         n_rir = int(round(req.rir_length_s * fs))
-        tail = n_rir + int(o.max_latency_s * fs)
+        n_lat = int(o.max_latency_s * fs)
         x = sweep.signal
+        period = x.size + n_rir + n_lat  # one sweep, the latency and the RIR: a sweep's slot in the stream
         n_out = max(o.output_channel, o.loopback_output_channel) + 1
-        out = np.zeros((x.size + tail, n_out), dtype=np.float32)
-        out[: x.size, o.output_channel] = x
-        out[: x.size, o.loopback_output_channel] = x
-        inputs = [o.loopback_input_channel, *o.mic_channels]
+        lead = int(o.lead_in_s * fs)
+        out = np.zeros((lead + period * req.averages, n_out), dtype=np.float32)
+        for j in range(req.averages):
+            at = lead + j * period
+            out[at : at + x.size, [o.output_channel, o.loopback_output_channel]] = x[:, None]
+        mapping = [c + 1 for c in (o.loopback_input_channel, *o.mic_channels)]
         if started is not None:  # the blocking call below plays at once
             started()
-        mapping = [c + 1 for c in inputs]
-        total: np.ndarray | None = None
-        first, whole = 0.0, 0
+        # Averaged sweeps play in one stream: a new stream starts at a new latency (an audio
+        # server's by a few hundred samples), one stream keeps it to the sample.
+        sd = self.sd
+        rec = sd.playrec(out, samplerate=fs, input_mapping=mapping, device=o.device, dtype="float32", blocking=True)
+        rec = np.asarray(rec, dtype=float).T  # channels x samples
+        if device_xrun(self.sd.get_status() if hasattr(self.sd, "get_status") else None):
+            raise RecordingFault("xrun", "the device reported an input overflow or output underflow")
+        total = np.zeros((rec.shape[0], period))
+        first, lats = 0.0, []
         for j in range(req.averages):
-            rec = self.sd.playrec(
-                out, samplerate=fs, input_mapping=mapping, device=o.device, dtype="float32", blocking=True
-            )
-            rec = np.asarray(rec, dtype=float).T  # channels x samples
-            # PortAudio's flags of the last blocking call: input overflow / output underflow.
-            status = self.sd.get_status() if hasattr(self.sd, "get_status") else None
-            check_recording(rec, 1.0, xrun=bool(status))  # float32 samples: full scale is 1.0
-            loop = deconvolve(rec[:1], sweep, int(o.max_latency_s * fs))[0]
-            lat, _ = refine(loop, np.array([int(np.argmax(loop))]))
+            seg = rec[:, lead + j * period : lead + (j + 1) * period]
+            check_recording(seg, 1.0)  # float32 samples: full scale is 1.0
+            check_loopback(seg[0], x, n_lat)
+            loop = deconvolve(seg[:1], sweep, n_lat)[0]
+            lat = float(refine(loop, np.array([int(np.argmax(loop))]))[0][0])
+            lats.append(lat)
             if j == 0:
-                first, whole = float(lat[0]), int(np.round(lat[0]))  # the rest, within half a sample, goes into t0_s
-            elif abs(float(lat[0]) - first) > LATENCY_TOLERANCE_SAMPLES:
+                first = lat
+            elif abs(lat - first) > LATENCY_TOLERANCE_SAMPLES:
                 # Averaging sweeps that arrived at different delays would smear every echo.
-                moved = float(lat[0]) - first
-                raise RecordingFault("xrun", f"the loopback latency moved by {moved:+.2f} samples between sweeps")
-            total = rec if total is None else total + rec
-        assert total is not None
-        mean = total if req.averages == 1 else total / req.averages
-        rirs = deconvolve(mean[1:], sweep, n_rir, latency_samples=whole)
+                raise RecordingFault("xrun", f"the loopback latency moved by {lat - first:+.2f} samples between sweeps")
+            total += seg
+        whole = int(np.round(first))  # the rest, within half a sample, goes into t0_s
+        self.last_latency_samples, self.sweep_latencies_samples = first, lats
+        rirs = deconvolve(total[1:] / req.averages, sweep, n_rir, latency_samples=whole)
         self.seq += 1
         return Measurement(
             fs_hz=fs,
