@@ -181,7 +181,7 @@ def up(
             for wave in (["sim"], [n for n in cmds if n != "sim"]) if card else (list(cmds),):
                 for name in wave:
                     procs[name] = subprocess.Popen(cmds[name], env=env)
-                missing = wait_alive(s, rig.robot, wave, 60.0)
+                missing = wait_up(s, rig.robot, {n: procs[n] for n in wave}, 60.0)
                 if missing:
                     dead = [f"{n} {describe_exit(procs[n].returncode)}" for n in missing if procs[n].poll() is not None]
                     log(f"{', '.join(missing)} did not come up" + (f" ({'; '.join(dead)})" if dead else ""))
@@ -197,6 +197,15 @@ def up(
                 shutil.rmtree(folder, ignore_errors=True)
             if announce:
                 print("roomhear up: stopped", flush=True)
+
+
+def wait_up(s: Any, robot: str, procs: dict[str, subprocess.Popen[bytes]], timeout_s: float) -> list[str]:
+    """The children still not alive after ``timeout_s``; sooner when one of them has exited already."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        missing = wait_alive(s, robot, list(procs), min(1.0, max(0.0, deadline - time.monotonic())))
+        if not missing or time.monotonic() >= deadline or any(procs[n].poll() is not None for n in missing):
+            return missing
 
 
 def supervise(

@@ -19,6 +19,8 @@ import pytest
 from drivers.audio.backends.sounddevice import SoundDeviceAudio, SoundDeviceOptions
 from drivers.service import handlers
 from roomhear_svc import transport
+from roomhear_svc.client import run as run_remote
+from roomhear_svc.config import MissionConfig, world_spec
 from roomhear_svc.contracts.lifecycle import LifecycleState, NotActive, bring_up
 from roomhear_svc.contracts.messages import Measurement, MeasurementWire, MeasureRequest
 from roomhear_svc.estimation.toa import refine
@@ -26,6 +28,7 @@ from roomhear_svc.measurement.sweep import SweepConfig
 from roomhear_svc.up import audio_env
 from sim.audio_server import client_env, missing_packages
 from sim.world import create as create_world
+from tests.services import free_port, services
 
 ROOT = Path(__file__).resolve().parent.parent
 WORLD = {
@@ -201,3 +204,49 @@ def test_a_device_that_is_not_there_or_too_narrow_is_named_and_nothing_plays(car
         with pytest.raises(ValueError, match=error):
             audio.configure()
         assert audio.lifecycle == LifecycleState.UNCONFIGURED and audio.seq == 0
+
+
+@pytest.mark.slow
+@pytest.mark.services
+def test_a_fast_mission_on_the_simulated_sound_card_through_up(tmp_path):
+    """deploy/rigs/sim-audio.toml: every sweep played, recorded and timed by PortAudio through the server."""
+    world = {
+        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0, "rt60": 0.5},
+        "start": [2.0, 1.5],
+        "heading_deg": 20.0,
+        "seed": 1,
+        "mic_height_m": 0.5,
+    }
+    with services(world, {"snr_db": 40.0}, rig="deploy/rigs/sim-audio.toml", db=str(tmp_path / "map.sqlite")) as ep:
+        res = run_remote(ep, MissionConfig(planner="fast", seed=1, **world_spec(world)))
+    assert res["success"], res["reason"]
+    err = res["errors"]
+    assert err["shape_correct"] and err["max_corner_error_m"] < 0.01
+    assert abs(err["height_cm"]) < 1.0
+
+
+def test_up_refuses_a_simulated_sound_card_without_its_packages_and_starts_no_driver(
+    tmp_path, monkeypatch, capfd, caplog
+):
+    from roomhear_svc.contracts.rig import load_rig
+    from roomhear_svc.up import up
+
+    monkeypatch.setenv("PATH", str(tmp_path))  # no pulseaudio, pacat or parec on it
+    rig_path = str(ROOT / "deploy/rigs/sim-audio.toml")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rc = up(
+        rig_path,
+        load_rig(rig_path),
+        ep,
+        {"room": {"corners": WORLD["room"]["corners"]}},
+        {},
+        ":memory:",
+        announce=False,
+    )
+    err = capfd.readouterr().err
+    assert rc == 1
+    assert (
+        "needs Debian packages that are not installed" in err and "apt-get install pulseaudio pulseaudio-utils" in err
+    )
+    said = [r.getMessage() for r in caplog.records if r.name == "roomhear.up"]
+    assert said == ["sim did not come up (sim exit code 2)"]  # the world alone was started: no driver ran
