@@ -20,10 +20,13 @@ resampled or quantised.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import ctypes.util
 import glob
 import os
 import shutil
+import signal
 import subprocess
 import time
 from dataclasses import dataclass
@@ -49,6 +52,13 @@ DEBIAN_PACKAGES = {
 
 class AudioServerError(RuntimeError):
     pass
+
+
+def die_with_parent() -> None:
+    """For ``Popen(preexec_fn=...)``: on Linux the child gets SIGTERM when the process that started it
+    ends, even by SIGKILL, so a killed world leaves no audio server or room behind."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def missing_packages() -> list[str]:
@@ -133,7 +143,9 @@ class AudioServer:
             "--use-pid-file=no", "--disable-shm=yes", "--realtime=no", "--high-priority=no",
             "--log-target=file:" + str(f / "server.log"), "--log-level=notice",
         ]  # fmt: skip
-        self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd, env=env, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent
+        )
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:

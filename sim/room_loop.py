@@ -43,6 +43,7 @@ from sim.audio_server import (
     SPEAKER_SINK,
     AudioServer,
     AudioServerError,
+    die_with_parent,
 )
 from sim.world import World
 
@@ -143,10 +144,14 @@ class RoomLoop:
             "pacat", "--playback", "-d", ROOM_SINK, *common, f"--channels={ROOM_CHANNELS}",
             f"--channel-map={ALSA_MAPS[ROOM_CHANNELS]}", "--latency-msec=40",
         ]  # fmt: skip
-        env = {"PATH": "/usr/bin:/bin", **self.env}
+        env = {**os.environ, **self.env}
         self._procs = [
-            subprocess.Popen(rec, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL),
-            subprocess.Popen(play, env=env, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL),
+            subprocess.Popen(
+                rec, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent
+            ),
+            subprocess.Popen(
+                play, env=env, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, preexec_fn=die_with_parent
+            ),
         ]
         self._thread = threading.Thread(target=self._run, name="room-loop", daemon=True)
         self._thread.start()
@@ -238,7 +243,10 @@ class RoomLoopProcess:
         self.o = options
         spec = json.dumps({"fs_hz": int(fs_hz), "env": env, "options": options.__dict__})
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sim.room_loop", "--child", spec], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+            [sys.executable, "-m", "sim.room_loop", "--child", spec],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            preexec_fn=die_with_parent,
         )
 
     def _ask(self, head: dict[str, object], body: bytes = b"") -> dict[str, object]:
