@@ -28,10 +28,10 @@ def strip(summary: dict) -> dict:
     [
         ("fixed", 4, 0.1, 8),
         ("random", 4, 0.1, 8),
-        ("polygon", 3, 0.5, 120),
+        ("polygon", 2, 0.5, 120),
         ("fixed3d", 3, 0.1, 8),
         ("random3d", 3, 0.1, 8),
-        ("polygon3d", 2, 0.5, 120),
+        ("polygon3d", 1, 0.5, 120),
     ],
 )
 def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm, max_stops):

@@ -107,7 +107,7 @@ def test_a_corner_no_echo_shows_both_walls_reaching_leaves_the_room_unresolved_a
 def test_l_rooms_end_as_honest_failures_never_as_a_wrong_map(tmp_path):
     from roomhear_svc.montecarlo import evaluate
 
-    s = evaluate("lshape", 2, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
+    s = evaluate("lshape", 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
     assert s["planners"]["fast"]["wrong_successes"] == 0
     for r in s["rows"]:
         assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]

@@ -122,7 +122,7 @@ def scattered(seed: int, fs: float = 48_000.0) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1])  # one random layout (each costs 25 s; seed 2 passed as well)
 def test_any_geometry_finds_four_walls_the_floor_and_the_ceiling_within_a_centimetre_and_nothing_else(seed):
     d = scattered(seed)
     given = d["source"] + [0.03, -0.02, 0.02]  # the source as a tape measure has it

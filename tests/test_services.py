@@ -22,26 +22,6 @@ WORLD = {"room": ROOM, "start": [2.2, 1.6], "heading_deg": 25.0, "seed": 5, "eng
 AUDIO = {"fidelity": "rir", "snr_db": None}
 
 
-def test_services_give_the_in_process_result(tmp_path, monkeypatch):
-    cfg = MissionConfig(seed=5)
-    rig = sim_rig(WORLD, AUDIO)
-    local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
-    # With no poll for an hour, only the planner's announcement of the end brings the result back.
-    monkeypatch.setattr(client, "RESULT_POLL_S", 3600.0)
-    got: list[dict] = []
-    with services(WORLD, AUDIO, db=str(tmp_path / "map.sqlite")) as ep:
-        t = threading.Thread(target=lambda: got.append(run_remote(ep, cfg)), daemon=True)
-        t.start()
-        t.join(120.0)
-    assert got, "the client did not return when the mission ended"
-    remote = got[0]
-    assert remote["success"] and local["success"]
-    assert remote["stops"] == local["stops"] and remote["measurements"] == local["measurements"]
-    assert np.max(np.abs(np.array(remote["corners"]) - np.array(local["corners"]))) < 1e-9
-    assert remote["trajectory"] == local["trajectory"]
-    assert remote["truth"] == local["truth"]
-
-
 def plain_map(endpoint: str) -> dict:
     """A client that knows nothing of roomhear but the key expression and JSON."""
     conf = zenoh.Config()
@@ -54,25 +34,40 @@ def plain_map(endpoint: str) -> dict:
     raise AssertionError("no map reply")
 
 
-def test_a_plain_zenoh_client_reads_the_map_during_and_after_a_mission(tmp_path):
+def test_services_give_the_in_process_result_and_a_plain_zenoh_client_reads_the_map_meanwhile(tmp_path, monkeypatch):
+    """One services mission (planner `paper`: many stops to read the map through): its result is the
+    in-process one to the bit, and a client knowing only the key and JSON reads the map as it grows."""
+    cfg = MissionConfig(seed=5)
+    rig = sim_rig(WORLD, AUDIO)
+    local = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    # With no poll for an hour, only the planner's announcement of the end brings the result back.
+    monkeypatch.setattr(client, "RESULT_POLL_S", 3600.0)
+    got: list[dict] = []
+    seen_running = []
     with services(WORLD, AUDIO, db=str(tmp_path / "map.sqlite")) as ep:
         assert plain_map(ep)["status"] == "idle"
-        done: list[dict] = []
-        t = threading.Thread(target=lambda: done.append(run_remote(ep, MissionConfig(seed=5))))
+        t = threading.Thread(target=lambda: got.append(run_remote(ep, cfg)), daemon=True)
         t.start()
-        seen_running = []
-        while t.is_alive():
+        deadline = time.monotonic() + 120.0
+        while t.is_alive() and time.monotonic() < deadline:
             m = plain_map(ep)
             if m["status"] == "running":
                 seen_running.append(m)
             time.sleep(0.3)
-        t.join()
+        t.join(1.0)
         after = plain_map(ep)
+    assert got, "the client did not return when the mission ended"
+    remote = got[0]
+    assert remote["success"] and local["success"]
+    assert remote["stops"] == local["stops"] and remote["measurements"] == local["measurements"]
+    assert np.max(np.abs(np.array(remote["corners"]) - np.array(local["corners"]))) < 1e-9
+    assert remote["trajectory"] == local["trajectory"]
+    assert remote["truth"] == local["truth"]
     assert seen_running, "the map was never read while the mission ran"
     assert any(len(m["trajectory"]) > 1 for m in seen_running)
     assert after["status"] == "success" and len(after["walls"]) == 4
-    assert after["mission_id"] == seen_running[0]["mission_id"] == done[0]["mission_id"]
-    assert np.allclose(after["corners"], done[0]["corners"])
+    assert after["mission_id"] == seen_running[0]["mission_id"] == remote["mission_id"]
+    assert np.allclose(after["corners"], remote["corners"])
     for w in after["walls"]:
         assert len(w["confirmations"]) == 3 and abs(np.linalg.norm(w["normal"]) - 1) < 1e-9
 
