@@ -38,7 +38,7 @@ WORLD = {
     "fs_hz": 48_000,
 }
 FS = 48_000
-SWEEP = SweepConfig(fs_hz=FS, duration_s=0.5)
+SWEEP = SweepConfig(fs_hz=FS, duration_s=0.3)
 
 
 def _why_not() -> str | None:
@@ -87,7 +87,7 @@ def card(tmp_path_factory: pytest.TempPathFactory) -> Iterator[subprocess.Popen[
 
 
 def backend(**options: object) -> SoundDeviceAudio:
-    audio = SoundDeviceAudio(SoundDeviceOptions(device="pulse", sweep=SWEEP, max_latency_s=0.3, **options))  # type: ignore[arg-type]
+    audio = SoundDeviceAudio(SoundDeviceOptions(device="pulse", sweep=SWEEP, max_latency_s=0.25, **options))  # type: ignore[arg-type]
     bring_up(audio)
     return audio
 
@@ -180,7 +180,7 @@ def test_a_dropout_is_detected_measured_again_and_reported_when_it_persists(card
     published: list[bytes] = []
     verbs = handlers("audio", audio, threading.Lock(), max_attempts=3, publish_rirs=lambda h, d: published.append(d))
     body = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()).model_dump_json().encode()
-    pause_at(card, [0.35])  # inside the first attempt's sweep (0.1 s lead-in, 0.1 s of latency, 0.5 s)
+    pause_at(card, [0.3])  # inside the first attempt's sweep (after a 0.1 s lead-in and ~0.1 s of latency, 0.3 s)
     ok, _ = transport.handle(verbs["measure"], body)
     assert ok and "attempt 1/3: xrun: channel 0: the loopback is not the sweep played" in caplog.text
     assert len(published) == 1
