@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -55,26 +56,26 @@ def _why_not() -> str | None:
 pytestmark = [pytest.mark.audio_server, pytest.mark.skipif(_why_not() is not None, reason=str(_why_not()))]
 
 
-@pytest.fixture(scope="module")
-def card(tmp_path_factory: pytest.TempPathFactory) -> Iterator[subprocess.Popen[str]]:
-    """A private server with the room in the loop for WORLD's robot, reached by this process's PortAudio."""
-    folder = tmp_path_factory.mktemp("card")
+@contextmanager
+def simulated_card(folder: Path, world: dict) -> Iterator[subprocess.Popen[str]]:
+    """A private server with the room in the loop for ``world``'s robot, reached by this process's PortAudio
+    while the block runs (and whichever server it reached before, after)."""
+    import sounddevice as sd
+
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.room_loop", "--folder", str(folder), "--world", json.dumps(WORLD)],
+        [sys.executable, "-m", "sim.room_loop", "--folder", str(folder), "--world", json.dumps(world)],
         stdout=subprocess.PIPE,
         text=True,
         cwd=ROOT,
     )
     assert proc.stdout is not None
-    line = proc.stdout.readline().strip()
-    assert line == "ready", line
     saved = {k: os.environ.get(k) for k in client_env(folder)}
-    os.environ.update(client_env(folder))
-    import sounddevice as sd
-
-    sd._terminate()  # PortAudio lists ALSA's devices once: again, now that the server is there
-    sd._initialize()
     try:
+        line = proc.stdout.readline().strip()
+        assert line == "ready", line
+        os.environ.update(client_env(folder))
+        sd._terminate()  # PortAudio lists ALSA's devices once: again, now that this server is there
+        sd._initialize()
         yield proc
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -84,6 +85,14 @@ def card(tmp_path_factory: pytest.TempPathFactory) -> Iterator[subprocess.Popen[
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+        sd._terminate()
+        sd._initialize()
+
+
+@pytest.fixture(scope="module")
+def card(tmp_path_factory: pytest.TempPathFactory) -> Iterator[subprocess.Popen[str]]:
+    with simulated_card(tmp_path_factory.mktemp("card"), WORLD) as proc:
+        yield proc
 
 
 def backend(**options: object) -> SoundDeviceAudio:
@@ -92,21 +101,21 @@ def backend(**options: object) -> SoundDeviceAudio:
     return audio
 
 
-def truth() -> tuple[np.ndarray, np.ndarray]:
+def truth(world: dict = WORLD) -> tuple[np.ndarray, np.ndarray]:
     """The microphones in the robot frame (what the arms report) and their direct paths' TOAs, samples."""
-    w = create_world(WORLD)
+    w = create_world(world)
     mics = w.mic_positions()
     d = np.linalg.norm(mics - w.pose[:2], axis=1)
     c, s = np.cos(-w.pose[2]), np.sin(-w.pose[2])
-    return (mics - w.pose[:2]) @ np.array([[c, -s], [s, c]]).T, d / w.room.c * FS
+    return (mics - w.pose[:2]) @ np.array([[c, -s], [s, c]]).T, d / w.room.c * w.fs_hz
 
 
-def direct_toas(rirs: np.ndarray, t0_s: float) -> np.ndarray:
+def direct_toas(rirs: np.ndarray, t0_s: float, fs: float = FS) -> np.ndarray:
     """Each RIR's direct path (its first strong peak), sub-sample, shifted by the measurement's t0."""
     out = []
     for r in rirs:
-        k = int(np.argmax(np.abs(r[:200])))
-        out.append(refine(r, np.array([k]))[0][0] + t0_s * FS)
+        k = int(np.argmax(np.abs(r[: int(fs / 240)])))
+        out.append(refine(r, np.array([k]))[0][0] + t0_s * fs)
     return np.array(out)
 
 
@@ -123,6 +132,9 @@ def test_the_audio_contract_on_a_real_server(card):
     assert m.rirs.shape == (4, 2400) and m.fs_hz == FS and m.averages == 1
     assert abs(m.t0_s) <= 0.5 / FS
     assert np.max(np.abs(direct_toas(m.rirs, m.t0_s) - true)) < 0.05
+    room = create_world(WORLD).render(0.05)[0]  # what the room in the loop plays: the world's RIRs
+    for k in range(4):
+        assert np.corrcoef(m.rirs[k, :2000], room[k, :2000])[0, 1] > 0.98
     with pytest.raises(ValueError, match="mics_m"):
         audio.measure(MeasureRequest(rir_length_s=0.05))
     audio.halt()
@@ -138,6 +150,19 @@ def driver_measure(audio: SoundDeviceAudio, req: MeasureRequest) -> Measurement:
     )
     assert ok and isinstance(ans, transport.Answer), ans
     return MeasurementWire.decode(ans.payload, ans.data)
+
+
+def test_at_96_khz_the_direct_paths_land_on_the_truth_too(card, tmp_path):
+    world = {**WORLD, "fs_hz": 96_000}
+    with simulated_card(tmp_path, world):
+        audio = SoundDeviceAudio(
+            SoundDeviceOptions(device="pulse", sweep=SweepConfig(fs_hz=96_000, duration_s=0.3), max_latency_s=0.25)
+        )
+        bring_up(audio)
+        mics, true = truth(world)
+        m = driver_measure(audio, MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()))
+    assert m.fs_hz == 96_000 and m.rirs.shape == (4, 4800)
+    assert np.max(np.abs(direct_toas(m.rirs, m.t0_s, 96_000) - true)) < 0.05
 
 
 def test_twenty_sweeps_through_the_server_land_on_the_truth(card):
