@@ -63,6 +63,12 @@ def _parse_xy(text: str | None, name: str) -> list[float] | None:
     return [x, y]
 
 
+CLOSURE_HELP = (
+    "when a closed polygon is a success: evidence (default: every corner shown reached by both its walls) or "
+    "paper (planner paper only: Theorem 1 alone, the paper's rule as written; unsafe in a room that is not convex)"
+)
+
+
 def add_world_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("simulated world")
     g.add_argument(
@@ -219,7 +225,9 @@ def cmd_mission(args: argparse.Namespace) -> int:
     if args.record and args.connect:
         raise CliError("--record: records a mission in one process (beside running services: not yet)")
     wopts, aopts = world_options(args)  # through services: the world is up's; its odometry spec is the base's
-    cfg = MissionConfig(planner=args.planner, seed=args.seed, max_stops=args.max_stops, **world_spec(wopts))
+    cfg = MissionConfig(
+        planner=args.planner, seed=args.seed, max_stops=args.max_stops, closure=args.closure, **world_spec(wopts)
+    )
     if args.connect:
         res = _remote_mission(args.connect, args.robot, cfg)
     else:
@@ -495,6 +503,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             args.resume,
             executor,
             fs=args.fs,
+            closure=args.closure,
         )
     finally:
         if client is not None:
@@ -567,6 +576,7 @@ def add_sim_commands(sub: Any) -> None:
     add_world_options(mi)
     mi.add_argument("--planner", default="paper", help="planner name (default paper)")
     mi.add_argument("--max-stops", type=int, default=200, help="step budget (default 200)")
+    mi.add_argument("--closure", choices=("evidence", "paper"), default="evidence", help=CLOSURE_HELP)
     mi.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     mi.add_argument("--plot", help="write a picture of the map (PNG)")
     mi.add_argument("--connect", help="run through the services at this Zenoh endpoint (see roomhear up)")
@@ -646,6 +656,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--planner", default="paper,fast", help="comma-separated planners")
     ev.add_argument("--out", required=True, help="directory for summary.json, trials.jsonl, errors.png, steps.png")
     ev.add_argument("--fidelity", choices=["rir", "sweep"], default="rir")
+    ev.add_argument(
+        "--closure", choices=("evidence", "paper"), default="evidence", help=CLOSURE_HELP + "; planner fast: evidence"
+    )
     ev.add_argument("--resume", action="store_true", help="keep the finished trials of an interrupted run")
     ev.add_argument("--fs", type=float, default=96_000.0, help="sample rate, Hz: 96000 (the paper's) or 48000")
     ev.add_argument("--scheduler", help="run the trials on a Dask cluster (dask.distributed scheduler address)")
@@ -733,7 +746,8 @@ def option_error(exc: Any) -> str:
     msg = str(e.get("msg", exc)).removeprefix("Value error, ")
     got = e.get("input")
     shown = f", got {got!r}" if got is not None and not isinstance(got, dict) else ""
-    return f"{option}: {msg[0].lower() + msg[1:] if msg else msg}{shown}"
+    text = f"{msg[0].lower() + msg[1:] if msg else msg}{shown}"
+    return f"{option}: {text}" if option else text  # a model's own check names its field in its message
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from roomhear_svc.contracts.messages import EXTENSION_MAX_M, EXTENSION_MIN_M, MAX_STEP_M
 
@@ -65,6 +65,12 @@ class MissionConfig(BaseModel):
     measure_c: bool | None = Field(
         None, description="estimate the speed of sound from the direct paths (default: only for planner fast)"
     )
+    closure: Literal["evidence", "paper"] = Field(
+        "evidence",
+        description="when a closed polygon is a success: 'evidence', every corner shown reached by both its walls "
+        "(every planner); 'paper', Theorem 1 alone, as the paper wrote it (planner paper only; unsafe in a "
+        "room that is not convex: an L closes as its bounding rectangle)",
+    )
 
     min_level_db: float = Field(
         36.0,
@@ -105,6 +111,15 @@ class MissionConfig(BaseModel):
         return {"space": self.space, "mic_height_m": self.mic_height_m}
 
     rig_time: RigTimeModel = RigTimeModel()
+
+    @model_validator(mode="after")
+    def _closure(self) -> MissionConfig:
+        if self.closure == "paper" and self.planner != "paper":
+            raise ValueError(
+                f"closure: 'paper' is planner paper's rule as the paper wrote it; planner {self.planner} "
+                "has only 'evidence'"
+            )
+        return self
 
     @field_validator("extensions_m")
     @classmethod

@@ -132,7 +132,7 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
     return {"world": world, "audio": audio}
 
 
-def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
+def command_for(spec: dict[str, Any], planner: str, room_file: str, closure: str = "evidence") -> str:
     w, a = spec["world"], spec["audio"]
     parts = [
         "roomhear mission",
@@ -141,6 +141,8 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
         f"--planner {planner}",
         f"--fidelity {a['fidelity']}",
     ]
+    if planner == "paper" and closure == "paper":
+        parts.append("--closure paper")
     if "mic_height_m" in w:
         parts.append(f"--mic-height {w['mic_height_m']}")
     if "fs_hz" in w:
@@ -159,10 +161,13 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str) -> str:
     return " ".join(parts)
 
 
-def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float = FS) -> dict[str, Any]:
-    """One trial, in whatever process runs it; an exception is a failed trial with its reason, not a lost run."""
+def run_trial(
+    scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float = FS, closure: str = "evidence"
+) -> dict[str, Any]:
+    """One trial, in whatever process runs it; an exception is a failed trial with its reason, not a lost run.
+    ``closure`` applies to planner paper (``MissionConfig.closure``); planner fast has only the evidence."""
     try:
-        return _run_trial(scenario, planner, index, seed, fidelity, fs)
+        return _run_trial(scenario, planner, index, seed, fidelity, fs, closure)
     except Exception as exc:  # noqa: BLE001  (recorded, and visible in the summary)
         spec = scenario_trial(scenario, seed, fs)
         return {
@@ -183,7 +188,9 @@ def run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str,
         }
 
 
-def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float) -> dict[str, Any]:
+def _run_trial(
+    scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float, closure: str
+) -> dict[str, Any]:
     from roomhear_svc.config import MissionConfig, world_spec
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission
@@ -192,7 +199,8 @@ def _run_trial(scenario: str, planner: str, index: int, seed: int, fidelity: str
     spec["audio"]["fidelity"] = fidelity
     rig = sim_rig(spec["world"], spec["audio"])
     t = time.process_time()
-    cfg = MissionConfig(seed=seed, planner=planner, **world_spec(spec["world"]))
+    how = closure if planner == "paper" else "evidence"
+    cfg = MissionConfig(seed=seed, planner=planner, closure=how, **world_spec(spec["world"]))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     err = res.get("errors", {})
     three_d = cfg.space == "3d"
@@ -303,6 +311,7 @@ def evaluate(
     executor: Executor | None = None,
     log: Callable[[str], None] = print,
     fs: float = FS,
+    closure: str = "evidence",
 ) -> dict[str, Any]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -324,7 +333,9 @@ def evaluate(
     own = executor is None
     ex = executor or ProcessPoolExecutor(max_workers=jobs)
     try:
-        futs = [ex.submit(run_trial, scenario, p, i, trial_seed(seed, scenario, i), fidelity, fs) for p, i in todo]
+        futs = [
+            ex.submit(run_trial, scenario, p, i, trial_seed(seed, scenario, i), fidelity, fs, closure) for p, i in todo
+        ]
         with jsonl.open("a") as f:
             for fut in _completed(futs):
                 row = fut.result()
@@ -339,7 +350,7 @@ def evaluate(
     for r in rows:
         room_file = out / "rooms" / f"{scenario}-{r['index']}.json"
         room_file.write_text(json.dumps(r["spec"]["world"]["room"] if "spec" in r else {"corners": r["room"]}))
-        r["command"] = command_for(r["spec"], r["planner"], str(room_file))
+        r["command"] = command_for(r["spec"], r["planner"], str(room_file), closure)
     summary = {
         "schema": SCHEMA,
         "scenario": scenario,
@@ -347,6 +358,7 @@ def evaluate(
         "seed": seed,
         "fidelity": fidelity,
         "fs_hz": fs,
+        "closure": closure,
         "planners": summarise(rows, planners),
         "rows": [{k: v for k, v in r.items() if k != "spec"} for r in rows],
     }

@@ -13,6 +13,7 @@ from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Heard, clearance
 from roomhear_svc.planning.fast import CONTACT_SLACK_M, FastPlanner, Track
+from roomhear_svc.planning.paper import PaperPlanner
 
 L_ROOM = {"corners": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]]}
 
@@ -111,3 +112,32 @@ def test_l_rooms_end_as_honest_failures_never_as_a_wrong_map(tmp_path):
     assert s["planners"]["fast"]["wrong_successes"] == 0
     for r in s["rows"]:
         assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]
+
+
+def paper_box(near_corners: bool, closure: str = "evidence") -> PaperPlanner:
+    """The paper planner holding the 6 x 4 m box closed by Theorem 1, its walls heard from the middle
+    only, or (``near_corners``) from beside both their ends as well."""
+    p = PaperPlanner(MissionConfig(planner="paper", closure=closure))
+    for w in BOX:
+        p.chain = [(s, w) for s in (1, 2, 3)]
+        p._confirm()
+    assert p.map.polygon is not None and len(p.map.polygon.walls) == 4
+    p.heard = [echo(w, np.zeros(2)) for w in BOX]
+    if near_corners:
+        p.heard += [echo(w, np.array([x, y])) for w in BOX for x in (-2.3, 2.3) for y in (-1.3, 1.3)]
+    p.places, p.images = [np.zeros(2)], [np.zeros((0, 2))]
+    return p
+
+
+def test_the_paper_planner_says_success_only_when_the_echoes_show_every_corner_unless_told_the_papers_rule():
+    """Theorem 1 closes an L room as its bounding rectangle: by default the paper planner needs each
+    corner shown reached by both its walls; ``closure = "paper"`` is the rule as the paper wrote it."""
+    assert paper_box(near_corners=True)._closed(paper_box(True).map.polygon).success
+    open_box = paper_box(near_corners=False)
+    done = open_box._closed(open_box.map.polygon)
+    assert not done.success and done.reason.startswith("room not closed: corners at ")
+    assert done.reason.count("(") >= 4 and "4 walls confirmed" in done.reason
+    as_written = paper_box(near_corners=False, closure="paper")
+    assert as_written._closed(as_written.map.polygon).success
+    with pytest.raises(ValueError, match="closure: 'paper' is planner paper's rule"):
+        MissionConfig(planner="fast", closure="paper")

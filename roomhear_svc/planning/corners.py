@@ -25,17 +25,21 @@ it would hear them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from roomhear_svc.estimation.walls import Wall
+from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflection_points
 
 GRID = 24  # chamfer end points per side
 STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of the stop's foot
 IMAGE_TOL_M = 0.03  # a heard cluster this close to a predicted corner image is that image
 STRIP_SAMPLES = 12  # chamfers whose strips give listening points of their own
+CORNER_REACH_M = 1.0  # a corner is shown when echoes put both its walls this near it
+REACH_MATCH_M, REACH_MATCH_DEG = 0.2, 5.0  # an echo this near a wall of the map (and this parallel) shows that wall
 
 
 @dataclass
@@ -180,3 +184,48 @@ def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float, walls:
         if score > best_score:
             best, best_score = p, score
     return best
+
+
+class HeardEcho(Protocol):
+    """A first-order echo as the planners keep it (``planning.base.Heard``), in the start frame."""
+
+    @property
+    def image(self) -> np.ndarray: ...
+    @property
+    def source(self) -> np.ndarray: ...
+    @property
+    def mics(self) -> np.ndarray: ...
+    @property
+    def wall(self) -> Wall: ...
+
+
+def corners_unreached(
+    poly: Polygon, heard: Sequence[HeardEcho], places: Sequence[np.ndarray], images: Sequence[np.ndarray]
+) -> list[np.ndarray]:
+    """Corners of ``poly`` whose two walls no echo shows reaching them: a wall heard only far from its
+    corner may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
+    the room. A corner is shown by its own echo (heard from one of ``places``, among that stop's
+    ``images``, its double reflection touching both walls within ``CORNER_REACH_M`` of it) or by both
+    walls' first-order reflection points that near."""
+    n = len(poly.walls)
+    reach = [np.inf] * (2 * n)  # per corner k: side before (walls[k-1]), side after (walls[k])
+    near = math.radians(REACH_MATCH_DEG), REACH_MATCH_M  # the wall is there: drift may have moved its view
+    for h in heard:
+        for i, w in enumerate(poly.walls):
+            if not approx_equal(h.wall, w, *near):
+                continue
+            pts = reflection_points(h.image, h.mics, h.source)
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
+            if len(pts) == 0:
+                continue
+            for k, slot in ((i, 2 * i + 1), ((i + 1) % n, 2 * ((i + 1) % n))):  # wall i ends at corners i, i+1
+                reach[slot] = min(reach[slot], float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1))))
+    out = []
+    for k in range(n):
+        if max(reach[2 * k], reach[2 * k + 1]) <= CORNER_REACH_M:
+            continue
+        echo = [corner_image_reach(poly.corners, k, s, imgs) for s, imgs in zip(places, images, strict=True)]
+        if any(e is not None and max(e) <= CORNER_REACH_M for e in echo):
+            continue
+        out.append(poly.corners[k])
+    return out

@@ -37,7 +37,6 @@ from roomhear_svc.estimation.walls import (
     angle_diff,
     approx_equal,
     mean_wall,
-    reflection_points,
     room_polygon,
     to_local,
     transform,
@@ -57,15 +56,13 @@ from roomhear_svc.planning.base import (
     hear,
     reach,
 )
-from roomhear_svc.planning.corners import corner_image_reach, listening_point, possible_chamfers
+from roomhear_svc.planning.corners import CORNER_REACH_M, corners_unreached, listening_point, possible_chamfers
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
-CORNER_REACH_M = 1.0  # a corner is shown when echoes put both its walls this near it
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
-REACH_MATCH_M = 0.2  # an echo this near a wall of the map (and within MATCH_ANGLE_DEG) shows that wall
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
@@ -491,34 +488,7 @@ class FastPlanner:
         return poly.corners[k] + (clearance(self.cfg) + 0.05 + farther_m) / max(inward, 1e-3) * u
 
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
-        """Corners whose two walls no echo shows reaching them: a wall heard only far from its corner
-        may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
-        the room. A corner is shown by its own echo (the double reflection touches both walls within
-        ``CORNER_REACH_M`` of it) or by both walls' first-order reflection points that near."""
-        n = len(poly.walls)
-        reach = [np.inf] * (2 * n)  # per corner k: side before (walls[k-1]), side after (walls[k])
-        near = math.radians(MATCH_ANGLE_DEG), REACH_MATCH_M  # the wall is there: drift may have moved its view
-        for h in self.map.examined:
-            for i, w in enumerate(poly.walls):
-                if not approx_equal(h.wall, w, *near):
-                    continue
-                pts = reflection_points(h.image, h.mics, h.source)
-                pts = pts[np.all(np.isfinite(pts), axis=1)]
-                if len(pts) == 0:
-                    continue
-                for k, slot in ((i, 2 * i + 1), ((i + 1) % n, 2 * ((i + 1) % n))):  # wall i ends at corners i, i+1
-                    reach[slot] = min(reach[slot], float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1))))
-        out = []
-        for k in range(n):
-            if max(reach[2 * k], reach[2 * k + 1]) <= CORNER_REACH_M:
-                continue
-            echo = [
-                corner_image_reach(poly.corners, k, s, imgs) for s, imgs in zip(self.places, self.images, strict=True)
-            ]
-            if any(e is not None and max(e) <= CORNER_REACH_M for e in echo):
-                continue
-            out.append(poly.corners[k])
-        return out
+        return corners_unreached(poly, self.map.examined, self.places, self.images)
 
     def _count_miss(self) -> None:
         """The stop the last move went to for a candidate: if it did not hear it, one miss more."""

@@ -16,6 +16,11 @@
   that bounds nothing is left out of that polygon (``drop_redundant``): in a
   convex room it can only be a higher-order image's bisector, and kept it
   would hold the room open for ever.
+- Not the paper's: by default (``closure = "evidence"``) the closed polygon is a
+  success only if the echoes heard show each corner reached by both its walls;
+  else the mission ends ``success: false`` naming the corners (an L room closes
+  as its bounding rectangle under Theorem 1). ``closure = "paper"`` keeps the
+  rule as written, for the reproduction.
 """
 
 from __future__ import annotations
@@ -27,16 +32,19 @@ import numpy as np
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.stop import StopParams, first_order_candidates
 from roomhear_svc.estimation.walls import (
+    Polygon,
     Wall,
     approx_equal,
     mean_wall,
     room_polygon,
     to_local,
 )
+from roomhear_svc.geometry import rotation
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
     Finish,
+    Heard,
     MapState,
     Move,
     MoveResult,
@@ -46,6 +54,7 @@ from roomhear_svc.planning.base import (
     hear,
     reach,
 )
+from roomhear_svc.planning.corners import CORNER_REACH_M, corners_unreached
 
 
 class PaperPlanner:
@@ -65,6 +74,9 @@ class PaperPlanner:
         self.chain: list[tuple[int, Wall]] = []  # the views of the wall being pursued
         self.direction: np.ndarray | None = None
         self.obstacles: list[Wall] = []  # candidate walls of the current stop, kept clear of
+        self.heard: list[Heard] = []  # every first-order echo heard (start frame), for the corner evidence
+        self.places: list[np.ndarray] = []  # where each stop's images were heard from ...
+        self.images: list[np.ndarray] = []  # ... and its images (start frame), for the corners' own echoes
 
     # --- protocol ---------------------------------------------------------------------
     def start(self) -> Action:
@@ -99,7 +111,7 @@ class PaperPlanner:
                 return self._along(self.direction)
             self._confirm()
             if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
-                return self._finish(True, "room closed: every wall meets two others (Theorem 1)")
+                return self._closed(self.map.polygon)
             rest = [w for w in cands[1:] if not self._is_confirmed(w)]
             return self._begin(rest)
         if self.tries_here < len(self.cfg.extensions_m):
@@ -116,6 +128,23 @@ class PaperPlanner:
     def _finish(self, ok: bool, why: str) -> Finish:
         return Finish(ok, why)
 
+    def _closed(self, poly: Polygon) -> Finish:
+        """Theorem 1 closed the polygon. The paper calls that a success; in a room that is not convex it
+        may be the bounding box of an L, so by default the evidence must also show every corner reached
+        by both its walls (``corners_unreached``), or the mission ends unresolved, naming the corners."""
+        closed = "room closed: every wall meets two others (Theorem 1)"
+        if self.cfg.closure == "paper":
+            return self._finish(True, closed)
+        open_corners = corners_unreached(poly, self.heard, self.places, self.images)
+        if not open_corners:
+            return self._finish(True, closed + ", every corner heard reached by both its walls")
+        where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in open_corners)
+        return self._finish(
+            False,
+            f"room not closed: corners at {where} m (start frame) that no echo shows both walls reaching (within"
+            f" {CORNER_REACH_M:g} m): the room may go on there; {len(self.map.confirmed)} walls confirmed",
+        )
+
     def _scan(self) -> Scan:
         step = math.radians(self.cfg.rotation_step_deg)
         return Scan(self.cfg.extensions_m[self.ext_idx], tuple(k * step for k in range(self.cfg.rotations)))
@@ -128,6 +157,10 @@ class PaperPlanner:
         known = [to_local(w, obs.pose) for w in self.map.walls()]
         fo = first_order_candidates(obs.analysis, self.prm, known)
         heard = hear(self.stop_no, obs.pose, obs.analysis, fo)
+        self.heard += heard  # every echo, confirmed walls' too: where each wall was heard reaching
+        self.places.append(obs.pose[:2].copy())
+        clusters = np.asarray([cl.position for cl in obs.analysis.clusters]).reshape(-1, 2)
+        self.images.append(obs.pose[:2] + clusters @ rotation(obs.pose[2]).T)
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.obstacles = [h.wall for h in heard]
         fresh = []
