@@ -14,8 +14,7 @@ $RH eval --scenario noisy --trials "${NOISY_TRIALS:-200}" --jobs 2 --seed 1 --pl
 $RH eval --scenario lshape --trials "${LSHAPE_TRIALS:-50}" --jobs 2 --seed 1 --planner fast --out "$OUT/lshape-fast"
 # the paper's planner takes ~10x longer per trial (about 35 min for each 1000 here), 30-36 s of CPU a
 # trial on polygons and in noisy rooms (36 orientations a scan, up to 200 stops): 50-60 min for each 200
-# the paper's planner as the paper wrote it (--closure paper: Theorem 1 alone; rectangles and convex
-# polygons only, where the corner evidence adds nothing the paper checked)
+# the paper's planner as the paper wrote it (--closure paper: Theorem 1 alone), the reproduction
 P=${PAPER_TRIALS:-1000}
 $RH eval --scenario fixed --trials "$P" --jobs 2 --seed 1 --planner paper --closure paper --out "$OUT/fixed-paper"
 $RH eval --scenario random --trials "$P" --jobs 2 --seed 1 --planner paper --closure paper --out "$OUT/random-paper"
