@@ -1,6 +1,7 @@
 """The room in the loop: what the robot plays, heard through the simulated room, in real time.
 
-A thread reads the loudspeaker sink's monitor (``parec``), convolves the
+In a process of its own (``RoomLoopProcess``: nothing of the world's holds up its blocks), a
+thread reads the loudspeaker sink's monitor (``parec``), convolves the
 loudspeaker channel with the world's RIRs for the robot's current pose and arm
 setting (uniformly partitioned overlap-save: a block's cost does not grow with
 the RIR's length beyond one multiply-add per partition), adds the world's

@@ -119,7 +119,7 @@ class SoundDeviceAudio(LifecycleBackend):
         sd = self.sd
         rec = sd.playrec(out, samplerate=fs, input_mapping=mapping, device=o.device, dtype="float32", blocking=True)
         rec = np.asarray(rec, dtype=float).T  # channels x samples
-        if device_xrun(self.sd.get_status() if hasattr(self.sd, "get_status") else None):
+        if device_xrun(sd.get_status() if hasattr(sd, "get_status") else None):
             raise RecordingFault("xrun", "the device reported an input overflow or output underflow")
         total = np.zeros((rec.shape[0], period))
         first, lats = 0.0, []
