@@ -98,7 +98,7 @@ def sim_audio_plan(
     """
     sec = rig.sim_audio
     if sec is None or world is None:
-        raise RigError("sim_audio: a simulated sound card needs the simulated world (no --no-world)")
+        raise RigError("sim_audio: a simulated sound card needs the simulated world")
     rig_sweep = dict(rig.audio.options.get("sweep") or {})
     sweep = SweepConfig(**{**rig_sweep, "fs_hz": world.get("fs_hz", SweepConfig(**rig_sweep).fs_hz)})
     card = {
