@@ -49,7 +49,9 @@ def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
     ids=["trapezoid", "pentagon"],
 )
 def test_polygon_rooms_end_with_every_corner_within_2_cm(corners):
-    res, world = mission({"corners": corners}, 1)
+    """The paper planner as the paper wrote it (``closure = "paper"``): by default it also needs every corner
+    shown reached by both its walls, which its walks along the walls here leave unshown, and it says so."""
+    res, world = mission({"corners": corners}, 1, closure="paper")
     assert res["success"], res["reason"]
     err = res["errors"]
     assert err["shape_correct"] and err["walls_found"] == len(corners)
