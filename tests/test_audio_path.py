@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from drivers.audio.backends.sounddevice import SoundDeviceAudio, SoundDeviceOptions
+from drivers.audio.quality import RecordingFault
 from drivers.service import handlers
 from roomhear_svc import transport
 from roomhear_svc.client import run as run_remote
@@ -126,9 +127,15 @@ def test_the_server_is_reached_as_up_tells_its_children():
 def test_the_audio_contract_on_a_real_server(card):
     audio = backend()
     mics, true = truth()
-    calls: list[float] = []
-    m = audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()), started=lambda: calls.append(1))
-    assert calls == [1]
+    req = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())
+    calls: list[int] = []
+    for attempt in range(1, 4):  # the rig's max_attempts: a dropout of the server's is found, then measured again
+        try:
+            m = audio.measure(req, started=lambda a=attempt: calls.append(a))
+            break
+        except RecordingFault:
+            assert attempt < 3, "three faulty recordings in a row"
+    assert calls == list(range(1, attempt + 1))  # told once an attempt, before its sweep played
     assert m.rirs.shape == (4, 2400) and m.fs_hz == FS and m.averages == 1
     assert abs(m.t0_s) <= 0.5 / FS
     assert np.max(np.abs(direct_toas(m.rirs, m.t0_s) - true)) < 0.05
