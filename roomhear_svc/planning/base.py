@@ -123,6 +123,12 @@ class Planner(Protocol):
     def observe(self, obs: Observation) -> Action: ...
 
 
+def stop_images(pose: np.ndarray, analysis: StopAnalysis) -> np.ndarray:
+    """Every image a stop's clusters put in the start frame (rows), where a corner's own echo is looked for."""
+    clusters = np.asarray([cl.position for cl in analysis.clusters], dtype=float).reshape(-1, 2)
+    return pose[:2] + clusters @ rotation(pose[2]).T
+
+
 def hear(stop_no: int, pose: np.ndarray, analysis: StopAnalysis, fo: list[tuple[Cluster, Wall]]) -> list[Heard]:
     """A stop's first-order candidates (robot frame) carried into the start frame by the stop's pose."""
     rot = rotation(pose[2])

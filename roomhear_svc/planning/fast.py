@@ -55,6 +55,7 @@ from roomhear_svc.planning.base import (
     clearance,
     hear,
     reach,
+    stop_images,
 )
 from roomhear_svc.planning.corners import CORNER_REACH_M, corners_unreached, listening_point, possible_chamfers
 
@@ -232,10 +233,8 @@ class FastPlanner:
     def _after_stop(self, obs: ScanResult, stop: object, fo: list) -> Action:
         self._relocalise(obs.pose, fo)
         heard = hear(self.stop_no, self.pose, stop, fo)  # type: ignore[arg-type]
-        rot = rotation(self.pose[2])
-        clusters = [cl.position for cl in stop.clusters]  # type: ignore[attr-defined]
         self.places.append(self.pose[:2].copy())
-        self.images.append(self.pose[:2] + np.asarray(clusters).reshape(-1, 2) @ rot.T)
+        self.images.append(stop_images(self.pose, stop))  # type: ignore[arg-type]
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.map.examined += heard
         walls = [h.wall for h in heard]

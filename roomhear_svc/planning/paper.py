@@ -39,7 +39,6 @@ from roomhear_svc.estimation.walls import (
     room_polygon,
     to_local,
 )
-from roomhear_svc.geometry import rotation
 from roomhear_svc.planning.base import (
     Action,
     ConfirmedWall,
@@ -53,6 +52,7 @@ from roomhear_svc.planning.base import (
     ScanResult,
     hear,
     reach,
+    stop_images,
 )
 from roomhear_svc.planning.corners import CORNER_REACH_M, corners_unreached
 
@@ -159,8 +159,7 @@ class PaperPlanner:
         heard = hear(self.stop_no, obs.pose, obs.analysis, fo)
         self.heard += heard  # every echo, confirmed walls' too: where each wall was heard reaching
         self.places.append(obs.pose[:2].copy())
-        clusters = np.asarray([cl.position for cl in obs.analysis.clusters]).reshape(-1, 2)
-        self.images.append(obs.pose[:2] + clusters @ rotation(obs.pose[2]).T)
+        self.images.append(stop_images(obs.pose, obs.analysis))
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.obstacles = [h.wall for h in heard]
         fresh = []
