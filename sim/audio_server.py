@@ -164,12 +164,6 @@ class AudioServer:
         )
         return r.returncode == 0 and SPEAKER_SINK in r.stdout and ROOM_SINK in r.stdout
 
-    def pactl(self, *args: str) -> str:
-        r = subprocess.run(["pactl", *args], env={**os.environ, **self.env()}, capture_output=True, text=True)
-        if r.returncode != 0:
-            raise AudioServerError(f"pactl {' '.join(args)}: {r.stderr.strip()}")
-        return r.stdout
-
     def _log_tail(self) -> str:
         try:
             return " | ".join((self.folder / "server.log").read_text().strip().splitlines()[-3:])
