@@ -67,15 +67,15 @@ def device_xrun(status: object) -> bool:
     return bool(getattr(status, "input_overflow", False) or getattr(status, "output_underflow", False))
 
 
-def check_loopback(recorded: np.ndarray, played: np.ndarray, max_lag: int) -> None:
-    """Raise RecordingFault unless the loopback channel is the sweep played through one short, fixed
-    response that peaks within ``max_lag`` samples.
+def loopback_residual(recorded: np.ndarray, played: np.ndarray) -> tuple[int, float]:
+    """(the fitted response's peak, samples; the residual, dB): how far ``recorded`` is from ``played``
+    through one short, fixed response.
 
-    The response is fitted to the whole recording (regularised spectral division), then
-    cut to a window around its peak and convolved with the sweep again. A wire or a
-    card's converters and filters are linear and time-invariant, so that rebuilds the
-    recording to their noise and distortion; a buffer dropped, repeated or shifted
-    anywhere in the sweep does not fit one response, and leaves a residual far above it.
+    The response is fitted to the whole recording (regularised spectral division), then cut
+    to a window around its peak and convolved with the sweep again. A wire or a card's
+    converters and filters are linear and time-invariant, so that rebuilds the recording to
+    their noise and distortion; a buffer dropped, repeated or shifted anywhere in the sweep
+    does not fit one response, and leaves a residual far above it.
     """
     from scipy.fft import irfft, next_fast_len, rfft  # noqa: PLC0415
 
@@ -84,14 +84,20 @@ def check_loopback(recorded: np.ndarray, played: np.ndarray, max_lag: int) -> No
     power = np.abs(x) ** 2
     h = irfft(r * np.conj(x) / (power + 1e-8 * float(np.max(power))), n)
     k = int(np.argmax(np.abs(h[: recorded.size])))
-    if k >= max_lag:
-        raise RecordingFault("xrun", f"the loopback came back after {k} samples, past max_latency_s ({max_lag})", 0)
     keep = np.arange(k - LOOPBACK_WINDOW[0], k + LOOPBACK_WINDOW[1]) % n
     cut = np.zeros(n)
     cut[keep] = h[keep]
     rebuilt = irfft(rfft(cut) * x, n)[: recorded.size]
     energy = float(np.sum(recorded**2))
-    ratio_db = 10 * np.log10(max(float(np.sum((recorded - rebuilt) ** 2)), 1e-300) / max(energy, 1e-300))
+    return k, 10 * np.log10(max(float(np.sum((recorded - rebuilt) ** 2)), 1e-300) / max(energy, 1e-300))
+
+
+def check_loopback(recorded: np.ndarray, played: np.ndarray, max_lag: int) -> None:
+    """Raise RecordingFault unless the loopback channel is the sweep played through one short, fixed
+    response (``loopback_residual``) that peaks within ``max_lag`` samples."""
+    k, ratio_db = loopback_residual(recorded, played)
+    if k >= max_lag:
+        raise RecordingFault("xrun", f"the loopback came back after {k} samples, past max_latency_s ({max_lag})", 0)
     if ratio_db > LOOPBACK_RESIDUAL_DB:
         raise RecordingFault(
             "xrun",
