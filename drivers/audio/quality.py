@@ -50,7 +50,7 @@ def check_recording(rec: np.ndarray, full_scale: float, xrun: bool = False) -> N
             raise RecordingFault("silent", f"RMS {level:.0f} dBFS (below {SILENT_DBFS:.0f} dBFS)", ch)
 
 
-LOOPBACK_RESIDUAL_DB = -35.0  # a wire: -100 dB; a card's converters and filters: -45 dB; 32 samples lost: -30 dB
+LOOPBACK_RESIDUAL_DB = -35.0  # between a card's converters and filters and 32 samples lost (bench/audio_path.py)
 LOOPBACK_WINDOW = (64, 2048)  # samples of the loopback's response kept before and after its peak
 
 
