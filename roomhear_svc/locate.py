@@ -166,5 +166,6 @@ def locate_general(
 
 CAVEAT = (
     "resolved planes are verified on simulated RIRs (every surface within 1 cm, nothing else resolved); on "
-    "measured RIRs (dEchorate, bench/real_rirs.py) some planes marked resolved were off by more than 5 cm"
+    "measured RIRs (dEchorate, bench/real_rirs.py) none is resolved: unresolved planes are candidates, not "
+    "findings"
 )

@@ -122,7 +122,8 @@ def scattered(seed: int, fs: float = 48_000.0) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1])  # one random layout (each costs 25 s; seed 2 passed as well)
+# one layout (20 s each): with cells fitted in index order a higher-order "ceiling" stood in for this one
+@pytest.mark.parametrize("seed", [5])  # seeds 1-10 pass
 def test_any_geometry_finds_four_walls_the_floor_and_the_ceiling_within_a_centimetre_and_nothing_else(seed):
     d = scattered(seed)
     given = d["source"] + [0.03, -0.02, 0.02]  # the source as a tape measure has it
@@ -160,32 +161,54 @@ def test_any_geometry_refuses_bad_layouts_with_the_field_named(tmp_path):
 DECHORATE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dechorate"
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not DECHORATE.exists(), reason=f"the measured RIRs are not beside this checkout ({DECHORATE})")
-@pytest.mark.xfail(
-    strict=True, reason="not met yet (docs/locate.md, bench/real_rirs.py): planes off by > 5 cm resolved"
-)
-def test_dechorate_the_source_within_a_centimetre_floor_and_ceiling_within_2_cm_and_nothing_wrong_resolved():
-    z = np.load(DECHORATE / "dechorate_rooge.npz")
+DECHORATE_TRUTH = {  # outward normal, offset along it, from the room's size
+    "floor": ([0, 0, -1], 0),
+    "ceiling": ([0, 0, 1], 2),
+    "west": ([-1, 0, 0], None),
+    "east": ([1, 0, 0], 0),
+    "south": ([0, -1, 0], None),
+    "north": ([0, 1, 0], 1),
+}
+
+
+@pytest.fixture(scope="module")
+def dechorate() -> tuple[dict, dict]:
+    if not DECHORATE.exists():
+        pytest.skip(f"the measured RIRs are not beside this checkout ({DECHORATE})")
+    z = dict(np.load(DECHORATE / "dechorate_rooge.npz"))
     out = locate(z["rirs"].astype(float), z["mics"], float(z["fs"]), float(z["c"]), source=z["source_nominal"])
-    assert np.linalg.norm(np.array(out["source_fit"]["position"]) - z["source"]) < 0.01
-    room = z["room"]
-    truth = {
-        "floor": ([0, 0, -1], 0.0),
-        "ceiling": ([0, 0, 1], room[2]),
-        "west": ([-1, 0, 0], 0.0),
-        "east": ([1, 0, 0], room[0]),
-        "south": ([0, -1, 0], 0.0),
-        "north": ([0, 1, 0], room[1]),
-    }
-    found = {}
+    return z, out
+
+
+def _dechorate_errors(z: dict, out: dict) -> list[tuple[str, float, float]]:
+    """(surface, foot's distance from it, tilt) of each resolved plane, against the nearest true surface."""
+    errs = []
     for p in out["planes"]:
         if not p["resolved"]:
             continue
         n = np.array(p["normal"])
-        name, (tn, off) = max(truth.items(), key=lambda kv: float(n @ np.array(kv[1][0])))
+        name, (tn, axis) = max(DECHORATE_TRUTH.items(), key=lambda kv: float(n @ np.array(kv[1][0])))
+        off = 0.0 if axis is None else float(z["room"][axis])
         err = abs(float(np.array(tn) @ np.array(p["point"])) - off)
-        assert err <= 0.05, (name, p)  # no confident wrong plane
-        found[name] = (err, np.degrees(np.arccos(min(1.0, float(n @ np.array(tn))))))
+        errs.append((name, err, float(np.degrees(np.arccos(min(1.0, float(n @ np.array(tn))))))))
+    return errs
+
+
+@pytest.mark.slow
+def test_dechorate_reports_no_plane_off_by_more_than_5_cm_as_resolved(dechorate):
+    z, out = dechorate
+    assert out["planes"], "locate found no candidate plane at all"
+    for name, err, tilt in _dechorate_errors(z, out):
+        assert err <= 0.05, (name, err, tilt)  # a resolved plane is a finding: never a wrong one
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True, reason="not met yet (docs/locate.md, bench/real_rirs.py): source 1.04 cm, floor and ceiling unresolved"
+)
+def test_dechorate_the_source_within_a_centimetre_the_floor_and_ceiling_within_2_cm_and_3_degrees(dechorate):
+    z, out = dechorate
+    assert np.linalg.norm(np.array(out["source_fit"]["position"]) - z["source"]) < 0.01
+    found = {name: (err, tilt) for name, err, tilt in _dechorate_errors(z, out)}
     for name in ("floor", "ceiling"):
         assert name in found and found[name][0] <= 0.02 and found[name][1] <= 3.0

@@ -31,6 +31,10 @@ from roomhear_svc.estimation.toa import refine
 BAND_HZ = (100.0, 14_000.0)
 PULSE_HALF_S = 5e-4  # the loudspeaker pulse's half-length used as the matched filter
 RESOLVED_SPREAD_M = 0.01  # an image's ranges must agree to this (RMS) for its plane to be resolved
+SITE_APART_M = 0.1  # channels nearer than this are one piece of evidence (``sites``)
+MAX_FITS = 300  # image fits per search (each costs milliseconds; the strongest cells come first)
+TRIED_M = 0.1  # a cell whose image is this near one already fitted is the same image
+DENSITY_WINDOW_M = 0.25  # half-width of the range window a channel's echo density is counted in
 MIN_FRACTION = 0.5  # of the channels that must hear a plane's echo
 KIND_TOL_DEG = 15.0
 
@@ -246,10 +250,46 @@ def _fit_image(
     return img, res, np.abs(res) <= tol
 
 
-def chance_rate(ranges: list[np.ndarray], tol: float) -> float:
-    """The chance that a channel has an echo within ``tol`` of an arbitrary range (its echoes' density)."""
-    rates = [min(1.0, e.size * 2 * tol / max(float(e[-1] - e[0]), tol)) for e in ranges if e.size > 1]
-    return float(np.mean(rates)) if rates else 1.0
+def sites(mics: np.ndarray, apart_m: float = SITE_APART_M) -> np.ndarray:
+    """Each channel's site: channels nearer than ``apart_m`` to one another share one.
+
+    Two capsules a few centimetres apart hear the same echoes shifted by less than that:
+    an image that matches one by chance matches the other far more often than chance
+    would say, so together they are one piece of evidence, not two.
+    """
+    label = np.full(mics.shape[0], -1)
+    n = 0
+    for k in range(mics.shape[0]):
+        if label[k] < 0:
+            near = (label < 0) & (np.linalg.norm(mics - mics[k], axis=1) < apart_m)
+            label[near] = n
+            n += 1
+    return label
+
+
+def chance_tail(
+    ranges: list[np.ndarray], predicted: np.ndarray, used: np.ndarray, site: np.ndarray, tol: float
+) -> float:
+    """The chance that an arbitrary image explains as many sites as this one does.
+
+    Each channel's chance of an echo within ``tol`` of its predicted range comes from its
+    echoes' density around that range (echoes crowd early: a density over the whole
+    response understates it there); a site's chance is its channels' together (a union
+    bound), and the tail is the Poisson-binomial one over the sites.
+    """
+    n_sites = int(site.max()) + 1
+    p_site = np.zeros(n_sites)
+    hit = np.zeros(n_sites, dtype=bool)
+    for k, e in enumerate(ranges):
+        near = int(np.sum(np.abs(e - predicted[k]) <= DENSITY_WINDOW_M)) if e.size else 0
+        p_site[site[k]] += 1.0 - math.exp(-near / (2 * DENSITY_WINDOW_M) * 2 * tol)
+        hit[site[k]] |= bool(used[k])
+    dist = np.zeros(n_sites + 1)
+    dist[0] = 1.0
+    for q in np.minimum(p_site, 1.0):
+        dist[1:] = dist[1:] * (1 - q) + dist[:-1] * q
+        dist[0] *= 1 - q
+    return float(dist[int(hit.sum()) :].sum())
 
 
 def find_planes(
@@ -262,11 +302,9 @@ def find_planes(
     """Planes whose images explain echoes at ``MIN_FRACTION`` of the channels, nearest first, higher orders dropped.
 
     A plane is ``resolved`` only if its image's ranges agree within ``RESOLVED_SPREAD_M`` and
-    so many channels hear it that chance cannot: the binomial tail of its support at the
-    channels' echo density, times the number of planes searched, must stay below 1 %.
+    so many sites hear it that chance cannot: the tail of its support at the channels' echo
+    density (``chance_tail``), times the number of planes searched, must stay below 1 %.
     """
-    from scipy.stats import binom
-
     n_ch = mics.shape[0]
     need = max(4, int(math.ceil(MIN_FRACTION * n_ch)))
     normals = fibonacci_sphere(6000)
@@ -275,19 +313,27 @@ def find_planes(
     score = np.vstack(
         [_score(source, mics, echo_ranges, normals[i : i + 500], dist, coarse_tol) for i in range(0, len(normals), 500)]
     )
-    p_chance = chance_rate(echo_ranges, tol_m)
+    site = sites(mics)
     searched = normals.shape[0] * dist.size
-    order = np.argsort(score, axis=None)[::-1]
+    # every cell that enough channels hear, best first and, among equals, nearest first (a
+    # direction's first-order image is nearer than the higher orders behind it); a strong plane
+    # lights many cells around it, so cells near an image already fitted are passed over
+    cells = np.flatnonzero(score >= need)
+    cells = cells[np.lexsort((dist[cells % dist.size], -score.flat[cells]))]
     found: list[Plane] = []
-    tried: list[np.ndarray] = []
-    for flat in order[:20000]:
-        if score.flat[flat] < need or len(tried) > 300:
+    tried: dict[tuple[int, ...], list[np.ndarray]] = {}
+    fits = 0
+    for flat in cells:
+        if fits >= MAX_FITS:
             break
         i, j = np.unravel_index(flat, score.shape)
         guess = source + 2 * dist[j] * normals[i]
-        if any(np.linalg.norm(guess - t) < 0.1 for t in tried):
+        key = np.floor(guess / TRIED_M).astype(int)
+        near = [t for dk in np.ndindex(3, 3, 3) for t in tried.get(tuple(key + np.array(dk) - 1), [])]
+        if any(np.linalg.norm(guess - t) < TRIED_M for t in near):
             continue
-        tried.append(guess)
+        tried.setdefault(tuple(key), []).append(guess)
+        fits += 1
         img, res, used = _fit_image(source, mics, echo_ranges, normals[i], float(dist[j]), tol_m)
         support = int(used.sum())
         if support < need:
@@ -297,7 +343,8 @@ def find_planes(
         n = half / d
         foot = source + half
         spread = float(np.sqrt(np.mean(res[used] ** 2)))
-        significant = float(binom.sf(support - 1, n_ch, p_chance)) * searched < 0.01
+        predicted = np.linalg.norm(img - mics, axis=1)
+        significant = chance_tail(echo_ranges, predicted, used, site, tol_m) * searched < 0.01
         resolved = spread <= RESOLVED_SPREAD_M and significant
         found.append(Plane(n, foot, float(n @ foot), d, spread, support, resolved, kind_of(n)))
     found = _merged(found)
