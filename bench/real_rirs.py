@@ -67,23 +67,32 @@ def main() -> None:
         f"locate took {took:.1f} s",
         f"source: {src_err * 100:.2f} cm from the calibrated one (given: the nominal, "
         f"{np.linalg.norm(z['source_nominal'] - z['source']) * 100:.1f} cm off; target <= 1 cm)",
-        "  surface   ours: resolved planes nearest it (foot off cm, tilt deg)   annotations (cm, deg)",
+        "  surface   ours: resolved planes nearest it   unresolved, most channels   annotations",
+        "            (foot off cm / tilt deg)           (cm / deg, channels)        (cm / deg)",
     ]
     wrong = 0
     for k, name in enumerate(SURFACES):
-        mine = []
+        mine, candidates = [], []
         for p in out["planes"]:
             n = np.array(p["normal"])
-            nearest = max(tr, key=lambda s: float(n @ tr[s][0]))
-            if nearest == name and p["resolved"]:
-                e, ang = plane_error(n, np.array(p["point"]), tr[name])
+            if max(tr, key=lambda s: float(n @ tr[s][0])) != name:
+                continue
+            e, ang = plane_error(n, np.array(p["point"]), tr[name])
+            if p["resolved"]:
                 mine.append(f"{e * 100:.1f}/{ang:.1f}")
                 wrong += e > 0.05
+            else:
+                candidates.append((p["support"], -p["spread_m"], e, ang))
+        best = max(candidates, default=None)
+        cand = f"{best[2] * 100:.1f} / {best[3]:.1f}, {best[0]}" if best else "none"
         bn, bp = baseline(z, a, k)
         be, bang = plane_error(bn, bp, tr[name])
-        lines.append(f"  {name:8s}  {', '.join(mine) or 'none':52s}  {be * 100:5.1f} / {bang:4.1f}")
+        lines.append(f"  {name:8s}  {', '.join(mine) or 'none':33s}  {cand:26s}  {be * 100:4.1f} / {bang:4.1f}")
     unresolved = sum(not p["resolved"] for p in out["planes"])
-    lines.append(f"resolved planes off by more than 5 cm: {wrong} (target 0); unresolved reported: {unresolved}")
+    lines.append(
+        f"resolved planes off by more than 5 cm: {wrong} (target 0); unresolved reported: {unresolved}"
+        f" (and {out['unresolved_left_off']} more, fewer channels)"
+    )
     print("\n".join(lines))
     if args.record:
         record("real_rirs", "\n".join(lines))

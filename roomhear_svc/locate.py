@@ -148,6 +148,10 @@ def locate_general(
 ) -> dict[str, Any]:
     """Any geometry: the reflecting planes and the source's fit, in the input's frame (z up)."""
     src, planes = locate_planes(rirs, mics, source, fs, c, t0)
+    # where chance explains everything, hundreds of candidates: the best-supported ones are reported
+    unresolved = sorted((p for p in planes if not p.resolved), key=lambda p: (-p.support, p.spread_m))
+    kept = {id(p) for p in unresolved[:MAX_UNRESOLVED]}
+    shown = [p for p in planes if p.resolved or id(p) in kept]
     return {
         "schema": SCHEMA,
         "channels": int(mics.shape[0]),
@@ -159,11 +163,13 @@ def locate_general(
             "residual_m": src.residual_m,
             "channels_used": int(src.used.sum()),
         },
-        "planes": [p.to_dict() for p in planes],
+        "planes": [p.to_dict() for p in shown],
+        "unresolved_left_off": len(planes) - len(shown),
         "caveat": CAVEAT,
     }
 
 
+MAX_UNRESOLVED = 24  # unresolved planes reported, most channels first (the rest counted)
 CAVEAT = (
     "resolved planes are verified on simulated RIRs (every surface within 1 cm, nothing else resolved); on "
     "measured RIRs (dEchorate, bench/real_rirs.py) none is resolved: unresolved planes are candidates, not "
