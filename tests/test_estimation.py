@@ -147,3 +147,24 @@ def test_one_stop_hears_every_first_order_image_of_a_rectangle(room65):
             assert min(np.linalg.norm(cl.position - t) for t in truth) < 1e-3
         found += len(got) == 4
     assert found >= 5
+
+
+def test_a_wall_heard_again_is_kept_though_the_map_has_it_a_centimetre_nearer(room65):
+    """The reflective-point test does not hold a known wall against its own echo: the map's estimate
+    of a wall may sit nearer than this stop's view, and the echo's reflection points then lie "beyond"
+    it. Higher-order images stay rejected: everything reported is first order (simulator truth)."""
+    prm = StopParams()
+    world = World(WorldConfig(room=room65, seed=0))
+    cfgs = []
+    for k in range(12):
+        world.set_arms(math.radians(10 * k), np.full(4, 0.5))
+        rirs, _ = world.render(0.1)
+        cfgs.append(configuration(rirs, mic_offsets(world.rotation_rad, world.extensions_m), 96_000, prm))
+    stop = analyse(cfgs, prm)
+    fresh = first_order_candidates(stop, prm)
+    assert len(fresh) == 4
+    nearer = [Wall(w.angle_rad, w.offset_m - 0.01) for _, w in fresh]  # the map has each 1 cm nearer
+    again = first_order_candidates(stop, prm, nearer)
+    assert sorted(cl.support for cl, _ in again) == sorted(cl.support for cl, _ in fresh)
+    for cl, _ in again:
+        assert min(np.linalg.norm(cl.position - f.position) for f, _ in fresh) < 1e-9

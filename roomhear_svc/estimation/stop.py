@@ -12,6 +12,7 @@ a cluster left with none is no wall.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +20,7 @@ import numpy as np
 from roomhear_svc.estimation.clusters import Cluster, cluster
 from roomhear_svc.estimation.images import VERTICAL_XY_M, Candidates, TrilaterationParams, common_images
 from roomhear_svc.estimation.toa import pick
-from roomhear_svc.estimation.walls import Wall, reflective_point_ok, wall_from_image
+from roomhear_svc.estimation.walls import Wall, approx_equal, reflective_point_ok, wall_from_image
 
 
 @dataclass(frozen=True)
@@ -188,18 +189,27 @@ def analyse(configs: list[ConfigCandidates], prm: StopParams) -> StopAnalysis:
     return StopAnalysis(configs, points, config_ids, clusters, z, vert)
 
 
+SELF_ANGLE_RAD, SELF_OFFSET_M = math.radians(2.0), 0.05  # a candidate this near a known wall is that wall
+
+
 def first_order_candidates(
     stop: StopAnalysis, prm: StopParams, known: list[Wall] | None = None
 ) -> list[tuple[Cluster, Wall]]:
     """Strong clusters in the paper's order (nearest first) that pass the reflective-point test
-    against the known walls and the walls of the candidates accepted before them. Robot frame."""
+    against the known walls and the walls of the candidates accepted before them. Robot frame.
+
+    A known wall is not held against its own echo heard again: its reflection points lie on it,
+    and the map's estimate may be a centimetre nearer than this stop's view (drift, the speed of
+    sound), which put them "beyond" it and threw the echo away (in noisy rooms, half the time).
+    """
     walls = list(known or [])
     out: list[tuple[Cluster, Wall]] = []
     origin = np.zeros(2)
     for c in stop.strong(prm):
-        if not reflective_point_ok(c.position, stop.mics_of(c), origin, walls):
-            continue
         w = wall_from_image(c.position, origin, spread=c.spread_m / 2, support=c.support)
+        others = [k for k in walls if not approx_equal(k, w, SELF_ANGLE_RAD, SELF_OFFSET_M)]
+        if not reflective_point_ok(c.position, stop.mics_of(c), origin, others):
+            continue
         out.append((c, w))
         walls.append(w)
     return out
