@@ -32,6 +32,22 @@ def test_heard_corner_images_prove_right_angled_corners():
     assert [c.corner for c in left] == [2]
 
 
+def test_a_wall_heard_reflecting_near_a_corner_rules_out_the_chamfers_that_would_cut_it_off():
+    """A chamfer from ``a`` metres along one side to ``b`` along the other removes both walls nearer the
+    corner than its ends: an echo reflecting there rules it out. Only the chamfers that leave every heard
+    reflection point in the room stay possible."""
+    empty = [np.zeros((0, 2))] * 3
+    both = np.full((4, 2), 0.2)  # both walls of every corner heard reflecting 0.2 m from it
+    assert possible_chamfers(RECT, MIDDLE, empty, np.array(MIDDLE), 1.0, 0.2, both) == []
+    one = np.column_stack([np.full(4, 0.2), np.full(4, np.inf)])  # only the wall before each corner
+    left = possible_chamfers(RECT, MIDDLE, empty, np.array(MIDDLE), 1.0, 0.2, one)
+    assert sorted(c.corner for c in left) == [0, 1, 2, 3]
+    for ch in left:
+        before = RECT[ch.corner - 1] - RECT[ch.corner]
+        a = (ch.p1 - RECT[ch.corner]) @ (before / np.linalg.norm(before))
+        assert np.all(a <= 0.2 + 0.05 + 1e-9)  # each still possible one starts beside the corner on that side
+
+
 def test_the_true_chamfer_stays_possible_until_a_stop_stands_in_front_of_it():
     """The room really has a wall from (6, 3.9) to (5.4, 5) (1.25 m) that none of these stops faced."""
     p1, p2 = np.array([6.0, 3.9]), np.array([5.4, 5.0])

@@ -12,7 +12,7 @@ from roomhear_svc.estimation.walls import Wall
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Heard, clearance
-from roomhear_svc.planning.fast import CONTACT_SLACK_M, FastPlanner, Track
+from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track, corner_key
 from roomhear_svc.planning.paper import PaperPlanner
 
 L_ROOM = {"corners": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]]}
@@ -50,6 +50,19 @@ def test_a_contact_the_walls_of_the_map_explain_leaves_it_closed_and_one_they_do
     p.contacts.append(np.array([1.0, 0.5]))  # bumped into something 1.5 m inside every wall
     why = p._unresolved()
     assert "contact at (1.00, 0.50) m" in why and "corners" not in why
+
+
+def test_a_corner_given_up_and_later_shown_free_is_no_longer_reported():
+    """The corners given up (their tries spent) are those the evidence, as it stands, leaves open: a later
+    stop's echoes beside a corner show it, and it leaves the list."""
+    p = closed_box(near_corners=False)
+    for c in p.map.polygon.corners:
+        p.corner_tries[corner_key(c)] = CORNER_TRIES
+    assert p._corner_to_check() is None
+    assert len(p.unchecked) == 4 and "not shown free" in p._unresolved()
+    p.map.examined += [echo(w, np.array([x, y])) for w in BOX for x in (-2.3, 2.3) for y in (-1.3, 1.3)]
+    assert p._corner_to_check() is None
+    assert p.unchecked == [] and p._unresolved() == ""
 
 
 def test_a_corner_its_tries_could_not_show_free_is_named_and_the_room_stays_unresolved():

@@ -39,6 +39,7 @@ STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of th
 IMAGE_TOL_M = 0.03  # a heard cluster this close to a predicted corner image is that image
 STRIP_SAMPLES = 12  # chamfers whose strips give listening points of their own
 CORNER_REACH_M = 1.0  # a corner is shown when echoes put both its walls this near it
+REFLECT_MARGIN_M = 0.05  # a reflection point this much nearer the corner than a chamfer's end rules it out
 REACH_MATCH_M, REACH_MATCH_DEG = 0.2, 5.0  # an echo this near a wall of the map (and this parallel) shows that wall
 
 
@@ -110,11 +111,14 @@ def possible_chamfers(
     visited: np.ndarray,
     min_wall_m: float,
     robot_radius_m: float,
+    reached: np.ndarray | None = None,
 ) -> list[Chamfers]:
     """For every corner of the (counter-clockwise) polygon, the chamfers nothing has ruled out yet.
 
     ``stops``: where each stop listened; ``images``: every cluster it heard (start frame);
-    ``visited``: every place the robot has been (a chamfer cannot cut them off).
+    ``visited``: every place the robot has been (a chamfer cannot cut them off); ``reached``
+    (``wall_reach``): how near each corner its two walls were heard reflecting, for a chamfer
+    cuts off the part of a wall nearer the corner than its end, where no echo can then reflect.
     """
     out = []
     n = len(corners)
@@ -141,6 +145,8 @@ def possible_chamfers(
             reach = corner_image_reach(corners, k, s, imgs)
             if reach is not None:  # the double reflection touched both sides beyond these
                 keep &= (a <= reach[0] + STRIP_MARGIN_M) & (b <= reach[1] + STRIP_MARGIN_M)
+        if reached is not None:  # a wall heard reflecting nearer the corner than a chamfer's end: no chamfer
+            keep &= (a <= reached[k, 0] + REFLECT_MARGIN_M) & (b <= reached[k, 1] + REFLECT_MARGIN_M)
         if keep.any():
             out.append(Chamfers(k, p1[keep], p2[keep], c.copy()))
     return out
@@ -199,16 +205,12 @@ class HeardEcho(Protocol):
     def wall(self) -> Wall: ...
 
 
-def corners_unreached(
-    poly: Polygon, heard: Sequence[HeardEcho], places: Sequence[np.ndarray], images: Sequence[np.ndarray]
-) -> list[np.ndarray]:
-    """Corners of ``poly`` whose two walls no echo shows reaching them: a wall heard only far from its
-    corner may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
-    the room. A corner is shown by its own echo (heard from one of ``places``, among that stop's
-    ``images``, its double reflection touching both walls within ``CORNER_REACH_M`` of it) or by both
-    walls' first-order reflection points that near."""
+def wall_reach(poly: Polygon, heard: Sequence[HeardEcho]) -> np.ndarray:
+    """Per corner k of ``poly``: how near it its wall before (``walls[k-1]``) and its wall after
+    (``walls[k]``) were heard reflecting, the nearest first-order reflection point of an echo of
+    that wall (inf where none): a wall reflects only where it is, inside the room."""
     n = len(poly.walls)
-    reach = [np.inf] * (2 * n)  # per corner k: side before (walls[k-1]), side after (walls[k])
+    reach = np.full((n, 2), np.inf)
     near = math.radians(REACH_MATCH_DEG), REACH_MATCH_M  # the wall is there: drift may have moved its view
     for h in heard:
         for i, w in enumerate(poly.walls):
@@ -218,11 +220,23 @@ def corners_unreached(
             pts = pts[np.all(np.isfinite(pts), axis=1)]
             if len(pts) == 0:
                 continue
-            for k, slot in ((i, 2 * i + 1), ((i + 1) % n, 2 * ((i + 1) % n))):  # wall i ends at corners i, i+1
-                reach[slot] = min(reach[slot], float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1))))
+            for k, side in ((i, 1), ((i + 1) % n, 0)):  # wall i runs from corner i (after) to corner i+1 (before)
+                reach[k, side] = min(reach[k, side], float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1))))
+    return reach
+
+
+def corners_unreached(
+    poly: Polygon, heard: Sequence[HeardEcho], places: Sequence[np.ndarray], images: Sequence[np.ndarray]
+) -> list[np.ndarray]:
+    """Corners of ``poly`` whose two walls no echo shows reaching them: a wall heard only far from its
+    corner may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
+    the room. A corner is shown by its own echo (heard from one of ``places``, among that stop's
+    ``images``, its double reflection touching both walls within ``CORNER_REACH_M`` of it) or by both
+    walls' first-order reflection points that near (``wall_reach``)."""
+    reach = wall_reach(poly, heard)
     out = []
-    for k in range(n):
-        if max(reach[2 * k], reach[2 * k + 1]) <= CORNER_REACH_M:
+    for k in range(len(poly.walls)):
+        if max(reach[k]) <= CORNER_REACH_M:
             continue
         echo = [corner_image_reach(poly.corners, k, s, imgs) for s, imgs in zip(places, images, strict=True)]
         if any(e is not None and max(e) <= CORNER_REACH_M for e in echo):

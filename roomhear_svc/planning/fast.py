@@ -57,7 +57,13 @@ from roomhear_svc.planning.base import (
     reach,
     stop_images,
 )
-from roomhear_svc.planning.corners import CORNER_REACH_M, corners_unreached, listening_point, possible_chamfers
+from roomhear_svc.planning.corners import (
+    CORNER_REACH_M,
+    corners_unreached,
+    listening_point,
+    possible_chamfers,
+    wall_reach,
+)
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
@@ -375,15 +381,21 @@ class FastPlanner:
         poly = self.map.polygon
         assert poly is not None
         left = possible_chamfers(
-            poly.corners, self.places, self.images, np.asarray(self.visited), MIN_WALL_M, self.cfg.robot_radius_m
+            poly.corners,
+            self.places,
+            self.images,
+            np.asarray(self.visited),
+            MIN_WALL_M,
+            self.cfg.robot_radius_m,
+            wall_reach(poly, self.map.examined),
         )
         here = self.pose[:2]
         todo = {}
+        self.unchecked = []  # from the evidence as it stands: a later stop may show a given-up corner free
         for ch in left:
             key = corner_key(ch.apex)
             if self.corner_tries.get(key, 0) >= CORNER_TRIES:
-                if key not in self.unchecked:
-                    self.unchecked.append(key)
+                self.unchecked.append(key)
                 continue
             todo[key] = ch
         if not todo:
