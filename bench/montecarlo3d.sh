@@ -10,7 +10,9 @@ $RH eval --scenario random3d --trials "$N" --jobs 2 --seed 1 --planner fast --ou
 $RH eval --scenario random3d --trials "$N" --jobs 2 --seed 1 --planner fast --fs 48000 --out "$OUT/random3d-48k-fast"
 $RH eval --scenario polygon3d --trials "${POLYGON_TRIALS:-200}" --jobs 2 --seed 1 --planner fast --out "$OUT/polygon3d-fast"
 $RH eval --scenario noisy3d --trials "${NOISY_TRIALS:-200}" --jobs 2 --seed 1 --planner fast --out "$OUT/noisy3d-fast"
-# the paper's planner as the paper wrote it (--closure paper: Theorem 1 alone)
+# the paper's planner as the paper wrote it (--closure paper: Theorem 1 alone); PAPER_TRIALS=0 leaves it out
 P=${PAPER_TRIALS:-200}
-$RH eval --scenario fixed3d --trials "$P" --jobs 2 --seed 1 --planner paper --closure paper --out "$OUT/fixed3d-paper"
-$RH eval --scenario random3d --trials "$P" --jobs 2 --seed 1 --planner paper --closure paper --out "$OUT/random3d-paper"
+if [ "$P" -gt 0 ]; then
+  $RH eval --scenario fixed3d --trials "$P" --jobs 2 --seed 1 --planner paper --closure paper --out "$OUT/fixed3d-paper"
+  $RH eval --scenario random3d --trials "$P" --jobs 2 --seed 1 --planner paper --closure paper --out "$OUT/random3d-paper"
+fi

@@ -129,7 +129,9 @@ if __name__ == "__main__":
         if "--record" in sys.argv:
             from record import record  # bench/record.py, beside this script
 
-            record("montecarlo3d", text, "bash bench/montecarlo3d.sh OUT && python bench/table.py --3d OUT --record")
+            out = Path(args[0] if args else "out/eval3d")
+            env = "" if any(out.glob("*-paper")) else "PAPER_TRIALS=0 "  # the paper's rows left out: say so
+            record("montecarlo3d", text, f"{env}bash bench/montecarlo3d.sh OUT && python bench/table.py --3d OUT --record")
     else:
         args = [a for a in sys.argv[1:] if not a.startswith("--")]
         text = main(Path(args[0] if args else "out/eval"))
