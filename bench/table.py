@@ -131,7 +131,8 @@ if __name__ == "__main__":
 
             out = Path(args[0] if args else "out/eval3d")
             env = "" if any(out.glob("*-paper")) else "PAPER_TRIALS=0 "  # the paper's rows left out: say so
-            record("montecarlo3d", text, f"{env}bash bench/montecarlo3d.sh OUT && python bench/table.py --3d OUT --record")
+            command = f"{env}bash bench/montecarlo3d.sh OUT && python bench/table.py --3d OUT --record"
+            record("montecarlo3d", text, command)
     else:
         args = [a for a in sys.argv[1:] if not a.startswith("--")]
         text = main(Path(args[0] if args else "out/eval"))
