@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -109,6 +110,19 @@ def reflection_points(image: np.ndarray, mics: np.ndarray, source: np.ndarray) -
     denom = d @ n
     t = np.where(np.abs(denom) > 1e-12, ((mid - image) @ n) / np.where(denom == 0, 1, denom), np.nan)
     return image + t[:, None] * d
+
+
+class HeardEcho(Protocol):
+    """A first-order echo as the planners keep it (``planning.base.Heard``), in the start frame."""
+
+    @property
+    def image(self) -> np.ndarray: ...
+    @property
+    def source(self) -> np.ndarray: ...
+    @property
+    def mics(self) -> np.ndarray: ...
+    @property
+    def wall(self) -> Wall: ...
 
 
 def reflective_point_ok(image: np.ndarray, mics: np.ndarray, source: np.ndarray, walls: list[Wall]) -> bool:

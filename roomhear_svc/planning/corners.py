@@ -28,11 +28,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
-from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflection_points
+from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal, reflection_points
 
 GRID = 24  # chamfer end points per side
 STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of the stop's foot
@@ -190,19 +189,6 @@ def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float, walls:
         if score > best_score:
             best, best_score = p, score
     return best
-
-
-class HeardEcho(Protocol):
-    """A first-order echo as the planners keep it (``planning.base.Heard``), in the start frame."""
-
-    @property
-    def image(self) -> np.ndarray: ...
-    @property
-    def source(self) -> np.ndarray: ...
-    @property
-    def mics(self) -> np.ndarray: ...
-    @property
-    def wall(self) -> Wall: ...
 
 
 def wall_reach(poly: Polygon, heard: Sequence[HeardEcho]) -> np.ndarray:

@@ -1,0 +1,240 @@
+"""Floor plans that need not be convex: walls as segments, and the simple polygon they close.
+
+Theorem 1 closes a convex room from wall *lines*: the half-planes intersect in the room. In an
+L-shaped room the lines of the two walls at the reflex corner cut the room in two, and the
+lines' polygon is wrong (issue 20: the L's bounding rectangle). Here a wall is the part of its
+line where its echoes were heard reflecting (each first-order echo reflects at the point where
+its path meets the wall), oriented by where it was heard from: the room is on the listener's
+side. The room is then the simple polygon whose edges run along the walls in turn, each corner
+where one wall's line meets the next one's *beyond* both walls' heard parts (a wall goes on at
+least as far as it was heard, and a corner cannot cut a heard part off).
+
+Which wall follows which is an assignment: every wall has one successor and one predecessor,
+and the choice that extends the heard parts least is taken (linear_sum_assignment). A closed
+plan is one cycle through every wall, counter-clockwise and simple; anything else is not
+closed. This is the structure; what the evidence must also show before a plan is a success
+(every corner reached, every echo explained) is the planner's, as for Theorem 1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal, canonical, reflection_points
+from roomhear_svc.geometry import polygon_area
+
+GAP_M = 0.6  # reflection points farther apart than this along a wall are two parts (maybe one wall)
+MIN_TURN_DEG = 10.0  # walls meeting at a shallower angle than this are not told apart from one wall
+UNREACHABLE = 1e9  # the cost of a successor that cannot follow (no corner beyond both heard parts)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The heard part of a wall: its line ``normal . p = offset_m`` (``normal`` out of the room) and the
+    stretch ``[lo_m, hi_m]`` along ``direction`` (the way round the room with the room on the left)."""
+
+    normal: np.ndarray
+    offset_m: float
+    lo_m: float
+    hi_m: float
+
+    @property
+    def direction(self) -> np.ndarray:
+        return np.array([-self.normal[1], self.normal[0]])
+
+    def at(self, t: float) -> np.ndarray:
+        """The point ``t`` metres along the wall's line."""
+        return self.normal * self.offset_m + t * self.direction
+
+    def along(self, p: np.ndarray) -> float:
+        return float(np.asarray(p, dtype=float) @ self.direction)
+
+    @property
+    def wall(self) -> Wall:
+        return canonical(self.normal, self.offset_m)
+
+
+def segments_of(
+    wall: Wall,
+    heard: Sequence[HeardEcho],
+    angle_tol_rad: float = math.radians(2.0),
+    offset_tol_m: float = 0.05,
+    gap_m: float = GAP_M,
+) -> list[Segment]:
+    """The heard parts of ``wall``'s line, each oriented so that where it was heard from lies inside.
+
+    A part is a run of the reflection points of the echoes that match the wall. The run breaks
+    where some other echo's path crosses the line (sound went through: an opening, as between a T
+    room's shoulders) and where the points leave a gap over ``gap_m`` (a U's arms, whose notch no
+    path crosses because it is outside the room); ``close_floor_plan`` may join two parts across
+    a gap again, never across a crossing. Empty if no echo matches (a wall known from its line only).
+    """
+    pts, sources = [], []
+    for h in heard:
+        if approx_equal(h.wall, wall, angle_tol_rad, offset_tol_m):
+            p = reflection_points(h.image, h.mics, h.source)
+            ok = np.all(np.isfinite(p), axis=1)
+            pts.append(p[ok])
+            sources.append(np.repeat(h.source[None], int(ok.sum()), axis=0))
+    if not pts or not np.concatenate(pts).size:
+        return []
+    line = Segment(wall.normal, wall.offset_m, 0.0, 0.0)
+    t = np.concatenate(pts) @ line.direction
+    order = np.argsort(t)
+    t, src = t[order], np.concatenate(sources)[order]
+    crossed = openings([wall], heard, angle_tol_rad, offset_tol_m) @ line.direction
+    out = []
+    start = 0
+    for k in range(1, len(t) + 1):
+        if k < len(t) and t[k] - t[k - 1] <= gap_m and not np.any((crossed > t[k - 1]) & (crossed < t[k])):
+            continue
+        n, off, lo, hi = wall.normal, wall.offset_m, float(t[start]), float(t[k - 1])
+        if float(np.mean(src[start:k] @ n - off)) > 0:  # heard from beyond the canonical side: flip it
+            n, off, lo, hi = -n, -off, -hi, -lo
+        out.append(Segment(n, off, lo, hi))
+        start = k
+    return out
+
+
+def openings(
+    walls: Sequence[Wall],
+    heard: Sequence[HeardEcho],
+    angle_tol_rad: float = math.radians(2.0),
+    offset_tol_m: float = 0.05,
+) -> np.ndarray:
+    """Points (rows) where the paths of the echoes heard cross the lines of ``walls``, each echo's own
+    wall aside: sound went through there, so no wall of the room stands on that spot."""
+    out = []
+    for w in walls:
+        for h in heard:
+            if approx_equal(h.wall, w, angle_tol_rad, offset_tol_m):
+                continue
+            refl = reflection_points(h.image, h.mics, h.source)
+            ok = np.all(np.isfinite(refl), axis=1)
+            for a, b in [(h.source, r) for r in refl[ok]] + list(zip(h.mics[ok], refl[ok], strict=True)):
+                da, db = float(a @ w.normal) - w.offset_m, float(b @ w.normal) - w.offset_m
+                if da * db < 0:
+                    out.append(a + (b - a) * (da / (da - db)))
+    return np.asarray(out, dtype=float).reshape(-1, 2)
+
+
+def meet(a: Segment, b: Segment) -> np.ndarray | None:
+    """Where the two walls' lines cross; None when they turn by less than ``MIN_TURN_DEG``."""
+    m = np.array([a.normal, b.normal])
+    if abs(float(np.linalg.det(m))) < math.sin(math.radians(MIN_TURN_DEG)):
+        return None
+    return np.linalg.solve(m, np.array([a.offset_m, b.offset_m]))
+
+
+def _successor_costs(segments: Sequence[Segment], tol_m: float) -> tuple[np.ndarray, dict[tuple[int, int], np.ndarray]]:
+    """How far each wall would have to go on past its heard part (and the next one start before its
+    own) to meet each other as its successor, and those corners."""
+    m = len(segments)
+    cost = np.full((m, m), UNREACHABLE)
+    corners: dict[tuple[int, int], np.ndarray] = {}
+    for i, a in enumerate(segments):
+        for j, b in enumerate(segments):
+            if i == j:
+                continue
+            c = meet(a, b)
+            if c is None:
+                if _same_line(a, b, tol_m) and b.lo_m >= a.hi_m - tol_m:  # b goes on where a's part ends
+                    cost[i, j] = max(b.lo_m - a.hi_m, 0.0)
+                    corners[(i, j)] = a.at((a.hi_m + b.lo_m) / 2)
+                continue
+            past_a, before_b = a.along(c) - a.hi_m, b.lo_m - b.along(c)
+            if past_a < -tol_m or before_b < -tol_m:
+                continue  # that corner would cut off part of a wall that was heard
+            cost[i, j] = max(past_a, 0.0) + max(before_b, 0.0)
+            corners[(i, j)] = c
+    return cost, corners
+
+
+def _same_line(a: Segment, b: Segment, tol_m: float) -> bool:
+    return float(a.normal @ b.normal) > math.cos(math.radians(1.0)) and abs(a.offset_m - b.offset_m) <= tol_m
+
+
+def close_floor_plan(
+    segments: Sequence[Segment], through: np.ndarray | None = None, tol_m: float = 0.05
+) -> Polygon | None:
+    """The simple counter-clockwise polygon the heard walls close; None while they close none (a wall
+    with no successor, walls in more than one cycle, a polygon that crosses itself, or one with an
+    edge where sound went ``through``: ``openings``). Two parts of one line may make one edge."""
+    m = len(segments)
+    if m < 3:
+        return None
+    cost, corners = _successor_costs(segments, tol_m)
+    rows, cols = linear_sum_assignment(cost)
+    if np.any(cost[rows, cols] >= UNREACHABLE):
+        return None
+    succ = dict(zip(rows.tolist(), cols.tolist(), strict=True))
+    order = [0]
+    while succ[order[-1]] != 0:
+        order.append(succ[order[-1]])
+        if len(order) > m:
+            return None
+    if len(order) != m:
+        return None  # more than one cycle: not one room
+    # corner k starts wall order[k]; where a part goes on along its own line there is no corner
+    turns = [k for k in range(m) if meet(segments[order[k - 1]], segments[order[k]]) is not None]
+    if len(turns) < 3:
+        return None
+    pts = np.array([corners[(order[k - 1], order[k])] for k in turns])
+    if polygon_area(pts) <= 0 or not _simple(pts):
+        return None
+    if through is not None and _edge_through(pts, through, tol_m):
+        return None
+    sides = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1)
+    return Polygon(pts, [segments[order[k]].wall for k in turns], sides)
+
+
+def _edge_through(pts: np.ndarray, through: np.ndarray, tol_m: float) -> bool:
+    """Does some point sound went through lie on an edge (off its ends by more than ``tol_m``)?"""
+    n = len(pts)
+    for i in range(n):
+        a, b = pts[i], pts[(i + 1) % n]
+        length = float(np.linalg.norm(b - a))
+        d = (b - a) / length
+        rel = through - a
+        along = rel @ d
+        off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
+        if np.any((off < 0.01) & (along > tol_m) & (along < length - tol_m)):
+            return True
+    return False
+
+
+def _simple(pts: np.ndarray) -> bool:
+    """No two edges that are not neighbours cross."""
+    n = len(pts)
+    for i in range(n):
+        a, b = pts[i], pts[(i + 1) % n]
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue
+            if _crosses(a, b, pts[j], pts[(j + 1) % n]):
+                return False
+    return True
+
+
+def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    def side(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> float:
+        return float((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
+
+    return side(p, q, a) * side(p, q, b) < 0 and side(a, b, p) * side(a, b, q) < 0
+
+
+def reflex_corners(poly: Polygon) -> list[int]:
+    """Indices of the corners where the room lies on the outside of the angle (the walls turn right)."""
+    n = len(poly.corners)
+    out = []
+    for k in range(n):
+        u = poly.corners[k] - poly.corners[k - 1]
+        v = poly.corners[(k + 1) % n] - poly.corners[k]
+        if u[0] * v[1] - u[1] * v[0] < 0:
+            out.append(k)
+    return out

@@ -1,0 +1,187 @@
+"""Walls as segments and the simple polygon they close (estimation.floorplan), on L, T and U rooms.
+
+The echoes are made from the true polygon, as the image method has them: a wall's first-order
+echo is heard from a place only if its reflection point lies on that wall's edge and nothing
+stands between (the path there and back crosses no other edge).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from roomhear_svc.estimation.floorplan import Segment, close_floor_plan, openings, reflex_corners, segments_of
+from roomhear_svc.estimation.walls import Wall, canonical, room_polygon
+
+ROOMS = {
+    "L": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]],
+    "T": [[2, 0], [5, 0], [5, 3], [7, 3], [7, 5], [0, 5], [0, 3], [2, 3]],
+    "U": [[0, 0], [6, 0], [6, 5], [4.5, 5], [4.5, 2], [1.5, 2], [1.5, 5], [0, 5]],
+}
+MICS = 0.3 * np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+@dataclass(frozen=True)
+class Echo:
+    image: np.ndarray
+    source: np.ndarray
+    mics: np.ndarray
+    wall: Wall
+
+
+def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    def side(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> float:
+        return float((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
+
+    return side(p, q, a) * side(p, q, b) < -1e-12 and side(a, b, p) * side(a, b, q) < -1e-12
+
+
+def inside(corners: np.ndarray, p: np.ndarray) -> bool:
+    n, hit = len(corners), False
+    for i in range(n):
+        a, b = corners[i], corners[(i + 1) % n]
+        if (a[1] > p[1]) != (b[1] > p[1]) and p[0] < a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]):
+            hit = not hit
+    return hit
+
+
+def echoes(corners: np.ndarray, places: list[np.ndarray]) -> list[Echo]:
+    """Every first-order echo each place hears in the room ``corners`` (counter-clockwise)."""
+    out = []
+    n = len(corners)
+    for s in places:
+        for i in range(n):
+            a, b = corners[i], corners[(i + 1) % n]
+            d = (b - a) / np.linalg.norm(b - a)
+            normal = np.array([d[1], -d[0]])  # out of the room, for counter-clockwise corners
+            dist = float((s - a) @ normal)
+            if dist >= 0:
+                continue  # the wall faces away from this place
+            image = s - 2 * dist * normal
+            mics = s + MICS
+            ends = []
+            for m in mics:  # where the path image -> microphone crosses the wall's line
+                u = m - image
+                ends.append(image + u * float((a - image) @ normal) / float(u @ normal))
+            t = np.array([(e - a) @ d for e in ends])
+            if np.any(t <= 0) or np.any(t >= float(np.linalg.norm(b - a))):
+                continue  # some path reflects off the line beyond the edge: no wall there
+            paths = [(x, e) for x, e in zip(mics, ends, strict=True)] + [(s, e) for e in ends]
+            blocked = any(
+                _crosses(x, e, corners[j], corners[(j + 1) % n]) for x, e in paths for j in range(n) if j != i
+            )
+            if not blocked:
+                out.append(Echo(image, s, mics, canonical(normal, float(normal @ a))))
+    return out
+
+
+def true_lines(corners: np.ndarray) -> list[Wall]:
+    """Each edge's line, in order; collinear edges (a T's shoulders, a U's arms) share one."""
+    walls: list[Wall] = []
+    for i in range(len(corners)):
+        a, b = corners[i], corners[(i + 1) % len(corners)]
+        d = (b - a) / np.linalg.norm(b - a)
+        normal = np.array([d[1], -d[0]])
+        w = canonical(normal, float(normal @ a))
+        if not any(abs(w.angle_rad - v.angle_rad) < 1e-9 and abs(w.offset_m - v.offset_m) < 1e-9 for v in walls):
+            walls.append(w)
+    return walls
+
+
+def places_in(corners: np.ndarray, step: float = 0.6, margin: float = 0.5) -> list[np.ndarray]:
+    """Listening places on a grid over the room, ``margin`` from every wall."""
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    out = []
+    for x in np.arange(lo[0] + margin, hi[0] - margin + 1e-9, step):
+        for y in np.arange(lo[1] + margin, hi[1] - margin + 1e-9, step):
+            p = np.array([x, y])
+            n = len(corners)
+            near = min(_point_segment(p, corners[i], corners[(i + 1) % n]) for i in range(n))
+            if inside(corners, p) and near >= margin:
+                out.append(p)
+    return out
+
+
+def _turn(corners: np.ndarray, i: int) -> float:
+    u, v = corners[i] - corners[i - 1], corners[(i + 1) % len(corners)] - corners[i]
+    return float(u[0] * v[1] - u[1] * v[0])
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    t = np.clip(float((p - a) @ (b - a)) / float((b - a) @ (b - a)), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * (b - a))))
+
+
+@pytest.mark.parametrize("name", sorted(ROOMS))
+def test_walls_heard_from_the_room_close_the_true_polygon_reflex_corners_included(name):
+    corners = np.asarray(ROOMS[name], dtype=float)
+    heard = echoes(corners, places_in(corners))
+    lines = true_lines(corners)
+    segments = [s for w in lines for s in segments_of(w, heard)]
+    poly = close_floor_plan(segments, openings(lines, heard))
+    assert poly is not None
+    assert len(poly.corners) == len(corners)
+    for c in corners:  # every true corner, to the millimetre
+        assert np.min(np.linalg.norm(poly.corners - c, axis=1)) < 1e-3
+    x, y = corners[:, 0], corners[:, 1]
+    assert poly.area == pytest.approx(0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))), rel=1e-6)
+    true_reflex = {i for i in range(len(corners)) if _turn(corners, i) < 0}
+    got = {int(np.argmin(np.linalg.norm(corners - poly.corners[k], axis=1))) for k in reflex_corners(poly)}
+    assert got == true_reflex and got
+
+
+def test_the_lines_alone_close_the_l_as_its_bounding_rectangle_and_the_segments_do_not():
+    """Issue 20's mission heard the L's four outer walls from its lower arm: their lines close a 6 x 5 m
+    rectangle (Theorem 1), but the heard parts stop where the arm ends and close nothing: not a room yet."""
+    corners = np.asarray(ROOMS["L"], dtype=float)
+    lower = [p for p in places_in(corners) if p[1] < 2.6]
+    heard = echoes(corners, lower)
+    lines = true_lines(corners)
+    outer = [lines[i] for i in (0, 1, 4, 5)]  # y = 0, x = 6, y = 5, x = 0
+    assert room_polygon(outer) is not None  # the rectangle the lines make
+    assert segments_of(lines[3], heard) == []  # the inner wall x = 3.2 is not heard from the lower arm
+    assert close_floor_plan([s for w in lines for s in segments_of(w, heard)]) is None
+
+
+def test_a_wall_heard_from_its_far_side_keeps_the_room_on_the_side_it_was_heard_from():
+    """In a U the notch's right wall faces away from the start: its segment's normal points out of the
+    room, whichever way the start-frame line has it."""
+    corners = np.asarray(ROOMS["U"], dtype=float)
+    heard = echoes(corners, places_in(corners))
+    notch_right = true_lines(corners)[3]  # x = 4.5 from y = 5 down to y = 2, the room at x > 4.5
+    (seg,) = segments_of(notch_right, heard)
+    assert seg.normal == pytest.approx([-1.0, 0.0])
+    assert seg.offset_m == pytest.approx(-4.5)
+    top, bottom = seg.at(seg.lo_m), seg.at(seg.hi_m)  # the way round the room runs down this wall
+    assert 5.0 >= top[1] > bottom[1] >= 2.0
+
+
+def test_two_parts_of_one_wall_make_one_edge_unless_sound_went_through_between_them():
+    """A wall heard in two parts (nobody listened in front of its middle) is still one wall; but an echo
+    whose path crossed its line between them shows an opening there, and the plan does not close."""
+    bottom = [Segment(np.array([0.0, -1.0]), 0.0, 0.4, 1.5), Segment(np.array([0.0, -1.0]), 0.0, 3.5, 5.6)]
+    rest = [
+        Segment(np.array([1.0, 0.0]), 6.0, 0.4, 3.6),
+        Segment(np.array([0.0, 1.0]), 4.0, -5.6, -0.4),
+        Segment(np.array([-1.0, 0.0]), 0.0, -3.6, -0.4),
+    ]
+    poly = close_floor_plan(bottom + rest)
+    assert poly is not None and len(poly.corners) == 4 and poly.area == pytest.approx(24.0)
+    assert close_floor_plan(bottom + rest, np.array([[2.5, 0.0]])) is None
+    assert close_floor_plan(bottom + rest, np.array([[2.5, 0.3]])) is not None  # not on the wall: no matter
+
+
+def test_a_corner_cannot_cut_off_a_heard_part_of_a_wall():
+    """Two walls whose heard parts overlap past their lines' crossing cannot follow one another."""
+    bottom = Segment(np.array([0.0, -1.0]), 0.0, 0.5, 5.5)  # y = 0, heard from x = 0.5 to 5.5
+    right = Segment(np.array([1.0, 0.0]), 4.0, 0.5, 2.5)  # x = 4: its corner with the bottom at x = 4 < 5.5
+    top = Segment(np.array([0.0, 1.0]), 3.0, -5.0, -1.0)
+    left = Segment(np.array([-1.0, 0.0]), 0.0, -2.5, -0.5)
+    assert close_floor_plan([bottom, right, top, left]) is None
+    ok = Segment(np.array([1.0, 0.0]), 6.0, 0.5, 2.5)
+    poly = close_floor_plan([bottom, ok, Segment(np.array([0.0, 1.0]), 3.0, -5.5, -0.5), left])
+    assert poly is not None and poly.area == pytest.approx(18.0)
+    assert math.isclose(float(np.max(poly.corners[:, 0])), 6.0)
