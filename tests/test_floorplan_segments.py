@@ -20,6 +20,8 @@ ROOMS = {
     "L": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]],
     "T": [[2, 0], [5, 0], [5, 3], [7, 3], [7, 5], [0, 5], [0, 3], [2, 3]],
     "U": [[0, 0], [6, 0], [6, 5], [4.5, 5], [4.5, 2], [1.5, 2], [1.5, 5], [0, 5]],
+    "box": [[0, 0], [6, 0], [6, 4], [0, 4]],  # convex: the plan is Theorem 1's polygon
+    "pentagon": [[0, 0], [5, -0.5], [6.5, 3], [3, 5.5], [-0.5, 3.5]],
 }
 MICS = 0.3 * np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
@@ -117,6 +119,7 @@ def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.parametrize("name", sorted(ROOMS))
 def test_walls_heard_from_the_room_close_the_true_polygon_reflex_corners_included(name):
+    """Convex or not, the heard walls close the true polygon, and its reflex corners are named."""
     corners = np.asarray(ROOMS[name], dtype=float)
     heard = echoes(corners, places_in(corners))
     lines = true_lines(corners)
@@ -130,7 +133,10 @@ def test_walls_heard_from_the_room_close_the_true_polygon_reflex_corners_include
     assert poly.area == pytest.approx(0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))), rel=1e-6)
     true_reflex = {i for i in range(len(corners)) if _turn(corners, i) < 0}
     got = {int(np.argmin(np.linalg.norm(corners - poly.corners[k], axis=1))) for k in reflex_corners(poly)}
-    assert got == true_reflex and got
+    assert got == true_reflex and bool(got) == (name in "LTU")
+    if not got:  # convex: the same polygon as Theorem 1's from the lines
+        lines_poly = room_polygon(true_lines(corners - corners.mean(axis=0)))  # lines' frame: inside the room
+        assert lines_poly is not None and lines_poly.area == pytest.approx(poly.area)
 
 
 def test_the_lines_alone_close_the_l_as_its_bounding_rectangle_and_the_segments_do_not():
