@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from roomhear_svc.estimation.clusters import cluster
 from roomhear_svc.estimation.images import common_images, solve_triple
-from roomhear_svc.estimation.stop import StopParams, analyse, configuration, first_order_candidates
+from roomhear_svc.estimation.stop import StopAnalysis, StopParams, analyse, configuration, first_order_candidates
 from roomhear_svc.estimation.walls import (
     Wall,
     approx_equal,
@@ -20,6 +20,7 @@ from roomhear_svc.estimation.walls import (
 )
 from roomhear_svc.evaluation import true_walls
 from sim.images import image_sources
+from sim.room import Room
 from sim.world import World, WorldConfig, mic_offsets
 
 
@@ -128,18 +129,23 @@ def test_theorem_1_recovers_random_convex_polygons(n, seed):
     assert np.all(np.min(d, axis=1) < 1e-6) and poly.corners.shape[0] == n
 
 
+def one_stop(room: Room, seed: int, prm: StopParams) -> tuple[World, StopAnalysis]:
+    """A stop of 12 arm orientations at 0.5 m, at the world's start pose."""
+    world = World(WorldConfig(room=room, seed=seed))
+    cfgs = []
+    for k in range(12):
+        world.set_arms(math.radians(10 * k), np.full(4, 0.5))
+        rirs, _ = world.render(0.1)
+        cfgs.append(configuration(rirs, mic_offsets(world.rotation_rad, world.extensions_m), 96_000, prm))
+    return world, analyse(cfgs, prm)
+
+
 def test_one_stop_hears_every_first_order_image_of_a_rectangle(room65):
     """The consistency rule finds all four walls at one stop at most poses (simulator truth)."""
     prm = StopParams()
     found = 0
     for seed in range(6):
-        world = World(WorldConfig(room=room65, seed=seed))
-        cfgs = []
-        for k in range(12):
-            world.set_arms(math.radians(10 * k), np.full(4, 0.5))
-            rirs, _ = world.render(0.1)
-            cfgs.append(configuration(rirs, mic_offsets(world.rotation_rad, world.extensions_m), 96_000, prm))
-        stop = analyse(cfgs, prm)
+        world, stop = one_stop(room65, seed, prm)
         got = first_order_candidates(stop, prm)
         c, s = math.cos(world.pose[2]), math.sin(world.pose[2])
         truth = [(im.position - world.pose[:2]) @ np.array([[c, -s], [s, c]]) for im in world.image_sources(1)[1:]]
@@ -154,13 +160,7 @@ def test_a_wall_heard_again_is_kept_though_the_map_has_it_a_centimetre_nearer(ro
     of a wall may sit nearer than this stop's view, and the echo's reflection points then lie "beyond"
     it. Higher-order images stay rejected: everything reported is first order (simulator truth)."""
     prm = StopParams()
-    world = World(WorldConfig(room=room65, seed=0))
-    cfgs = []
-    for k in range(12):
-        world.set_arms(math.radians(10 * k), np.full(4, 0.5))
-        rirs, _ = world.render(0.1)
-        cfgs.append(configuration(rirs, mic_offsets(world.rotation_rad, world.extensions_m), 96_000, prm))
-    stop = analyse(cfgs, prm)
+    _, stop = one_stop(room65, 0, prm)
     fresh = first_order_candidates(stop, prm)
     assert len(fresh) == 4
     nearer = [Wall(w.angle_rad, w.offset_m - 0.01) for _, w in fresh]  # the map has each 1 cm nearer
