@@ -142,6 +142,6 @@ if __name__ == "__main__":
         if "--record" in sys.argv:
             from record import record
 
-            out = Path(args[0])
+            out = Path(args[0] if args else "out/eval")
             env = "" if any(out.glob("*-paper")) else "PAPER_TRIALS=0 "  # the paper's rows left out: say so
             record("montecarlo", text, f"{env}bash bench/montecarlo.sh OUT && python bench/table.py OUT --record")
