@@ -71,51 +71,25 @@ def test_a_corner_its_tries_could_not_show_free_is_named_and_the_room_stays_unre
     assert "corners at (3.00, 2.00) m" in p._unresolved()
 
 
-def l_mission(start: list[float]) -> tuple[dict, dict]:
-    world = {"room": L_ROOM, "seed": 4, "engine": "fast", "start": start, "heading_deg": 10.0}
+@pytest.mark.slow
+def test_the_l_shaped_room_of_issue_20_is_not_reported_as_its_bounding_rectangle():
+    """The mission that reported a 6 x 5 m rectangle for an L (30 m^2 for 24.4 m^2) as a success: now a
+    failure naming what the evidence leaves open, with the walls it did confirm, all of them real."""
+    world = {"room": L_ROOM, "seed": 4, "engine": "fast", "start": [1.5, 1.5], "heading_deg": 10.0}
     rig = sim_rig(world, {"fidelity": "rir"})
-    truth = rig.world.truth()
-    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=truth)
-    return res, truth
-
-
-def in_room_frame(truth: dict, corners: np.ndarray) -> np.ndarray:
-    x, y, heading = truth["start_pose"]
-    c, s = math.cos(heading), math.sin(heading)
-    return np.asarray(corners) @ np.array([[c, s], [-s, c]]) + [x, y]
-
-
-@pytest.mark.slow
-def test_the_l_shaped_room_of_issue_20_is_mapped_as_an_l_with_its_reflex_corner():
-    """The mission that reported the L's 6 x 5 m bounding rectangle as a success: the robot bumps into the
-    reflex corner, goes round it, hears the wall beyond, hears the far arm's wall through the opening
-    and goes through it; the walls as segments close the L (simulator truth: its six corners)."""
-    res, truth = l_mission([1.5, 1.5])
-    assert res["success"], res["reason"]
-    assert "segments close a simple polygon" in res["reason"]
-    got = in_room_frame(truth, np.asarray(res["corners"]))
-    true = np.asarray(L_ROOM["corners"], dtype=float)
-    assert len(got) == len(true)
-    for c in true:
-        assert float(np.min(np.linalg.norm(got - c, axis=1))) < 0.01
-
-
-@pytest.mark.slow
-def test_an_l_room_the_robot_cannot_close_ends_naming_the_open_corner_with_only_real_walls():
-    """From the lower arm's far end the robot closes that arm and never hears through the opening: it
-    says the room is not closed, naming the corner, and every wall it confirmed is a real one."""
-    res, truth = l_mission([4.5, 1.5])
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
     assert not res["success"]
-    assert res["reason"].startswith("room not closed: ") and "no echo shows both walls reaching" in res["reason"]
+    assert res["reason"].startswith("room not closed: ") and "not shown free" in res["reason"]
+    truth = rig.world.truth()
+    start = np.asarray(truth["start_pose"])
     corners = np.asarray(L_ROOM["corners"], dtype=float)
     sides = [(corners[i], corners[(i + 1) % len(corners)]) for i in range(len(corners))]
     assert res["walls"]
     for w in res["walls"]:  # each confirmed wall lies on a real wall's line (start frame -> room frame)
         n = np.asarray(w["normal"])
-        heading = truth["start_pose"][2]
-        c, s = math.cos(heading), math.sin(heading)
+        c, s = math.cos(start[2]), math.sin(start[2])
         n_room = np.array([c * n[0] - s * n[1], s * n[0] + c * n[1]])
-        offset_room = w["offset_m"] + float(n_room @ np.asarray(truth["start_pose"][:2]))
+        offset_room = w["offset_m"] + float(n_room @ start[:2])
         on = [
             abs(float(n_room @ a) - offset_room) < 0.01 and abs(float(n_room @ b) - offset_room) < 0.01
             for a, b in sides

@@ -28,7 +28,6 @@ from scipy.optimize import linear_sum_assignment
 from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal, canonical, reflection_points
 from roomhear_svc.geometry import polygon_area
 
-OPEN_NEAR_M = 0.5  # a crossing this near where sound went through a line is through that opening
 GAP_M = 0.6  # reflection points farther apart than this along a wall are two parts (maybe one wall)
 MIN_TURN_DEG = 10.0  # walls meeting at a shallower angle than this are not told apart from one wall
 UNREACHABLE = 1e9  # the cost of a successor that cannot follow (no corner beyond both heard parts)
@@ -239,15 +238,3 @@ def reflex_corners(poly: Polygon) -> list[int]:
         if u[0] * v[1] - u[1] * v[0] < 0:
             out.append(k)
     return out
-
-
-def through_opening(p: np.ndarray, q: np.ndarray, wall: Wall, through: np.ndarray) -> bool:
-    """Does the segment p -> q cross ``wall``'s line near a place where sound went through it?"""
-    if len(through) == 0:
-        return False
-    dp, dq = float(wall.signed_distance(p)[0]), float(wall.signed_distance(q)[0])
-    if dp * dq >= 0:
-        return False
-    x = p + (q - p) * (dp / (dp - dq))
-    on_line = np.abs(wall.signed_distance(through).ravel()) < 0.05
-    return bool(np.any(on_line & (np.linalg.norm(through - x, axis=1) < OPEN_NEAR_M)))

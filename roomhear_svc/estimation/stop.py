@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from roomhear_svc.estimation.clusters import Cluster, cluster
-from roomhear_svc.estimation.floorplan import through_opening
 from roomhear_svc.estimation.images import VERTICAL_XY_M, Candidates, TrilaterationParams, common_images
 from roomhear_svc.estimation.toa import pick
-from roomhear_svc.estimation.walls import Wall, approx_equal, reflection_points, reflective_point_ok, wall_from_image
+from roomhear_svc.estimation.walls import Wall, approx_equal, reflective_point_ok, wall_from_image
 
 
 @dataclass(frozen=True)
@@ -194,7 +193,7 @@ SELF_ANGLE_RAD, SELF_OFFSET_M = math.radians(2.0), 0.05  # a candidate this near
 
 
 def first_order_candidates(
-    stop: StopAnalysis, prm: StopParams, known: list[Wall] | None = None, through: np.ndarray | None = None
+    stop: StopAnalysis, prm: StopParams, known: list[Wall] | None = None
 ) -> list[tuple[Cluster, Wall]]:
     """Strong clusters in the paper's order (nearest first) that pass the reflective-point test
     against the known walls and the walls of the candidates accepted before them. Robot frame.
@@ -202,8 +201,6 @@ def first_order_candidates(
     A known wall is not held against its own echo heard again: its reflection points lie on it,
     and the map's estimate may be a centimetre nearer than this stop's view (drift, the speed of
     sound), which put them "beyond" it and threw the echo away (in noisy rooms, half the time).
-    ``through`` (robot frame, ``estimation.floorplan.openings``): where sound went through a known
-    wall's line; an echo whose paths cross that line there is not held against it (an L's other arm).
     """
     walls = list(known or [])
     out: list[tuple[Cluster, Wall]] = []
@@ -211,9 +208,6 @@ def first_order_candidates(
     for c in stop.strong(prm):
         w = wall_from_image(c.position, origin, spread=c.spread_m / 2, support=c.support)
         others = [k for k in walls if not approx_equal(k, w, SELF_ANGLE_RAD, SELF_OFFSET_M)]
-        if through is not None and len(through):
-            pts = reflection_points(c.position, stop.mics_of(c), origin)
-            others = [k for k in others if not all(through_opening(origin, q, k, through) for q in pts)]
         if not reflective_point_ok(c.position, stop.mics_of(c), origin, others):
             continue
         out.append((c, w))

@@ -30,7 +30,6 @@ from typing import NamedTuple
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.estimation.floorplan import through_opening
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
 from roomhear_svc.estimation.walls import (
     Polygon,
@@ -64,14 +63,6 @@ from roomhear_svc.planning.corners import (
     listening_point,
     possible_chamfers,
     wall_reach,
-)
-from roomhear_svc.planning.floorplan import (
-    floor_plan,
-    heard_openings,
-    is_reflex,
-    obstacles_along,
-    opening_crossings,
-    reflex_listening_points,
 )
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
@@ -197,11 +188,6 @@ class FastPlanner:
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
         self.reach_tries: dict[tuple[int, int], int] = {}
         self.reach_goal: Goal | None = None
-        self.through = np.zeros((0, 2))  # where confirmed walls' echoes crossed another's line: not convex
-        self.bumped = False  # the last move ended at contact
-        self.opening_goal: np.ndarray | None = None
-        self.crossing: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None  # mid, near, far, tries
-        self.crossed: list[np.ndarray] = []  # the openings' middles gone through (or given up)
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -218,7 +204,6 @@ class FastPlanner:
             self.driven_m += obs.travelled_m
             self.pose = self._corrected(obs.pose)
             self.visited.append(self.pose[:2].copy())
-            self.bumped = obs.contact
             if obs.contact:
                 self.contacts.append(self.pose[:2].copy())
             self.new_stop = True
@@ -235,8 +220,7 @@ class FastPlanner:
         prm = self.noisy_prm if obs.averaged else self.prm
         stop = analyse(self.configs, prm)
         known = [to_local(w, self.pose) for w in self.map.walls()]
-        through = (self.through - self.pose[:2]) @ rotation(self.pose[2]) if len(self.through) else None
-        fo = first_order_candidates(stop, prm, known, through)
+        fo = first_order_candidates(stop, prm, known)
         positions = [cl.position for cl, _ in fo]
         # settled: no candidate moved by more than 2 mm, or than its own scatter where noise makes it wider
         stable = (
@@ -283,21 +267,13 @@ class FastPlanner:
                         f"; apart from {len(strays)} echo(es) heard from one place and not from"
                         f" {FOLLOW_TRIES} stops beside it (not walls)"
                     )
-                how = (
-                    "its walls heard as segments close a simple polygon (not convex: sound went through a wall's"
-                    " line), every corner reached by both its walls"
-                    if len(self.through)
-                    else "every wall meets two others (Theorem 1)"
+                return Finish(
+                    True, "room closed: every wall meets two others (Theorem 1), nothing heard inside it" + note
                 )
-                return Finish(True, f"room closed: {how}, nothing heard inside it" + note)
             self.goal = corner
         elif self.map.polygon is not None:
             self.goal = self._follow_candidate()
-        elif len(self.through):  # not convex, the plan open: confirm what was heard, else go beyond an opening
-            self.goal = self.opening_goal = self._confirm_beyond()
-            if self.goal is None:
-                self.goal = self._beyond_opening()
-        if self.goal is None and self.map.polygon is None and self.since_progress >= STUCK_STOPS:
+        elif self.since_progress >= STUCK_STOPS:
             self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
             return Finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
@@ -390,14 +366,9 @@ class FastPlanner:
     def _confirm(self) -> None:
         """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
         confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
-        walls = [w for _, w in confirmed]
-        self.through = heard_openings(walls, self.map.examined, self._tols())
-        if len(self.through):  # sound went through a wall's line: not convex, a floor plan of segments
-            poly = floor_plan(walls, self.map.examined, self.through, self._tols())
-        else:
-            poly = room_polygon(walls, drop_redundant=True)
-            if poly is not None:  # keep the walls that bound the room
-                confirmed = [(t, w) for t, w in confirmed if any(w is e for e in poly.walls)]
+        poly = room_polygon([w for _, w in confirmed], drop_redundant=True)
+        if poly is not None:  # keep the walls that bound the room
+            confirmed = [(t, w) for t, w in confirmed if any(w is e for e in poly.walls)]
         self.map.confirmed = [ConfirmedWall(w, list(t.views)) for t, w in confirmed]
         self.map.polygon = poly
 
@@ -519,81 +490,13 @@ class FastPlanner:
         return point
 
     def _in_front_of(self, poly: Polygon, corner: np.ndarray, farther_m: float = 0.0) -> np.ndarray:
-        """The point on the corner's bisector, inside, the robot's clearance (+ ``farther_m``) from its walls;
-        at a reflex corner, in front of one wall and then the other, beside the corner."""
+        """The point on the corner's bisector, inside, the robot's clearance (+ ``farther_m``) from its walls."""
         k = int(np.argmin(np.linalg.norm(poly.corners - corner, axis=1)))
-        if is_reflex(poly, k):
-            points = reflex_listening_points(poly, k, clearance(self.cfg) + farther_m)
-            return points[self.reach_tries.get(corner_key(corner), 0) % 2]
         na, nb = poly.walls[k - 1].normal, poly.walls[k].normal  # outwards
         u = -(na + nb)
         u /= max(float(np.linalg.norm(u)), 1e-9)
         inward = min(float(-na @ u), float(-nb @ u))
         return poly.corners[k] + (clearance(self.cfg) + 0.05 + farther_m) / max(inward, 1e-3) * u
-
-    def _confirm_beyond(self) -> np.ndarray | None:
-        """A wall heard lately, not yet from three places, where the plan is open: listen again beside
-        where it was heard, along it and away from the openings (back through one, it is not heard),
-        never at a place beyond a wall of the map (an echo of a higher order has its wall out there)."""
-        here = self.pose[:2]
-        walls = self.map.walls()
-        young = [t for t in self._unconfirmed() if not t.stray and self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS]
-        for t in sorted(young, key=lambda t: (-t.independent(), -len(t.views), -max(t.stops))):
-            w = t.wall
-            tangent = np.array([-w.normal[1], w.normal[0]])
-            k = len(t.places) + t.misses
-            points = [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
-            points = [q for q in points if self._reachable(here, q, walls)]
-            if points:
-                self.following = t
-                return max(points, key=lambda q: float(np.min(np.linalg.norm(self.through - q, axis=1))))
-        return None
-
-    def _reachable(self, here: np.ndarray, q: np.ndarray, walls: list[Wall]) -> bool:
-        """``q`` is on the robot's side of every wall line of the map, their clearance kept, or through an
-        opening of one (the robot may already be beyond a line, in the room's other part)."""
-        c = clearance(self.cfg)
-        for w in walls:
-            dq, dh = float(w.signed_distance(q)[0]), float(w.signed_distance(here)[0])
-            same_side = dq <= -c if dh < 0 else dq >= c
-            if not same_side and not through_opening(here, q, w, self.through):
-                return False
-        return True
-
-    def _beyond_opening(self) -> np.ndarray | None:
-        """The floor plan does not close and sound went through a wall's line: go through there, square in
-        front of the opening first, and listen beyond it. One crossing at a time, kept until it is done
-        (the robot there, or no nearer: after ``CORNER_TRIES`` tries it is given up)."""
-        here = self.pose[:2]
-        if self.crossing is not None:
-            mid, near, far, tries = self.crossing
-            goal = near if tries < 0 else far
-            if float(np.linalg.norm(goal - here)) <= ARRIVED_M * 3:
-                if tries < 0:
-                    self.crossing = (mid, near, far, 0)
-                    return self._set_opening_goal(far)
-                self.crossed.append(mid)
-                self.crossing = None
-            elif tries >= CORNER_TRIES:
-                self.crossed.append(mid)
-                self.crossing = None
-            else:
-                self.crossing = (mid, near, far, tries + 1 if tries >= 0 else tries)
-                return self._set_opening_goal(goal)
-        todo = [
-            c
-            for c in opening_crossings(self.map.walls(), self.through, here, clearance(self.cfg))
-            if all(float(np.linalg.norm(c[0] - m)) > 1.0 for m in self.crossed)
-        ]
-        if not todo:
-            return None
-        mid, near, far = min(todo, key=lambda c: float(np.linalg.norm(c[1] - here)))
-        self.crossing = (mid, near, far, -1)
-        return self._set_opening_goal(near)
-
-    def _set_opening_goal(self, p: np.ndarray) -> np.ndarray:
-        self.opening_goal = p
-        return p
 
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
@@ -660,17 +563,13 @@ class FastPlanner:
         else:
             goal = here + self.rng.normal(size=2)
         a0 = self.rng.uniform(0, 2 * math.pi)
-        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None] + [self.opening_goal]
+        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             d = self.goal - here
             dist = float(np.linalg.norm(d))
-            ways = [d / max(dist, 1e-9)]
-            if self.bumped:  # straight there ran into something: along the walls' directions instead
-                ways = self._detours(d, obstacles) + ways
-            for u in ways:
-                s = min(self._reach(u, obstacles), dist)
-                if dist > ARRIVED_M / 2 and s >= min(0.2, dist):
-                    return self._move(float(u[0] * s), float(u[1] * s))
+            s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
+            if dist > ARRIVED_M / 2 and s >= min(0.2, dist):
+                return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
         for p in self.map.stops[:-1]:  # and away from where it has already listened
             gap = here - p[:2]
             dist_p = float(np.linalg.norm(gap))
@@ -683,30 +582,8 @@ class FastPlanner:
             candidates.append(d / dist)
         candidates += [np.array([math.cos(a0 + k * math.pi / 4), math.sin(a0 + k * math.pi / 4)]) for k in range(8)]
         for u in candidates:
-            s = self._reach(u, obstacles)
+            s = reach(self.pose, u, obstacles, self.cfg)
             if s >= 0.2:
                 return self._move(float(u[0] * s), float(u[1] * s))
         a = self.rng.uniform(0, 2 * math.pi)
         return self._move(0.1 * math.cos(a), 0.1 * math.sin(a))
-
-    def _reach(self, u: np.ndarray, obstacles: list[Wall]) -> float:
-        """How far along ``u`` the robot may go: a wall's line does not bound it where sound went through."""
-        if len(self.through):
-            obstacles = obstacles_along(self.pose[:2], u, self.cfg.step_m, obstacles, self.through)
-        return reach(self.pose, u, obstacles, self.cfg)
-
-    def _detours(self, d: np.ndarray, walls: list[Wall]) -> list[np.ndarray]:
-        """Around what the straight way along ``d`` ran into (an L's reflex corner, before its walls are
-        heard): along a wall's direction, the larger part of ``d`` first, backing off from the rest."""
-        unit = d / max(float(np.linalg.norm(d)), 1e-9)
-        out = []
-        for w in walls:
-            for t in (np.array([-w.normal[1], w.normal[0]]), w.normal):
-                along = float(unit @ t)
-                if abs(along) < 0.2:
-                    continue
-                rest = unit - along * t
-                u = np.sign(along) * t - 0.5 * rest / max(float(np.linalg.norm(rest)), 1e-9)
-                out.append((abs(along), u / float(np.linalg.norm(u))))
-        out.sort(key=lambda p: -p[0])
-        return [u for _, u in out]
