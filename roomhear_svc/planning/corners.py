@@ -229,3 +229,12 @@ def corners_unreached(
             continue
         out.append(poly.corners[k])
     return out
+
+
+def unreached_reason(corners: Sequence[np.ndarray]) -> str:
+    """What ``corners_unreached`` leaves open, as a mission's reason names it (start frame)."""
+    where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in corners)
+    return (
+        f"corners at {where} m (start frame) that no echo shows both walls reaching (within {CORNER_REACH_M:g} m):"
+        " the room may go on there"
+    )

@@ -58,10 +58,10 @@ from roomhear_svc.planning.base import (
     stop_images,
 )
 from roomhear_svc.planning.corners import (
-    CORNER_REACH_M,
     corners_unreached,
     listening_point,
     possible_chamfers,
+    unreached_reason,
     wall_reach,
 )
 
@@ -443,11 +443,7 @@ class FastPlanner:
             why.append(f"contact at {where} m (start frame) more than {reach_m:.2f} m from every wall of the map")
         open_corners = self._corners_unreached(poly)
         if open_corners:
-            where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in open_corners)
-            why.append(
-                f"corners at {where} m (start frame) that no echo shows both walls reaching (within"
-                f" {CORNER_REACH_M:g} m): the room may go on there"
-            )
+            why.append(unreached_reason(open_corners))
         n = len(poly.walls)
         for i in range(n):
             a, b = poly.walls[i], poly.walls[(i + 1) % n]

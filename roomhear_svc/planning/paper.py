@@ -54,7 +54,7 @@ from roomhear_svc.planning.base import (
     reach,
     stop_images,
 )
-from roomhear_svc.planning.corners import CORNER_REACH_M, corners_unreached
+from roomhear_svc.planning.corners import corners_unreached, unreached_reason
 
 
 class PaperPlanner:
@@ -138,11 +138,8 @@ class PaperPlanner:
         open_corners = corners_unreached(poly, self.heard, self.places, self.images)
         if not open_corners:
             return self._finish(True, closed + ", every corner heard reached by both its walls")
-        where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in open_corners)
         return self._finish(
-            False,
-            f"room not closed: corners at {where} m (start frame) that no echo shows both walls reaching (within"
-            f" {CORNER_REACH_M:g} m): the room may go on there; {len(self.map.confirmed)} walls confirmed",
+            False, f"room not closed: {unreached_reason(open_corners)}; {len(self.map.confirmed)} walls confirmed"
         )
 
     def _scan(self) -> Scan:
