@@ -280,3 +280,27 @@ def test_a_candidate_not_heard_again_from_beside_where_it_was_heard_is_a_stray_a
     p._add_view(Wall(math.pi / 4, 2.5, support=3))
     p._count_miss()
     assert p.map.open_candidates(*p._tols()) != [] and p._follow_candidate() is not None
+
+
+def test_in_a_corridor_two_parallel_walls_correct_the_heading_and_the_position_across_them():
+    """Two walls seen again, parallel (a corridor, or a long room's near sides): they fix the heading
+    and the position across them, not along them. A solve that took the two for a full-rank pair had
+    an along-wall shift of metres, refused as a wrong match, and the heading drift stayed uncorrected."""
+    from roomhear_svc.estimation.walls import canonical, to_local
+    from roomhear_svc.planning.fast import FastPlanner, Track
+
+    walls = [canonical(np.array([0.0, 1.0]), 1.2), canonical(np.array([0.0, -1.0]), 2.3)]
+    # the far side a hair off parallel, as a room's is: the degeneracy is numerical, not exact
+    walls[1] = canonical(np.array([math.sin(1e-4), -math.cos(1e-4)]), 2.3)
+    pl = FastPlanner(MissionConfig(seed=0, planner="fast"))
+    places = [np.array([x, 0.0]) for x in (0.0, 0.5, 1.0)]
+    pl.tracks = [Track([(s + 1, w) for s in range(3)], list(places), [0.0, 0.5, 1.0]) for w in walls]
+    pl.stop_no, pl.driven_m = 4, 2.0
+    pl.map.stops = [np.zeros(3)]
+    true_pose = np.array([1.5, 0.3, 0.0])
+    believed = true_pose + np.array([0.012, 0.004, math.radians(0.4)])
+    pl.pose = believed.copy()
+    pl._relocalise(believed, [(None, to_local(w, true_pose)) for w in walls])
+    assert abs(pl.pose[2] - true_pose[2]) < math.radians(0.01)
+    assert abs(pl.pose[1] - true_pose[1]) < 1e-3  # across the walls: corrected
+    assert abs(pl.pose[0] - believed[0]) < 0.01  # along them nothing is known: not moved far

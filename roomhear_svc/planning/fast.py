@@ -81,6 +81,7 @@ MATCH_ANGLE_DEG, MATCH_OFFSET_M = 5.0, 0.1  # a view close enough to a tracked w
 MAX_DRIFT_DEG, MAX_DRIFT_M = 3.0, 0.1  # a larger correction at one stop is a wrong match, not drift
 MIN_DRIFT_DEG, MIN_DRIFT_M = 0.03, 0.002  # a smaller one is the views' own scatter, not drift
 AGREE_DEG, AGREE_M = 0.2, 0.005  # walls that localise the robot together must agree on it this well
+FIX_CROSS_DEG = 10.0  # walls whose lines cross at less than this fix the position only across them
 TRUSTED_VIEWS = 3  # a wall heard from this many places may localise the robot alone
 STUCK_STOPS = 5  # stops without a new wall, in a room still open, before the robot goes back to a young wall
 YOUNG_RECENT_STOPS = 10  # ... heard within this many stops (an older one is more likely a stray)
@@ -329,7 +330,8 @@ class FastPlanner:
         pose = self.pose + np.array([0.0, 0.0, turn])
         a = np.array([p.track.normal for p in pairs])
         b = np.array([p.track.offset_m - transform(p.local, pose).offset_m for p in pairs])
-        shift = np.linalg.lstsq(a * weights[:, None], b * weights, rcond=None)[0]  # along the normals seen only
+        # along the normals seen only: near-parallel walls (a corridor) fix no position along their lines
+        shift = np.linalg.lstsq(a * weights[:, None], b * weights, rcond=math.tan(math.radians(FIX_CROSS_DEG) / 2))[0]
         moved = float(np.linalg.norm(shift))
         if moved > MAX_DRIFT_M or float(np.max(np.abs(a @ shift - b))) > AGREE_M:
             return
