@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from roomhear_svc.planning.corners import listening_point, possible_chamfers
 
@@ -66,6 +67,7 @@ def test_the_true_chamfer_stays_possible_until_a_stop_stands_in_front_of_it():
     before = corner2(stops, none)
     assert covers(before)
     goal = listening_point(before, RECT.mean(axis=0), 0.57)
+    assert goal is not None
     assert np.all(goal > 0.57) and np.all(goal < RECT[2] - 0.57)  # inside, clear of the walls known
     after = corner2([*stops, goal], [*none, np.zeros((0, 2))])
     assert after is None or len(after) <= len(before) / 2  # one stop there rules most of them out
@@ -97,6 +99,7 @@ def test_the_listening_point_for_a_lopsided_chamfer_stands_well_inside_its_strip
     ch = Chamfers(2, p1[None], p2[None], apex)
     walls = [Wall(0.0, 6.0), Wall(math.pi / 2, 5.0)]
     goal = listening_point(ch, RECT.mean(axis=0), 0.57, walls)
+    assert goal is not None
     assert all(float(w.signed_distance(goal)[0]) <= -0.57 for w in walls)
     seg = p2 - p1
     length = float(np.linalg.norm(seg))
@@ -111,3 +114,28 @@ def corner2_left(stops: list[np.ndarray], p1: np.ndarray, p2: np.ndarray) -> boo
     left = [c for c in possible_chamfers(RECT, stops, [np.zeros((0, 2))] * len(stops), np.array(stops), 1.0, 0.2)]
     near = [np.any((np.linalg.norm(c.p1 - p1, axis=1) < 0.1) & (np.linalg.norm(c.p2 - p2, axis=1) < 0.1)) for c in left]
     return bool(any(near))
+
+
+def test_an_acute_corners_chamfer_no_strip_fits_is_listened_for_from_in_front_of_the_corner():
+    """A 58-degree corner and the chamfer from 1.09 m along one side to 5 cm along the other (polygon3d
+    trial 140's last): the robot, 0.57 m clear of both walls, fits nowhere in its strip, so no point
+    of it hears that chamfer. What rules it out is its wall heard reflecting nearer the corner; the
+    nearest the robot gets is on the bisector, clear of both walls by the clearance asked for."""
+    from roomhear_svc.estimation.walls import canonical, room_polygon
+    from roomhear_svc.planning.corners import Chamfers, in_front_of
+
+    half = math.radians(58.0) / 2
+    u_a, u_b = np.array([1.0, 0.0]), np.array([math.cos(2 * half), math.sin(2 * half)])
+    walls = [canonical(np.array([0.0, -1.0]), 0.0), canonical(np.array([-u_b[1], u_b[0]]), 0.0)]
+    poly = room_polygon([*walls, canonical(np.array([1.0, 0.0]), 5.0)])
+    assert poly is not None
+    k = int(np.argmin(np.linalg.norm(poly.corners, axis=1)))
+    assert np.linalg.norm(poly.corners[k]) < 1e-9
+    ch = Chamfers(k, (1.09 * u_a)[None], (0.05 * u_b)[None], poly.corners[k].copy())
+    assert listening_point(ch, poly.corners.mean(axis=0), 0.57, poly.walls) is None
+    point = in_front_of(poly, k, 0.57)
+    assert [float(w.signed_distance(point)[0]) for w in walls] == [
+        pytest.approx(-0.57, abs=1e-9),
+        pytest.approx(-0.57, abs=1e-9),
+    ]
+    assert float(point @ u_a) == pytest.approx(0.57 / math.tan(half))  # the nearest place to it along each wall

@@ -151,8 +151,11 @@ def possible_chamfers(
     return out
 
 
-def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float, walls: Sequence[Wall] = ()) -> np.ndarray:
-    """Where to stand to hear most of the chamfers still possible at a corner.
+def listening_point(
+    ch: Chamfers, inside: np.ndarray, clearance_m: float, walls: Sequence[Wall] = ()
+) -> np.ndarray | None:
+    """Where to stand to hear most of the chamfers still possible at a corner; None where the robot
+    fits in no strip of theirs (an acute corner's: only echoes reflecting near the corner rule them out).
 
     Candidates lie on the corner's bisector and beside it (``inside`` is a point well inside
     the room), and on the middle line of the strips of some of the chamfers themselves (a strip
@@ -175,7 +178,7 @@ def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float, walls:
     mids = (ch.p1 + ch.p2) / 2
     every = max(1, len(ch) // STRIP_SAMPLES)
     strips = [mids[i] + d * inward[i] for i in range(0, len(ch), every) for d in clearance_m + np.arange(0, 2.5, 0.25)]
-    best, best_score = inside, (-1, -np.inf)
+    best, best_score = None, (0, -np.inf)
     m = STRIP_MARGIN_M / length
     for p in grid + strips:
         if any(float(w.signed_distance(p)[0]) > -clearance_m for w in walls):
@@ -185,10 +188,22 @@ def listening_point(ch: Chamfers, inside: np.ndarray, clearance_m: float, walls:
         heard = (d >= clearance_m) & (t >= m) & (t <= 1 - m)
         # among points hearing as many, the one deepest in their strips: a stop a few cm off still hears them
         depth = np.minimum(t - m, 1 - m - t) * length
-        score = (int(np.sum(heard)), float(np.min(depth[heard])) if heard.any() else 0.0)
+        if not heard.any():
+            continue
+        score = (int(np.sum(heard)), float(np.min(depth[heard])))
         if score > best_score:
             best, best_score = p, score
     return best
+
+
+def in_front_of(poly: Polygon, k: int, clearance_m: float, farther_m: float = 0.0) -> np.ndarray:
+    """The point on corner k's bisector, inside, ``clearance_m`` (+ ``farther_m``) from both its walls:
+    the nearest the robot stands to the corner, so where both walls' echoes reflect nearest it."""
+    na, nb = poly.walls[k - 1].normal, poly.walls[k].normal  # outwards
+    u = -(na + nb)
+    u /= max(float(np.linalg.norm(u)), 1e-9)
+    inward = min(float(-na @ u), float(-nb @ u))
+    return poly.corners[k] + (clearance_m + farther_m) / max(inward, 1e-3) * u
 
 
 def wall_reach(poly: Polygon, heard: Sequence[HeardEcho]) -> np.ndarray:

@@ -59,6 +59,7 @@ from roomhear_svc.planning.base import (
 )
 from roomhear_svc.planning.corners import (
     corners_unreached,
+    in_front_of,
     listening_point,
     possible_chamfers,
     unreached_reason,
@@ -378,7 +379,10 @@ class FastPlanner:
         """Where to listen next for a short wall at a corner; None when every corner is shown real.
 
         The robot keeps going to a corner's listening point until it gets there (or stops
-        getting closer); each arrival is one try, and a corner gets ``CORNER_TRIES``.
+        getting closer); each arrival is one try, and a corner gets ``CORNER_TRIES``. Chamfers
+        whose strips the robot fits in none of (an acute corner's) are ruled out only by echoes
+        reflecting near the corner: they get one try more, from in front of the corner, unless
+        a stop already listened there.
         """
         poly = self.map.polygon
         assert poly is not None
@@ -392,17 +396,18 @@ class FastPlanner:
             wall_reach(poly, self.map.examined),
         )
         here = self.pose[:2]
-        todo = {}
+        inside = poly.corners.mean(axis=0)
+        todo: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}  # corner, where to listen, tries
         self.unchecked = []  # from the evidence as it stands: a later stop may show a given-up corner free
         for ch in left:
             key = corner_key(ch.apex)
-            if self.corner_tries.get(key, 0) >= CORNER_TRIES:
-                self.unchecked.append(key)
-                continue
-            todo[key] = ch
-        if not todo:
-            self.corner_goal = None
-            return None
+            point = listening_point(ch, inside, clearance(self.cfg), poly.walls)
+            limit = CORNER_TRIES
+            if point is None:  # no strip to stand in: hear both walls reflecting as near the corner as it can
+                point = in_front_of(poly, ch.corner, clearance(self.cfg) + 0.05)
+                done = any(np.linalg.norm(p - point) <= ARRIVED_M for p in self.places)
+                limit = 0 if done else CORNER_TRIES + 1
+            todo[key] = (ch.apex, point, limit)
         if self.corner_goal is not None:
             nearer = approaching(self.corner_goal, todo, here)
             if nearer is not None:
@@ -410,15 +415,13 @@ class FastPlanner:
                 return nearer[1]
             key = self.corner_goal[0]
             self.corner_tries[key] = self.corner_tries.get(key, 0) + 1  # arrived, or no nearer: a try
-            if key in todo and self.corner_tries[key] >= CORNER_TRIES:
-                del todo[key]
-                self.unchecked.append(key)
-            if not todo:
-                self.corner_goal = None
-                return None
-        inside = poly.corners.mean(axis=0)
-        key, ch = min(todo.items(), key=lambda kc: float(np.linalg.norm(kc[1].apex - here)))
-        point = listening_point(ch, inside, clearance(self.cfg), poly.walls)
+        for key in [k for k, (_, _, limit) in todo.items() if self.corner_tries.get(k, 0) >= limit]:
+            del todo[key]
+            self.unchecked.append(key)
+        if not todo:
+            self.corner_goal = None
+            return None
+        key, (_, point, _) = min(todo.items(), key=lambda kv: float(np.linalg.norm(kv[1][0] - here)))
         self.corner_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
 
@@ -483,18 +486,11 @@ class FastPlanner:
             self.reach_goal = None
             return None
         key, c = min(todo.items(), key=lambda kc: float(np.linalg.norm(kc[1] - here)))
-        point = self._in_front_of(poly, c, 0.25 * self.reach_tries.get(key, 0))  # a try again: farther in
+        k = int(np.argmin(np.linalg.norm(poly.corners - c, axis=1)))
+        farther = 0.25 * self.reach_tries.get(key, 0)  # a try again: farther in
+        point = in_front_of(poly, k, clearance(self.cfg) + 0.05, farther)
         self.reach_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
-
-    def _in_front_of(self, poly: Polygon, corner: np.ndarray, farther_m: float = 0.0) -> np.ndarray:
-        """The point on the corner's bisector, inside, the robot's clearance (+ ``farther_m``) from its walls."""
-        k = int(np.argmin(np.linalg.norm(poly.corners - corner, axis=1)))
-        na, nb = poly.walls[k - 1].normal, poly.walls[k].normal  # outwards
-        u = -(na + nb)
-        u /= max(float(np.linalg.norm(u)), 1e-9)
-        inward = min(float(-na @ u), float(-nb @ u))
-        return poly.corners[k] + (clearance(self.cfg) + 0.05 + farther_m) / max(inward, 1e-3) * u
 
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
