@@ -139,3 +139,36 @@ def test_an_acute_corners_chamfer_no_strip_fits_is_listened_for_from_in_front_of
         pytest.approx(-0.57, abs=1e-9),
     ]
     assert float(point @ u_a) == pytest.approx(0.57 / math.tan(half))  # the nearest place to it along each wall
+
+
+def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_or_where_it_touched():
+    """Between listening points in a closed polygon a stop hears only walls confirmed already: the
+    planner asks for step after step (each a base move, at most ``step_m``) and a scan on arrival,
+    or at once where a step ended in contact."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.estimation.walls import canonical
+    from roomhear_svc.planning.base import Move, MoveResult, Scan
+    from roomhear_svc.planning.fast import FastPlanner
+
+    walls = [canonical(n, o) for n, o in (([0, -1], 0.0), ([1, 0], 6.0), ([0, 1], 5.0), ([-1, 0], 0.0))]
+    cfg = MissionConfig(seed=0, planner="fast")
+
+    def planner_at(here: list[float]) -> FastPlanner:
+        pl = FastPlanner(cfg)
+        pl.pose = np.array([*here, 0.0])
+        pl.transit = (np.array([4.5, 3.5]), walls)
+        return pl
+
+    pl = planner_at([1.0, 1.0])
+    steps = []
+    action = pl._transit_step()
+    while isinstance(action, Move):
+        steps.append(math.hypot(action.dx_m, action.dy_m))
+        pose = pl.pose + np.array([action.dx_m, action.dy_m, 0.0])
+        action = pl.observe(MoveResult(pose, steps[-1], False))
+    assert isinstance(action, Scan)
+    assert np.linalg.norm(pl.pose[:2] - [4.5, 3.5]) < 0.05
+    assert len(steps) == math.ceil(math.hypot(3.5, 2.5) / cfg.step_m) and max(steps) <= cfg.step_m + 1e-9
+    touched = planner_at([1.0, 1.0])
+    assert isinstance(touched.observe(MoveResult(np.array([1.2, 1.1, 0.0]), 0.22, True)), Scan)
+    assert touched.transit is None

@@ -190,6 +190,7 @@ class FastPlanner:
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
         self.reach_tries: dict[tuple[int, int], int] = {}
         self.reach_goal: Goal | None = None
+        self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -208,6 +209,10 @@ class FastPlanner:
             self.visited.append(self.pose[:2].copy())
             if obs.contact:
                 self.contacts.append(self.pose[:2].copy())
+                self.transit = None
+            step = self._transit_step()
+            if step is not None:
+                return step
             self.new_stop = True
             return self._scan()
         assert isinstance(obs, ScanResult)
@@ -542,6 +547,24 @@ class FastPlanner:
                     return min(self.cfg.extensions_m)
         return max(self.cfg.extensions_m)
 
+    def _transit_step(self) -> Move | None:
+        """The next step to a listening point, or None once there (or blocked: the robot listens where it is).
+
+        A listening point is chosen in a closed polygon, every wall confirmed: the way there crosses
+        the room the walls bound, and a stop on it would only hear them again. So the robot drives
+        there in steps (each one a base move, its contact sensed) and listens on arrival.
+        """
+        if self.transit is None:
+            return None
+        goal, obstacles = self.transit
+        d = goal - self.pose[:2]
+        dist = float(np.linalg.norm(d))
+        s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
+        if dist <= ARRIVED_M / 2 or s < min(0.2, dist):
+            self.transit = None
+            return None
+        return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
+
     def _next_move(self, walls: list[Wall]) -> Action:
         heard = [t.wall for t in self.tracks]
         obstacles = self.map.walls() + walls
@@ -559,11 +582,10 @@ class FastPlanner:
         a0 = self.rng.uniform(0, 2 * math.pi)
         listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
-            d = self.goal - here
-            dist = float(np.linalg.norm(d))
-            s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
-            if dist > ARRIVED_M / 2 and s >= min(0.2, dist):
-                return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
+            self.transit = (self.goal, obstacles)
+            step = self._transit_step()
+            if step is not None:
+                return step
         for p in self.map.stops[:-1]:  # and away from where it has already listened
             gap = here - p[:2]
             dist_p = float(np.linalg.norm(gap))
