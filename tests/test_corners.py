@@ -143,8 +143,8 @@ def test_an_acute_corners_chamfer_no_strip_fits_is_listened_for_from_in_front_of
 
 def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_or_where_it_touched():
     """Between listening points in a closed polygon a stop hears only walls confirmed already: the
-    planner asks for step after step (each a base move, at most ``step_m``) and a scan on arrival,
-    or at once where a step ended in contact."""
+    planner asks for step after step (each a base move, at most ``step_m``) and a scan on arrival.
+    A step that ends in contact found something the map lacks: the robot backs off and listens."""
     from roomhear_svc.config import MissionConfig
     from roomhear_svc.estimation.walls import canonical
     from roomhear_svc.planning.base import Move, MoveResult, Scan
@@ -169,6 +169,10 @@ def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_o
     assert isinstance(action, Scan)
     assert np.linalg.norm(pl.pose[:2] - [4.5, 3.5]) < 0.05
     assert len(steps) == math.ceil(math.hypot(3.5, 2.5) / cfg.step_m) and max(steps) <= cfg.step_m + 1e-9
-    touched = planner_at([1.0, 1.0])
-    assert isinstance(touched.observe(MoveResult(np.array([1.2, 1.1, 0.0]), 0.22, True)), Scan)
-    assert touched.transit is None
+    touched = planner_at([1.0, 1.0])  # a step ran into something the map lacks: back off, listen there
+    back = touched.observe(MoveResult(np.array([1.2, 1.1, 0.0]), 0.22, True))
+    assert isinstance(back, Move) and math.hypot(back.dx_m, back.dy_m) == pytest.approx(0.4)
+    towards = np.array([4.5, 3.5]) - [1.2, 1.1]
+    assert np.array([back.dx_m, back.dy_m]) @ towards < 0  # the way it came
+    assert isinstance(touched.observe(MoveResult(np.array([0.88, 0.86, 0.0]), 0.4, False)), Scan)
+    assert touched.transit is None and not touched.transits  # and from now on after every step

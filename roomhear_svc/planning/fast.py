@@ -73,6 +73,7 @@ CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from e
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
+BACK_OFF_M = 0.4  # back from a contact made on the way to a listening point, before listening
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
 # in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
 # counts from a quarter of the best one's support (still three configurations, StopParams.min_support);
@@ -191,6 +192,8 @@ class FastPlanner:
         self.reach_tries: dict[tuple[int, int], int] = {}
         self.reach_goal: Goal | None = None
         self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
+        self.transits = True  # until one ran into something: the map then lacks a wall, listen at every step
+        self.backing = False  # the move under way backs off from a contact made in transit
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -209,7 +212,9 @@ class FastPlanner:
             self.visited.append(self.pose[:2].copy())
             if obs.contact:
                 self.contacts.append(self.pose[:2].copy())
-                self.transit = None
+                if self.transit is not None and not self.backing:
+                    return self._back_off()
+            self.backing = False
             step = self._transit_step()
             if step is not None:
                 return step
@@ -547,12 +552,25 @@ class FastPlanner:
                     return min(self.cfg.extensions_m)
         return max(self.cfg.extensions_m)
 
+    def _back_off(self) -> Move:
+        """A transit step ended in contact: something the map lacks stands there. Back the way the robot
+        came (free: it just drove it), to where the thing's echo comes back clear of the direct sound
+        (a wall at the arms' reach reflects into the direct path of the nearest microphone), listen
+        there, and listen after every step from now on."""
+        assert self.transit is not None
+        d = self.transit[0] - self.pose[:2]
+        d /= max(float(np.linalg.norm(d)), 1e-9)
+        self.transit, self.transits, self.backing = None, False, True
+        return self._move(*(-BACK_OFF_M * d))
+
     def _transit_step(self) -> Move | None:
         """The next step to a listening point, or None once there (or blocked: the robot listens where it is).
 
         A listening point is chosen in a closed polygon, every wall confirmed: the way there crosses
         the room the walls bound, and a stop on it would only hear them again. So the robot drives
-        there in steps (each one a base move, its contact sensed) and listens on arrival.
+        there in steps (each one a base move, its contact sensed) and listens on arrival. Unless a
+        step ran into something: the polygon then closed without a wall (a hexagon as four walls,
+        polygon3d trial 61), and the robot backs off, listens, and listens after every step since.
         """
         if self.transit is None:
             return None
@@ -584,6 +602,8 @@ class FastPlanner:
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             self.transit = (self.goal, obstacles)
             step = self._transit_step()
+            if not self.transits:
+                self.transit = None
             if step is not None:
                 return step
         for p in self.map.stops[:-1]:  # and away from where it has already listened
