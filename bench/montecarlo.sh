@@ -10,8 +10,9 @@ time $RH eval --scenario random --trials 1000 --jobs 2 --seed 1 --planner fast -
 $RH eval --scenario polygon --trials 200 --jobs 2 --seed 1 --planner fast --out "$OUT/polygon-fast"
 # noisy rooms average up to 16 sweeps per arm configuration (in one request): ~2 s of CPU per trial
 $RH eval --scenario noisy --trials "${NOISY_TRIALS:-200}" --jobs 2 --seed 1 --planner fast --out "$OUT/noisy-fast"
-# L rooms (issue 20): mapped from some starts; what they must show above all is no wrong map called a success
+# L rooms and floor plans (issue 20): what they must show above all is no wrong map called a success
 $RH eval --scenario lshape --trials "${LSHAPE_TRIALS:-50}" --jobs 2 --seed 1 --planner fast --out "$OUT/lshape-fast"
+$RH eval --scenario floorplan --trials "${FLOORPLAN_TRIALS:-50}" --jobs 2 --seed 1 --planner fast --out "$OUT/floorplan-fast"
 # the paper's planner takes ~10x longer per trial (about 35 min for each 1000 here), 30-36 s of CPU a
 # trial on polygons and in noisy rooms (36 orientations a scan, up to 200 stops): 50-60 min for each 200
 # the paper's planner as the paper wrote it (--closure paper: Theorem 1 alone), the reproduction

@@ -28,7 +28,7 @@ def main(out: Path) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     runs = [(scen, planner) for scen in ("fixed", "random", "polygon", "noisy") for planner in ("paper", "fast")]
-    for scen, planner in [*runs, ("lshape", "fast")]:
+    for scen, planner in [*runs, ("lshape", "fast"), ("floorplan", "fast")]:
         f = out / f"{scen}-{planner}" / "summary.json"
         if not f.exists():
             lines.append(f"| {scen} | {planner} | not run | | | | | | | | |")

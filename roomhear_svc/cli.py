@@ -648,7 +648,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="Monte-Carlo evaluation of planners over a scenario")
     ev.add_argument(
-        "--scenario", required=True, help="fixed, random, polygon, noisy, lshape (the flat world) or the same with 3d"
+        "--scenario",
+        required=True,
+        help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d",
     )
     ev.add_argument("--trials", type=int, default=100)
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")

@@ -24,7 +24,20 @@ from roomhear_svc.geometry import polygon_area
 
 SCHEMA = "roomhear.eval/1"
 WRONG_CM = 5.0  # a success this far off (a corner, the height) is a confident wrong map
-SCENARIOS = ("fixed", "random", "polygon", "noisy", "fixed3d", "random3d", "polygon3d", "noisy3d", "lshape", "lshape3d")
+SCENARIOS = (
+    "fixed",
+    "random",
+    "polygon",
+    "noisy",
+    "fixed3d",
+    "random3d",
+    "polygon3d",
+    "noisy3d",
+    "lshape",
+    "lshape3d",
+    "floorplan",  # appended: a scenario's index seeds its trials, so the others' trials stay as they were
+    "floorplan3d",
+)
 # Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
 # until Sabine's RT60 lies in RT60_3D_S: rooms from bare to furnished.
 MATERIALS_3D = {
@@ -75,6 +88,71 @@ def random_l(rng: np.random.Generator) -> list[list[float]]:
     return [[0.0, 0.0], [la, 0.0], [la, wa], [wb, wa], [wb, lb], [0.0, lb]]
 
 
+FLOORPLAN_WALLS = (6, 8, 10)
+FLOORPLAN_AREA_M2 = (15.0, 80.0)
+FLOORPLAN_CELL_M = (1.5, 4.0)  # the grid's columns and rows: every wall and every passage at least 1.5 m
+
+
+def random_floorplan(rng: np.random.Generator) -> list[list[float]]:
+    """A random orthogonal simple polygon (counter-clockwise) with 6, 8 or 10 walls, at least one reflex
+    corner, of 15-80 m^2: cells of a 3 x 3 grid of random widths, connected, without holes, no two
+    touching at a corner only (the boundary is then one simple polygon)."""
+    while True:
+        xs = np.r_[0.0, np.cumsum(np.round(rng.uniform(*FLOORPLAN_CELL_M, 3), 4))]
+        ys = np.r_[0.0, np.cumsum(np.round(rng.uniform(*FLOORPLAN_CELL_M, 3), 4))]
+        cells = rng.random((3, 3)) < rng.uniform(0.5, 0.9)
+        if not cells.any() or not _simple_cells(cells):
+            continue
+        corners = _cell_boundary(cells, xs, ys)
+        area = abs(polygon_area(np.array(corners)))
+        if len(corners) in FLOORPLAN_WALLS and FLOORPLAN_AREA_M2[0] <= area <= FLOORPLAN_AREA_M2[1]:
+            return corners
+
+
+def _simple_cells(cells: np.ndarray) -> bool:
+    """Connected, without holes, and no 2 x 2 block holding a diagonal pair alone."""
+    pad = np.pad(cells, 1)
+    for grid in (pad, ~pad):  # the cells, and the outside with any hole
+        seen, todo = set(), [tuple(np.argwhere(grid)[0])] if grid.any() else []
+        while todo:
+            i, j = todo.pop()
+            if (i, j) in seen or not (0 <= i < grid.shape[0] and 0 <= j < grid.shape[1]) or not grid[i, j]:
+                continue
+            seen.add((i, j))
+            todo += [(i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)]
+        if len(seen) != int(grid.sum()):
+            return False
+    blocks = np.stack([pad[:-1, :-1], pad[1:, 1:], pad[:-1, 1:], pad[1:, :-1]])
+    diagonal = (blocks[0] == blocks[1]) & (blocks[2] == blocks[3]) & (blocks[0] != blocks[2])
+    return not diagonal.any()
+
+
+def _cell_boundary(cells: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> list[list[float]]:
+    """The cells' outline, counter-clockwise (the room on the left of each edge), collinear runs merged."""
+    nxt: dict[tuple[int, int], tuple[int, int]] = {}
+    pad = np.pad(cells, 1)
+    for i, j in np.argwhere(cells):  # cell (i, j) spans xs[i]..xs[i+1], ys[j]..ys[j+1]
+        if not pad[i + 1, j]:
+            nxt[(i, j)] = (i + 1, j)  # bottom, left to right
+        if not pad[i + 2, j + 1]:
+            nxt[(i + 1, j)] = (i + 1, j + 1)  # right, upwards
+        if not pad[i + 1, j + 2]:
+            nxt[(i + 1, j + 1)] = (i, j + 1)  # top, right to left
+        if not pad[i, j + 1]:
+            nxt[(i, j + 1)] = (i, j)  # left, downwards
+    start = min(nxt)
+    loop, v = [start], nxt[start]
+    while v != start:
+        loop.append(v)
+        v = nxt[v]
+
+    def turns(k: int) -> bool:
+        (ai, aj), (bi, bj), (ci, cj) = loop[k - 1], loop[k], loop[(k + 1) % len(loop)]
+        return (bi - ai) * (cj - bj) != (bj - aj) * (ci - bi)
+
+    return [[round(float(xs[i]), 4), round(float(ys[j]), 4)] for k, (i, j) in enumerate(loop) if turns(k)]
+
+
 def materials_3d(rng: np.random.Generator, corners: list[list[float]], height: float) -> dict[str, str]:
     """Surfaces drawn from ``MATERIALS_3D`` until the room's Sabine RT60 lies in ``RT60_3D_S`` (after
     1000 draws, the one nearest to it)."""
@@ -109,6 +187,8 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
         corners = [[0, 0], [6, 0], [6, 5], [0, 5]]
     elif base == "lshape":
         corners = random_l(rng)
+    elif base == "floorplan":
+        corners = random_floorplan(rng)
     elif base in ("random", "noisy"):
         w, h = (float(round(v, 4)) for v in rng.uniform(3.0, 10.0, 2))
         corners = [[0, 0], [w, 0], [w, h], [0, h]]

@@ -127,6 +127,48 @@ def test_l_rooms_end_as_honest_failures_never_as_a_wrong_map(tmp_path):
         assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]
 
 
+def _segments_cross(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    def side(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> float:
+        return float((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
+
+    return side(p, q, a) * side(p, q, b) < 0 and side(a, b, p) * side(a, b, q) < 0
+
+
+def test_the_floorplan_scenario_draws_simple_orthogonal_rooms_with_a_reflex_corner():
+    """Issue 20's floor plans: 6-10 walls, at least one reflex corner, 15-80 m^2, every wall and passage
+    at least 1.5 m (the robot's 1.14 m of clearance fits through), the room counter-clockwise and simple."""
+    from roomhear_svc.geometry import polygon_area
+    from roomhear_svc.montecarlo import random_floorplan, scenario_trial
+
+    seen = set()
+    for seed in range(120):
+        c = np.array(random_floorplan(np.random.default_rng(seed)))
+        n = len(c)
+        seen.add(n)
+        e = np.roll(c, -1, axis=0) - c
+        assert n in (6, 8, 10) and 15.0 <= polygon_area(c) <= 80.0
+        assert np.all((np.abs(e[:, 0]) < 1e-9) ^ (np.abs(e[:, 1]) < 1e-9))  # orthogonal, no zero-length wall
+        assert np.linalg.norm(e, axis=1).min() >= 1.5 - 1e-9
+        turn = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+        assert np.sum(turn > 0) - np.sum(turn < 0) == 4 and np.any(turn < 0)  # CCW, with a reflex corner
+        for i in range(n):
+            for j in range(i + 2, n - (i == 0)):
+                assert not _segments_cross(c[i], c[(i + 1) % n], c[j], c[(j + 1) % n])
+    assert seen == {6, 8, 10}
+    spec = scenario_trial("floorplan3d", 7)
+    assert len(spec["world"]["room"]["corners"]) in (6, 8, 10) and "height" in spec["world"]["room"]
+
+
+@pytest.mark.slow
+def test_floor_plans_end_as_honest_failures_or_true_maps(tmp_path):
+    from roomhear_svc.montecarlo import evaluate
+
+    s = evaluate("floorplan", 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
+    assert s["planners"]["fast"]["wrong_successes"] == 0
+    for r in s["rows"]:
+        assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]
+
+
 def paper_box(near_corners: bool, closure: str = "evidence") -> PaperPlanner:
     """The paper planner holding the 6 x 4 m box closed by Theorem 1, its walls heard from the middle
     only, or (``near_corners``) from beside both their ends as well."""
