@@ -208,15 +208,16 @@ def drive(
     dx, dy = unrotate(action.dx_m, action.dy_m, pose[2])  # into the robot frame
     shrink = min(1.0, (MAX_STEP_M - 1e-9) / max(math.hypot(dx, dy), 1e-12))  # rounding must not refuse it
     dx, dy = dx * shrink, dy * shrink
-    cmd = BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=0.0)
+    face = math.atan2(dy, dx) if math.hypot(dx, dy) > 0 else 0.0
+    cmd = BaseMove(dx_m=dx, dy_m=dy, dtheta_rad=face if action.face else 0.0)
     log.move_from = pose.tolist()
     if journal:
         journal(log)
     res = base.move(cmd) if not resumed else finish_move(base.move, Pose2D.of(pose), cmd, now)
     k.path_length_m += res.travelled_m
     k.contacts += int(res.contact)
-    turn = abs(math.atan2(dy, dx)) if res.travelled_m > 0 else 0.0
-    k.rig_time_s += cfg.rig_time.base(res.travelled_m, 2 * turn)
+    back = 0.0 if res.contact else abs(cmd.dtheta_rad - face)  # a contact leaves the base facing its way
+    k.rig_time_s += cfg.rig_time.base(res.travelled_m, abs(face) + back)
     new_pose = res.odometry.as_array()
     log.trajectory.append(new_pose.tolist())
     log.move_from = None

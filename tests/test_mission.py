@@ -97,3 +97,26 @@ def test_the_base_stops_at_contact_and_says_so():
     x = rig.world.pose[0]
     assert x == pytest.approx(rig.world.clearance_radius(), abs=2e-3)
     assert Room.rectangle(6, 5).contains(rig.world.mic_positions()).all()
+
+
+def test_a_move_asked_to_face_its_way_ends_facing_it_and_turns_once():
+    """A base turns to face its way, drives, and turns back to its heading; a move that ends facing its
+    way saves the turn back (and, the next step the same way, the turn to face): rig time counts it."""
+    import math
+
+    from roomhear_svc.mission import MissionLog, drive
+    from roomhear_svc.planning.base import Move
+
+    cfg = MissionConfig(seed=0)
+    for face in (False, True):
+        rig = sim_rig({"room": RECT, "seed": 0, "start": [3.0, 2.5], "heading_deg": 30.0}, {})
+        log = MissionLog()
+        first = drive(rig.base, Move(0.0, 0.4, face=face), log, cfg, None)
+        again = drive(rig.base, Move(0.0, 0.4, face=face), log, cfg, None)
+        assert np.hypot(*again.pose[:2]) == pytest.approx(0.8, abs=1e-6)  # both moves went 0.4 m along start-frame y
+        turn = math.pi / 2  # along y of the start frame: a quarter turn from the start heading
+        assert again.pose[2] == pytest.approx(turn if face else 0.0, abs=1e-9) and first.pose[2] == again.pose[2]
+        turns = turn if face else 4 * turn  # facing: one turn in all; keeping the heading: out and back, twice
+        assert log.counters.rig_time_s == pytest.approx(
+            2 * cfg.rig_time.base(0.4, 0.0) + cfg.rig_time.base(0.0, turns) - cfg.rig_time.base(0.0, 0.0)
+        )

@@ -121,7 +121,9 @@ def test_fast_corrects_odometry_drift_on_the_walls_it_hears_again(seed):
     assert res["errors"]["shape_correct"]
     assert max(res["errors"]["side_error_m"]) < 1e-3
     odo = np.array(res["trajectory"][-1])
-    assert abs(odo[2]) > math.radians(0.5)  # the odometry did drift: the correction was needed
+    w = rig.world
+    drift = math.remainder(odo[2] - (w.pose[2] - w.start_pose[2]), 2 * math.pi)
+    assert abs(drift) > math.radians(0.5)  # the odometry's heading did drift from the true one: correction needed
 
 
 def test_the_speed_of_sound_is_fitted_beside_each_microphones_offset_along_its_arm():

@@ -28,10 +28,12 @@ class Scan:
 
 @dataclass(frozen=True)
 class Move:
-    """Drive by (dx, dy) metres in the start frame, keeping the heading."""
+    """Drive by (dx, dy) metres in the start frame, keeping the heading, or (``face``) ending facing the
+    way it drove: a base turns to face its way, so the next step the same way then needs no turn."""
 
     dx_m: float
     dy_m: float
+    face: bool = False
 
 
 @dataclass(frozen=True)

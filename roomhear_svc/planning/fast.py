@@ -362,7 +362,7 @@ class FastPlanner:
 
     def _move(self, dx: float, dy: float) -> Move:
         """A displacement in the map frame, as the odometry (which the base follows) sees it."""
-        return Move(*rotate(dx, dy, -self.fix[2]))
+        return Move(*rotate(dx, dy, -self.fix[2]), face=True)
 
     def _add_view(self, w: Wall) -> None:
         here = self.pose[:2].copy()
