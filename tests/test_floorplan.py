@@ -95,6 +95,11 @@ def test_the_l_shaped_room_of_issue_20_is_not_reported_as_its_bounding_rectangle
             for a, b in sides
         ]
         assert any(on), w
+    rig = sim_rig(world, {"fidelity": "rir"})  # cut short before that: the budget's end names the corner too
+    cut = MissionConfig(seed=4, planner="fast", max_stops=res["stops"] - 2)
+    short = run_mission(rig.base, rig.arms, rig.audio, cut, truth=rig.world.truth())
+    assert short["reason"].startswith("step budget: ") and short["reason"].endswith("4 walls confirmed")
+    assert "corners at (" in short["reason"] and not short["success"]
 
 
 def test_neighbouring_walls_too_nearly_parallel_to_tell_from_one_wall_heard_twice_leave_it_unresolved():

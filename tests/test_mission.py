@@ -83,6 +83,7 @@ def test_a_mission_out_of_budget_says_why_and_keeps_its_partial_map():
     res, _ = mission(RECT, 3, max_stops=budget)
     assert not res["success"]
     assert res["reason"].startswith("step budget")
+    assert res["reason"].endswith(f"{len(res['walls'])} walls confirmed, whose lines close no polygon")
     assert res["stops"] == budget and res["corners"] == []
     assert res["walls"] == full["walls"][: len(res["walls"])] and len(res["walls"]) >= 2  # nothing confirmed is lost
 

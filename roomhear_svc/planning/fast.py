@@ -58,6 +58,7 @@ from roomhear_svc.planning.base import (
     stop_images,
 )
 from roomhear_svc.planning.corners import (
+    Chamfers,
     corners_unreached,
     in_front_of,
     listening_point,
@@ -288,9 +289,10 @@ class FastPlanner:
         elif self.since_progress >= STUCK_STOPS:
             self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
-            return Finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
+            budget = f"step budget: {self.cfg.max_stops} stops without closing the room"
+            return Finish(False, f"{budget}; {self._left_open()}")
         if self.since_progress >= self.cfg.no_progress_stops:
-            return Finish(False, f"no progress: no new wall in {self.since_progress} stops")
+            return Finish(False, f"no progress: no new wall in {self.since_progress} stops; {self._left_open()}")
         self.extension = self._next_extension(walls)
         return self._next_move(walls)
 
@@ -396,15 +398,7 @@ class FastPlanner:
         """
         poly = self.map.polygon
         assert poly is not None
-        left = possible_chamfers(
-            poly.corners,
-            self.places,
-            self.images,
-            np.asarray(self.visited),
-            MIN_WALL_M,
-            self.cfg.robot_radius_m,
-            wall_reach(poly, self.map.examined),
-        )
+        left = self._chamfers_left(poly)
         here = self.pose[:2]
         inside = poly.corners.mean(axis=0)
         todo: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}  # corner, where to listen, tries
@@ -470,6 +464,36 @@ class FastPlanner:
                     f" through drift, or a corner too shallow to tell (under {SHALLOW_DEG:g})"
                 )
         return "; ".join(why)
+
+    def _left_open(self) -> str:
+        """What a mission cut short (its stop budget, or no progress) leaves open, with what it confirmed."""
+        poly = self.map.polygon
+        n = len(self.map.confirmed)
+        if poly is None:
+            return f"{n} walls confirmed, whose lines close no polygon"
+        if self.map.open_candidates(*self._tols()):
+            return f"{n} walls confirmed, and echoes heard inside their polygon that no stop has explained"
+        pending = [ch.apex for ch in self._chamfers_left(poly) if corner_key(ch.apex) not in self.unchecked]
+        where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in pending)
+        why = []
+        if pending:
+            why.append(f"corners at {where} m (start frame) not yet shown free of a wall of {MIN_WALL_M} m or more")
+        unresolved = self._unresolved()
+        if unresolved:
+            why.append(unresolved)
+        return "; ".join([*why, f"{n} walls confirmed"])
+
+    def _chamfers_left(self, poly: Polygon) -> list[Chamfers]:
+        """The chamfers the evidence leaves possible at the polygon's corners (``possible_chamfers``)."""
+        return possible_chamfers(
+            poly.corners,
+            self.places,
+            self.images,
+            np.asarray(self.visited),
+            MIN_WALL_M,
+            self.cfg.robot_radius_m,
+            wall_reach(poly, self.map.examined),
+        )
 
     def _corner_to_reach(self) -> np.ndarray | None:
         """Where to listen next for a corner's two walls, when no echo showed them reaching it: in front

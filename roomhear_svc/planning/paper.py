@@ -87,9 +87,11 @@ class PaperPlanner:
             self.pose = obs.pose
             self.new_stop = True
             if self.stop_no >= self.cfg.max_stops:
-                return self._finish(False, f"step budget: {self.cfg.max_stops} stops without closing the room")
+                budget = f"step budget: {self.cfg.max_stops} stops without closing the room"
+                return self._finish(False, f"{budget}; {self._left_open()}")
             if self.since_progress >= self.cfg.no_progress_stops:
-                return self._finish(False, f"no progress: no new wall in {self.since_progress} stops")
+                stuck = f"no progress: no new wall in {self.since_progress} stops"
+                return self._finish(False, f"{stuck}; {self._left_open()}")
             return self._scan()
         assert isinstance(obs, ScanResult)
         self.pose = obs.pose
@@ -124,6 +126,15 @@ class PaperPlanner:
     # --- helpers ----------------------------------------------------------------------
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
+
+    def _left_open(self) -> str:
+        """What a mission cut short leaves open, with what it confirmed."""
+        n = len(self.map.confirmed)
+        poly = self.map.polygon
+        if poly is None:
+            return f"{n} walls confirmed, whose lines close no polygon"
+        open_corners = corners_unreached(poly, self.heard, self.places, self.images)
+        return f"{unreached_reason(open_corners)}; {n} walls confirmed" if open_corners else f"{n} walls confirmed"
 
     def _finish(self, ok: bool, why: str) -> Finish:
         return Finish(ok, why)
