@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.estimation.walls import Wall
+from roomhear_svc.estimation.walls import Wall, approx_equal
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Heard, clearance
@@ -80,6 +80,7 @@ def test_the_l_shaped_room_of_issue_20_is_not_reported_as_its_bounding_rectangle
     res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
     assert not res["success"]
     assert res["reason"].startswith("room not closed: ") and "not shown free" in res["reason"]
+    assert "sound heard through the map's walls" in res["reason"]  # through the bounding box's false walls
     truth = rig.world.truth()
     start = np.asarray(truth["start_pose"])
     corners = np.asarray(L_ROOM["corners"], dtype=float)
@@ -120,6 +121,31 @@ def test_a_corner_no_echo_shows_both_walls_reaching_leaves_the_room_unresolved_a
     assert "no echo shows both walls reaching" in why and why.count("(") >= 4
     p.places, p.images = [np.zeros(2)], [np.array([[6.0, 4.0], [-6.0, 4.0], [-6.0, -4.0], [6.0, -4.0]])]
     assert p._unresolved() == ""  # the corner images of a stop at the middle: 2 * corner - stop
+
+
+def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the_room_is_not_convex():
+    """The box's top wall heard reflecting near x = 0 and x = +-2.3 only; from (-1, 1) and (-1.3, 1) a wall
+    at y = 4 is heard beyond it (an L's other arm, through the opening beside its reflex corner). The box's
+    own higher-order images are not evidence (their paths bounce where its walls are), nor is a wall beyond
+    heard from one place only."""
+    from roomhear_svc.planning.corners import heard_through, polygon_images, through_reason
+
+    p = closed_box()
+    poly = p.map.polygon
+    places = [np.array([-1.0, 1.0]), np.array([-1.3, 1.0])]
+    beyond = Wall(math.pi / 2, 4.0)
+    # the top wall's image mirrored in the bottom wall: read as first order it reflects beyond y = -2, its
+    # path crossing that line at x = -1 and -1.3, a metre from where the bottom wall reflected
+    twice = [np.array([q[0], -4.0 - (4.0 - q[1])]) for q in places]
+    for q, t in zip(places, twice, strict=True):
+        assert np.min(np.linalg.norm(polygon_images(poly, q, 2) - t, axis=1)) < 1e-9
+    images = [np.vstack([echo(beyond, q).image, t]) for q, t in zip(places, twice, strict=True)]
+    found = heard_through(poly, p.map.examined, places, images)
+    assert found and all(approx_equal(w, beyond) for _, w in found)
+    assert sorted(round(float(x[0]), 2) for x, _ in found) == [-1.3, -1.0]
+    assert all(abs(float(x[1]) - 2.0) < 1e-9 for x, _ in found)
+    assert "sound heard through the map's walls at (-1.00, 2.00)" in through_reason(found)
+    assert heard_through(poly, p.map.examined, places[:1], images[:1]) == []
 
 
 @pytest.mark.slow

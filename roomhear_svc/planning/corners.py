@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal, reflection_points
+from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal, reflection_points, wall_from_image
 
 GRID = 24  # chamfer end points per side
 STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of the stop's foot
@@ -252,4 +252,85 @@ def unreached_reason(corners: Sequence[np.ndarray]) -> str:
     return (
         f"corners at {where} m (start frame) that no echo shows both walls reaching (within {CORNER_REACH_M:g} m):"
         " the room may go on there"
+    )
+
+
+THROUGH_CLEAR_M = 0.5  # a path crossing a wall's line this far from where that wall reflected: sound went through
+THROUGH_END_M = 0.3  # ... and at least this far from the polygon's corners (a corner's own echo passes there)
+THROUGH_ORDER, THROUGH_IMAGE_M = 3, 0.05  # an image within this of the polygon's own (to this order) is theirs
+
+
+def polygon_images(poly: Polygon, p: np.ndarray, order: int) -> np.ndarray:
+    """The image sources of ``p`` in ``poly``'s wall lines up to ``order`` (no visibility test: a superset)."""
+    out, layer = [], [(np.asarray(p, dtype=float), -1)]
+    for _ in range(order):
+        nxt = []
+        for q, last in layer:
+            for i, w in enumerate(poly.walls):
+                if i != last:
+                    nxt.append((q - 2 * float(w.signed_distance(q)[0]) * w.normal, i))
+        out += [q for q, _ in nxt]
+        layer = nxt
+    return np.asarray(out).reshape(-1, 2)
+
+
+def heard_through(
+    poly: Polygon, heard: Sequence[HeardEcho], places: Sequence[np.ndarray], images: Sequence[np.ndarray]
+) -> list[tuple[np.ndarray, Wall]]:
+    """Where sound was heard through a wall of ``poly``: (the crossing point, the wall heard beyond).
+
+    An image that the reflective-point test dropped as of higher order, read as a first-order echo,
+    reflects beyond one of the polygon's walls. If it is no image of the polygon's own walls (to the
+    third order), its path crosses that wall's line well away from every point where the wall was
+    heard reflecting, and the same wall beyond is heard so from two places at least 0.2 m apart, the
+    line may hold an opening there: the room is not convex (an L's far wall heard through the opening
+    beside its reflex corner). Not proof: in convex rooms an image of a higher order, or a spurious
+    one, can pass these tests too, so a mission names it only in a failure, as what it could not explain.
+    """
+    n = len(poly.walls)
+    near = math.radians(REACH_MATCH_DEG), REACH_MATCH_M
+    along = []  # per wall of the polygon: where along its edge it was heard reflecting
+    for i, w in enumerate(poly.walls):
+        d = (poly.corners[(i + 1) % n] - poly.corners[i]) / poly.sides[i]
+        pts = [reflection_points(h.image, h.mics, h.source) for h in heard if approx_equal(h.wall, w, *near)]
+        flat = np.concatenate(pts) if pts else np.zeros((0, 2))
+        along.append((flat[np.all(np.isfinite(flat), axis=1)] - poly.corners[i]) @ d)
+    found: list[tuple[np.ndarray, Wall, np.ndarray]] = []  # crossing, wall beyond, heard from
+    for p, imgs in zip(places, images, strict=True):
+        known = polygon_images(poly, p, THROUGH_ORDER)
+        for q in imgs:
+            if len(known) and float(np.min(np.linalg.norm(known - q, axis=1))) <= THROUGH_IMAGE_M:
+                continue  # an image of the polygon's own walls: its path bounced where they are
+            m = (p + q) / 2  # where the robot's own path to the image would reflect
+            for i, w in enumerate(poly.walls):
+                dp, dm = float(w.signed_distance(p)[0]), float(w.signed_distance(m)[0])
+                if not (dp < 0 < dm):
+                    continue
+                x = p + (m - p) * (dp / (dp - dm))
+                t = float((x - poly.corners[i]) @ (poly.corners[(i + 1) % n] - poly.corners[i])) / poly.sides[i]
+                clear = len(along[i]) == 0 or float(np.min(np.abs(along[i] - t))) >= THROUGH_CLEAR_M
+                if THROUGH_END_M <= t <= poly.sides[i] - THROUGH_END_M and clear:
+                    found.append((x, wall_from_image(q, p), p))
+    out = []
+    for x, w, _ in found:
+        places_heard = [r for _, v, r in found if approx_equal(v, w)]
+        if any(np.linalg.norm(r - places_heard[0]) >= 0.2 for r in places_heard):
+            out.append((x, w))
+    return out
+
+
+def through_reason(found: Sequence[tuple[np.ndarray, Wall]]) -> str:
+    """What ``heard_through`` found, as a mission's reason names it (start frame); empty if nothing."""
+    if not found:
+        return ""
+    where: list[tuple[float, float]] = []
+    for x, _ in found:
+        if all(math.dist(x, q) > 0.5 for q in where):
+            where.append((float(x[0]), float(x[1])))
+    text = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in where[:3])
+    more = f" and {len(where) - 3} more places" if len(where) > 3 else ""
+    return (
+        f"sound heard through the map's walls at {text}{more} m (start frame), away from where they reflected,"
+        " from two places or more, that no image of the map's walls explains: an opening (the room not convex"
+        " there; walls beyond one are not mapped yet) or an echo of a higher order"
     )

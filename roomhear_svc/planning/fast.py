@@ -60,9 +60,11 @@ from roomhear_svc.planning.base import (
 from roomhear_svc.planning.corners import (
     Chamfers,
     corners_unreached,
+    heard_through,
     in_front_of,
     listening_point,
     possible_chamfers,
+    through_reason,
     unreached_reason,
     wall_reach,
 )
@@ -272,7 +274,10 @@ class FastPlanner:
             if corner is None:
                 unresolved = self._unresolved()
                 if unresolved:
-                    return Finish(False, f"room not closed: {unresolved}; {len(self.map.confirmed)} walls confirmed")
+                    poly = self.map.polygon
+                    through = through_reason(heard_through(poly, self.map.examined, self.places, self.images))
+                    why = f"{unresolved}; {through}" if through else unresolved
+                    return Finish(False, f"room not closed: {why}; {len(self.map.confirmed)} walls confirmed")
                 note = ""
                 strays = [t for t in self.tracks if t.stray]
                 if strays:

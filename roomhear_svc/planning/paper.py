@@ -54,7 +54,7 @@ from roomhear_svc.planning.base import (
     reach,
     stop_images,
 )
-from roomhear_svc.planning.corners import corners_unreached, unreached_reason
+from roomhear_svc.planning.corners import corners_unreached, heard_through, through_reason, unreached_reason
 
 
 class PaperPlanner:
@@ -149,9 +149,10 @@ class PaperPlanner:
         open_corners = corners_unreached(poly, self.heard, self.places, self.images)
         if not open_corners:
             return self._finish(True, closed + ", every corner heard reached by both its walls")
-        return self._finish(
-            False, f"room not closed: {unreached_reason(open_corners)}; {len(self.map.confirmed)} walls confirmed"
-        )
+        why = unreached_reason(open_corners)
+        through = through_reason(heard_through(poly, self.heard, self.places, self.images))
+        why = f"{why}; {through}" if through else why
+        return self._finish(False, f"room not closed: {why}; {len(self.map.confirmed)} walls confirmed")
 
     def _scan(self) -> Scan:
         step = math.radians(self.cfg.rotation_step_deg)
