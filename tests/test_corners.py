@@ -169,6 +169,14 @@ def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_o
     assert isinstance(action, Scan)
     assert np.linalg.norm(pl.pose[:2] - [4.5, 3.5]) < 0.05
     assert len(steps) == math.ceil(math.hypot(3.5, 2.5) / cfg.step_m) and max(steps) <= cfg.step_m + 1e-9
+    drifting = planner_at([1.0, 1.0])  # a base whose spec lets it drift: listen before it may have by 5 cm
+    drifting.cfg = MissionConfig(seed=0, planner="fast", odometry_error_frac=0.01, heading_drift_deg_per_m=0.5)
+    first = drifting._transit_step()
+    assert isinstance(first, Move)
+    moved = math.hypot(first.dx_m, first.dy_m)
+    assert isinstance(
+        drifting.observe(MoveResult(np.array([1.0 + first.dx_m, 1.0 + first.dy_m, 0.0]), moved, False)), Scan
+    )
     touched = planner_at([1.0, 1.0])  # a step ran into something the map lacks: back off, listen there
     back = touched.observe(MoveResult(np.array([1.2, 1.1, 0.0]), 0.22, True))
     assert isinstance(back, Move) and math.hypot(back.dx_m, back.dy_m) == pytest.approx(0.4)

@@ -77,6 +77,7 @@ REACH_TRIES = 2  # stops spent listening in front of a corner for its walls befo
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
 BACK_OFF_M = 0.4  # back from a contact made on the way to a listening point, before listening
+TRANSIT_DRIFT_M = 0.05  # on the way to one, listen before the odometry may have drifted more than this
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
 # in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
 # counts from a quarter of the best one's support (still three configurations, StopParams.min_support);
@@ -175,6 +176,7 @@ class FastPlanner:
         self.pose = np.zeros(3)  # in the map frame: the odometry corrected by ``fix``
         self.fix = np.zeros(3)  # rigid map-from-odometry transform (dx, dy, dtheta): the drift the walls showed
         self.driven_m = 0.0  # path length so far (odometry)
+        self.listened_m = 0.0  # ... at the last stop
         self.stop_no = 0
         self.new_stop = True
         self.batches = 0
@@ -227,6 +229,7 @@ class FastPlanner:
         self.pose = self._corrected(obs.pose)
         if self.new_stop:
             self.stop_no += 1
+            self.listened_m = self.driven_m
             self.since_progress += 1
             self.map.stops.append(self.pose.copy())
             self.new_stop, self.batches, self.configs, self.last = False, 0, [], []
@@ -597,9 +600,12 @@ class FastPlanner:
 
         A listening point is chosen in a closed polygon, every wall confirmed: the way there crosses
         the room the walls bound, and a stop on it would only hear them again. So the robot drives
-        there in steps (each one a base move, its contact sensed) and listens on arrival. Unless a
-        step ran into something: the polygon then closed without a wall (a hexagon as four walls,
-        polygon3d trial 61), and the robot backs off, listens, and listens after every step since.
+        there in steps (each one a base move, its contact sensed) and listens on arrival, or sooner
+        where the odometry's spec lets it drift by more than ``TRANSIT_DRIFT_M`` since the last stop
+        (half of what relocalisation matches a wall across: a long run in noisy3d left views of one
+        wall 1.5-2.6 degrees apart, confirmed as two). Unless a step ran into something: the polygon
+        then closed without a wall (a hexagon as four walls, polygon3d trial 61), and the robot backs
+        off, listens, and listens after every step since.
         """
         if self.transit is None:
             return None
@@ -607,7 +613,8 @@ class FastPlanner:
         d = goal - self.pose[:2]
         dist = float(np.linalg.norm(d))
         s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
-        if dist <= ARRIVED_M / 2 or s < min(0.2, dist):
+        drift = self._drift_bound(self.driven_m - self.listened_m + s)[1]
+        if dist <= ARRIVED_M / 2 or s < min(0.2, dist) or (drift > TRANSIT_DRIFT_M and self.driven_m > self.listened_m):
             self.transit = None
             return None
         return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
