@@ -149,10 +149,11 @@ def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the
 
 
 @pytest.mark.slow
-def test_l_rooms_end_as_honest_failures_never_as_a_wrong_map(tmp_path):
+@pytest.mark.parametrize("scenario", ["lshape", "floorplan"])
+def test_rooms_that_are_not_convex_end_as_honest_failures_never_as_a_wrong_map(tmp_path, scenario):
     from roomhear_svc.montecarlo import evaluate
 
-    s = evaluate("lshape", 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
+    s = evaluate(scenario, 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
     assert s["planners"]["fast"]["wrong_successes"] == 0
     for r in s["rows"]:
         assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]
@@ -188,16 +189,6 @@ def test_the_floorplan_scenario_draws_simple_orthogonal_rooms_with_a_reflex_corn
     assert seen == {6, 8, 10}
     spec = scenario_trial("floorplan3d", 7)
     assert len(spec["world"]["room"]["corners"]) in (6, 8, 10) and "height" in spec["world"]["room"]
-
-
-@pytest.mark.slow
-def test_floor_plans_end_as_honest_failures_or_true_maps(tmp_path):
-    from roomhear_svc.montecarlo import evaluate
-
-    s = evaluate("floorplan", 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
-    assert s["planners"]["fast"]["wrong_successes"] == 0
-    for r in s["rows"]:
-        assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]
 
 
 def paper_box(near_corners: bool, closure: str = "evidence") -> PaperPlanner:
