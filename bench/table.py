@@ -41,7 +41,7 @@ def main(out: Path) -> str:
         lines.append(
             f"| {scen} | {planner} | {st['trials']} | {st['success_rate'] * 100:.1f} % | "
             f"{fmt(de['median'])} / {fmt(de['mean'])} / {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
-            f"{fmt(sp['median'], '.0f')} / {fmt(sp['mean'], '.1f')} / {fmt(sp['p95'], '.1f')} / "
+            f"{fmt(sp['median'], 'g')} / {fmt(sp['mean'], '.1f')} / {fmt(sp['p95'], '.1f')} / "
             f"{fmt(sp['max'], '.0f')} | {fmt(sw['median'], '.0f')} | "
             f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} / {fmt(rt['p95'] and rt['p95'] / 60, '.1f')} min | "
             f"{fmt(ct['mean'], '.2f')} | {wrong} |"
@@ -114,7 +114,7 @@ def table_3d(out: Path) -> str:
         rows.append(
             f"| {scen} | {planner} | {summary.get('fs_hz', 96_000) / 1000:g} | {st['trials']} | "
             f"{st['success_rate'] * 100:.1f} % | {fmt(de['p95'])} / {fmt(de['max'])} | {fmt(ce['p95'])} | "
-            f"{fmt(he['p95'])} / {fmt(he['max'])} | {fmt(sp['median'], '.0f')} / {fmt(sp['p95'], '.1f')} | "
+            f"{fmt(he['p95'])} / {fmt(he['max'])} | {fmt(sp['median'], 'g')} / {fmt(sp['p95'], '.1f')} | "
             f"{fmt(rt['median'] and rt['median'] / 60, '.1f')} min | {fmt(ct['mean'], '.2f')} | "
             f"{sum(wrong_success(r) for r in summary['rows'] if r['planner'] == planner)} |"
         )
