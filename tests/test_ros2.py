@@ -363,9 +363,15 @@ def test_the_bridge_publishes_as_rmw_zenoh_does_and_a_late_ros2_subscriber_still
             grid = jazzy.deserialize_cdr(got[0].payload.to_bytes(), "nav_msgs/msg/OccupancyGrid")
             assert grid.info.resolution == pytest.approx(0.05) and (grid.data == 0).sum() > 0
 
-            tokens = [str(r.ok.key_expr) for r in ros_user.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok]
             zid = str(ros.info.zid())
-            assert f"@ros2_lv/0/{zid}/0/0/NN/%/%/roomhear" in tokens
+            node = f"@ros2_lv/0/{zid}/0/0/NN/%/%/roomhear"
+            deadline = time.monotonic() + 6.0  # a liveliness query answers what has reached it: ask again
+            while True:
+                got_tokens = ros_user.liveliness().get("@ros2_lv/0/**", timeout=2.0)
+                tokens = [str(r.ok.key_expr) for r in got_tokens if r.ok]
+                if node in tokens or time.monotonic() > deadline:
+                    break
+            assert node in tokens, "\n".join(tokens)  # whole, for the log (pytest shortens a list)
             mp = [t.split("/") for t in tokens if "/MP/" in t]
             by_topic = {p[9]: p for p in mp}
             assert by_topic["%map"][10:12] == ["nav_msgs::msg::dds_::OccupancyGrid_", grid_hash]
