@@ -602,10 +602,9 @@ class FastPlanner:
         the room the walls bound, and a stop on it would only hear them again. So the robot drives
         there in steps (each one a base move, its contact sensed) and listens on arrival, or sooner
         where the odometry's spec lets it drift by more than ``TRANSIT_DRIFT_M`` since the last stop
-        (half of what relocalisation matches a wall across: a long run in noisy3d left views of one
-        wall 1.5-2.6 degrees apart, confirmed as two). Unless a step ran into something: the polygon
-        then closed without a wall (a hexagon as four walls, polygon3d trial 61), and the robot backs
-        off, listens, and listens after every step since.
+        (half of what relocalisation matches a wall across: past it, views of one wall disagree and
+        are confirmed as two). Unless a step ran into something: the polygon then closed without a
+        wall, and the robot backs off, listens, and listens after every step since.
         """
         if self.transit is None:
             return None
