@@ -111,17 +111,11 @@ def random_floorplan(rng: np.random.Generator) -> list[list[float]]:
 
 def _simple_cells(cells: np.ndarray) -> bool:
     """Connected, without holes, and no 2 x 2 block holding a diagonal pair alone."""
+    from scipy import ndimage
+
     pad = np.pad(cells, 1)
-    for grid in (pad, ~pad):  # the cells, and the outside with any hole
-        seen, todo = set(), [tuple(np.argwhere(grid)[0])] if grid.any() else []
-        while todo:
-            i, j = todo.pop()
-            if (i, j) in seen or not (0 <= i < grid.shape[0] and 0 <= j < grid.shape[1]) or not grid[i, j]:
-                continue
-            seen.add((i, j))
-            todo += [(i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)]
-        if len(seen) != int(grid.sum()):
-            return False
+    if any(ndimage.label(grid)[1] != 1 for grid in (pad, ~pad)):  # the cells; the outside, with any hole
+        return False
     blocks = np.stack([pad[:-1, :-1], pad[1:, 1:], pad[:-1, 1:], pad[1:, :-1]])
     diagonal = (blocks[0] == blocks[1]) & (blocks[2] == blocks[3]) & (blocks[0] != blocks[2])
     return not diagonal.any()
