@@ -161,7 +161,7 @@ def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_o
 
     pl = planner_at([1.0, 1.0])
     steps = []
-    action = pl._transit_step()
+    action = pl._step_to(*pl.transit)
     while isinstance(action, Move):
         steps.append(math.hypot(action.dx_m, action.dy_m))
         pose = pl.pose + np.array([action.dx_m, action.dy_m, 0.0])
@@ -171,7 +171,7 @@ def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_o
     assert len(steps) == math.ceil(math.hypot(3.5, 2.5) / cfg.step_m) and max(steps) <= cfg.step_m + 1e-9
     drifting = planner_at([1.0, 1.0])  # a base whose spec lets it drift: listen before it may have by 5 cm
     drifting.cfg = MissionConfig(seed=0, planner="fast", odometry_error_frac=0.01, heading_drift_deg_per_m=0.5)
-    first = drifting._transit_step()
+    first = drifting._step_to(*drifting.transit)
     assert isinstance(first, Move)
     moved = math.hypot(first.dx_m, first.dy_m)
     assert isinstance(

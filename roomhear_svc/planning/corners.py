@@ -206,23 +206,29 @@ def in_front_of(poly: Polygon, k: int, clearance_m: float, farther_m: float = 0.
     return poly.corners[k] + (clearance_m + farther_m) / max(inward, 1e-3) * u
 
 
+def wall_reflections(poly: Polygon, heard: Sequence[HeardEcho]) -> list[np.ndarray]:
+    """Per wall of ``poly``: the first-order reflection points (rows) of the echoes heard of it, matched
+    within ``REACH_MATCH_DEG`` and ``REACH_MATCH_M`` (the wall is there: drift may have moved its view)."""
+    near = math.radians(REACH_MATCH_DEG), REACH_MATCH_M
+    out = []
+    for w in poly.walls:
+        pts = [reflection_points(h.image, h.mics, h.source) for h in heard if approx_equal(h.wall, w, *near)]
+        flat = np.concatenate(pts) if pts else np.zeros((0, 2))
+        out.append(flat[np.all(np.isfinite(flat), axis=1)])
+    return out
+
+
 def wall_reach(poly: Polygon, heard: Sequence[HeardEcho]) -> np.ndarray:
     """Per corner k of ``poly``: how near it its wall before (``walls[k-1]``) and its wall after
     (``walls[k]``) were heard reflecting, the nearest first-order reflection point of an echo of
     that wall (inf where none): a wall reflects only where it is, inside the room."""
     n = len(poly.walls)
     reach = np.full((n, 2), np.inf)
-    near = math.radians(REACH_MATCH_DEG), REACH_MATCH_M  # the wall is there: drift may have moved its view
-    for h in heard:
-        for i, w in enumerate(poly.walls):
-            if not approx_equal(h.wall, w, *near):
-                continue
-            pts = reflection_points(h.image, h.mics, h.source)
-            pts = pts[np.all(np.isfinite(pts), axis=1)]
-            if len(pts) == 0:
-                continue
-            for k, side in ((i, 1), ((i + 1) % n, 0)):  # wall i runs from corner i (after) to corner i+1 (before)
-                reach[k, side] = min(reach[k, side], float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1))))
+    for i, pts in enumerate(wall_reflections(poly, heard)):
+        if len(pts) == 0:
+            continue
+        for k, side in ((i, 1), ((i + 1) % n, 0)):  # wall i runs from corner i (after) to corner i+1 (before)
+            reach[k, side] = float(np.min(np.linalg.norm(pts - poly.corners[k], axis=1)))
     return reach
 
 
@@ -288,13 +294,9 @@ def heard_through(
     one, can pass these tests too, so a mission names it only in a failure, as what it could not explain.
     """
     n = len(poly.walls)
-    near = math.radians(REACH_MATCH_DEG), REACH_MATCH_M
-    along = []  # per wall of the polygon: where along its edge it was heard reflecting
-    for i, w in enumerate(poly.walls):
-        d = (poly.corners[(i + 1) % n] - poly.corners[i]) / poly.sides[i]
-        pts = [reflection_points(h.image, h.mics, h.source) for h in heard if approx_equal(h.wall, w, *near)]
-        flat = np.concatenate(pts) if pts else np.zeros((0, 2))
-        along.append((flat[np.all(np.isfinite(flat), axis=1)] - poly.corners[i]) @ d)
+    edges = [(poly.corners[(i + 1) % n] - poly.corners[i]) / poly.sides[i] for i in range(n)]
+    # per wall of the polygon: where along its edge it was heard reflecting
+    along = [(pts - poly.corners[i]) @ edges[i] for i, pts in enumerate(wall_reflections(poly, heard))]
     found: list[tuple[np.ndarray, Wall, np.ndarray]] = []  # crossing, wall beyond, heard from
     for p, imgs in zip(places, images, strict=True):
         known = polygon_images(poly, p, THROUGH_ORDER)
@@ -307,7 +309,7 @@ def heard_through(
                 if not (dp < 0 < dm):
                     continue
                 x = p + (m - p) * (dp / (dp - dm))
-                t = float((x - poly.corners[i]) @ (poly.corners[(i + 1) % n] - poly.corners[i])) / poly.sides[i]
+                t = float((x - poly.corners[i]) @ edges[i])
                 clear = len(along[i]) == 0 or float(np.min(np.abs(along[i] - t))) >= THROUGH_CLEAR_M
                 if THROUGH_END_M <= t <= poly.sides[i] - THROUGH_END_M and clear:
                     found.append((x, wall_from_image(q, p), p))
@@ -334,3 +336,17 @@ def through_reason(found: Sequence[tuple[np.ndarray, Wall]]) -> str:
         " from two places or more, that no image of the map's walls explains: an opening (the room not convex"
         " there; walls beyond one are not mapped yet) or an echo of a higher order"
     )
+
+
+def not_closed_reason(
+    why: str,
+    poly: Polygon,
+    heard: Sequence[HeardEcho],
+    places: Sequence[np.ndarray],
+    images: Sequence[np.ndarray],
+    confirmed: int,
+) -> str:
+    """A closed polygon the evidence does not support, as a mission's reason says it (both planners):
+    what is open, sound heard through its walls (``heard_through``), and the walls confirmed."""
+    through = through_reason(heard_through(poly, heard, places, images))
+    return f"room not closed: {why}{'; ' + through if through else ''}; {confirmed} walls confirmed"

@@ -60,11 +60,10 @@ from roomhear_svc.planning.base import (
 from roomhear_svc.planning.corners import (
     Chamfers,
     corners_unreached,
-    heard_through,
     in_front_of,
     listening_point,
+    not_closed_reason,
     possible_chamfers,
-    through_reason,
     unreached_reason,
     wall_reach,
 )
@@ -220,9 +219,10 @@ class FastPlanner:
                 if self.transit is not None and not self.backing:
                     return self._back_off()
             self.backing = False
-            step = self._transit_step()
+            step = self._step_to(*self.transit) if self.transit is not None else None
             if step is not None:
                 return step
+            self.transit = None
             self.new_stop = True
             return self._scan()
         assert isinstance(obs, ScanResult)
@@ -277,10 +277,9 @@ class FastPlanner:
             if corner is None:
                 unresolved = self._unresolved()
                 if unresolved:
-                    poly = self.map.polygon
-                    through = through_reason(heard_through(poly, self.map.examined, self.places, self.images))
-                    why = f"{unresolved}; {through}" if through else unresolved
-                    return Finish(False, f"room not closed: {why}; {len(self.map.confirmed)} walls confirmed")
+                    n = len(self.map.confirmed)
+                    args = (self.map.polygon, self.map.examined, self.places, self.images, n)
+                    return Finish(False, not_closed_reason(unresolved, *args))
                 note = ""
                 strays = [t for t in self.tracks if t.stray]
                 if strays:
@@ -595,8 +594,9 @@ class FastPlanner:
         self.transit, self.transits, self.backing = None, False, True
         return self._move(*(-BACK_OFF_M * d))
 
-    def _transit_step(self) -> Move | None:
-        """The next step to a listening point, or None once there (or blocked: the robot listens where it is).
+    def _step_to(self, goal: np.ndarray, obstacles: list[Wall]) -> Move | None:
+        """The next step to listening point ``goal``, or None once there (or blocked: the robot listens where
+        it is).
 
         A listening point is chosen in a closed polygon, every wall confirmed: the way there crosses
         the room the walls bound, and a stop on it would only hear them again. So the robot drives
@@ -606,15 +606,11 @@ class FastPlanner:
         are confirmed as two). Unless a step ran into something: the polygon then closed without a
         wall, and the robot backs off, listens, and listens after every step since.
         """
-        if self.transit is None:
-            return None
-        goal, obstacles = self.transit
         d = goal - self.pose[:2]
         dist = float(np.linalg.norm(d))
         s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
         drift = self._drift_bound(self.driven_m - self.listened_m + s)[1]
         if dist <= ARRIVED_M / 2 or s < min(0.2, dist) or (drift > TRANSIT_DRIFT_M and self.driven_m > self.listened_m):
-            self.transit = None
             return None
         return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
 
@@ -635,10 +631,8 @@ class FastPlanner:
         a0 = self.rng.uniform(0, 2 * math.pi)
         listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
-            self.transit = (self.goal, obstacles)
-            step = self._transit_step()
-            if not self.transits:
-                self.transit = None
+            step = self._step_to(self.goal, obstacles)
+            self.transit = (self.goal, obstacles) if step is not None and self.transits else None
             if step is not None:
                 return step
         for p in self.map.stops[:-1]:  # and away from where it has already listened

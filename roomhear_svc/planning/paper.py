@@ -54,7 +54,7 @@ from roomhear_svc.planning.base import (
     reach,
     stop_images,
 )
-from roomhear_svc.planning.corners import corners_unreached, heard_through, through_reason, unreached_reason
+from roomhear_svc.planning.corners import corners_unreached, not_closed_reason, unreached_reason
 
 
 class PaperPlanner:
@@ -150,9 +150,8 @@ class PaperPlanner:
         if not open_corners:
             return self._finish(True, closed + ", every corner heard reached by both its walls")
         why = unreached_reason(open_corners)
-        through = through_reason(heard_through(poly, self.heard, self.places, self.images))
-        why = f"{why}; {through}" if through else why
-        return self._finish(False, f"room not closed: {why}; {len(self.map.confirmed)} walls confirmed")
+        n = len(self.map.confirmed)
+        return self._finish(False, not_closed_reason(why, poly, self.heard, self.places, self.images, n))
 
     def _scan(self) -> Scan:
         step = math.radians(self.cfg.rotation_step_deg)
