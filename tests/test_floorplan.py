@@ -71,36 +71,56 @@ def test_a_corner_its_tries_could_not_show_free_is_named_and_the_room_stays_unre
     assert "corners at (3.00, 2.00) m" in p._unresolved()
 
 
-@pytest.mark.slow
-def test_the_l_shaped_room_of_issue_20_is_not_reported_as_its_bounding_rectangle():
-    """The mission that reported a 6 x 5 m rectangle for an L (30 m^2 for 24.4 m^2) as a success: now a
-    failure naming what the evidence leaves open, with the walls it did confirm, all of them real."""
-    world = {"room": L_ROOM, "seed": 4, "engine": "fast", "start": [1.5, 1.5], "heading_deg": 10.0}
-    rig = sim_rig(world, {"fidelity": "rir"})
-    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
-    assert not res["success"]
-    assert res["reason"].startswith("room not closed: ") and "not shown free" in res["reason"]
-    assert "sound heard through the map's walls" in res["reason"]  # through the bounding box's false walls
-    truth = rig.world.truth()
+ROOMS = {
+    "L": L_ROOM["corners"],
+    "T": [[2, 0], [5, 0], [5, 3], [7, 3], [7, 5], [0, 5], [0, 3], [2, 3]],
+    "U": [[0, 0], [6, 0], [6, 5], [4.3, 5], [4.3, 2.2], [1.7, 2.2], [1.7, 5], [0, 5]],
+}
+
+
+def _on_true_walls(res: dict, corners: list, truth: dict) -> None:
+    """Each confirmed wall of ``res`` lies on a true wall's line (start frame -> room frame)."""
     start = np.asarray(truth["start_pose"])
-    corners = np.asarray(L_ROOM["corners"], dtype=float)
-    sides = [(corners[i], corners[(i + 1) % len(corners)]) for i in range(len(corners))]
+    c = np.asarray(corners, dtype=float)
+    sides = [(c[i], c[(i + 1) % len(c)]) for i in range(len(c))]
+    cos, sin = math.cos(start[2]), math.sin(start[2])
     assert res["walls"]
-    for w in res["walls"]:  # each confirmed wall lies on a real wall's line (start frame -> room frame)
+    for w in res["walls"]:
         n = np.asarray(w["normal"])
-        c, s = math.cos(start[2]), math.sin(start[2])
-        n_room = np.array([c * n[0] - s * n[1], s * n[0] + c * n[1]])
+        n_room = np.array([cos * n[0] - sin * n[1], sin * n[0] + cos * n[1]])
         offset_room = w["offset_m"] + float(n_room @ start[:2])
-        on = [
+        assert any(
             abs(float(n_room @ a) - offset_room) < 0.01 and abs(float(n_room @ b) - offset_room) < 0.01
             for a, b in sides
-        ]
-        assert any(on), w
-    rig = sim_rig(world, {"fidelity": "rir"})  # cut short before that: the budget's end names the corner too
-    cut = MissionConfig(seed=4, planner="fast", max_stops=res["stops"] - 2)
+        ), w
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "start"), [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (3.5, 1.5))])
+def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan(name, start):
+    """Issue 20's L (from its start, where it was reported as its 6 x 5 m bounding rectangle, and from the
+    far end of its lower arm) and a T from its stem: every corner, reflex ones included, against the
+    simulator's polygon, and the success says it is a floor plan of segments. (A U with 1.7 m arms,
+    ``ROOMS["U"]``, is not mapped yet: its two arms' end walls share one line.)"""
+    world = {"room": {"corners": ROOMS[name]}, "seed": 4, "engine": "fast", "start": list(start), "heading_deg": 10.0}
+    rig = sim_rig(world, {"fidelity": "rir"})
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
+    assert res["success"], res["reason"]
+    assert "heard as segments, close a simple polygon" in res["reason"]
+    assert len(res["corners"]) == len(ROOMS[name]) and res["errors"]["shape_correct"]
+    assert res["errors"]["max_corner_error_m"] < 0.01
+    _on_true_walls(res, ROOMS[name], rig.world.truth())
+
+
+@pytest.mark.slow
+def test_an_l_room_cut_short_by_its_stop_budget_names_what_it_leaves_open():
+    world = {"room": L_ROOM, "seed": 4, "engine": "fast", "start": [1.5, 1.5], "heading_deg": 10.0}
+    rig = sim_rig(world, {"fidelity": "rir"})
+    cut = MissionConfig(seed=4, planner="fast", max_stops=12)
     short = run_mission(rig.base, rig.arms, rig.audio, cut, truth=rig.world.truth())
-    assert short["reason"].startswith("step budget: ") and short["reason"].endswith("4 walls confirmed")
-    assert "corners at (" in short["reason"] and not short["success"]
+    assert not short["success"] and short["reason"].startswith("step budget: 12 stops without closing the room; ")
+    assert short["reason"].endswith("walls confirmed")
+    _on_true_walls(short, L_ROOM["corners"], rig.world.truth())
 
 
 def test_neighbouring_walls_too_nearly_parallel_to_tell_from_one_wall_heard_twice_leave_it_unresolved():
@@ -150,13 +170,17 @@ def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["lshape", "floorplan"])
-def test_rooms_that_are_not_convex_end_as_honest_failures_never_as_a_wrong_map(tmp_path, scenario):
+def test_rooms_that_are_not_convex_are_mapped_or_end_as_honest_failures_never_as_a_wrong_map(tmp_path, scenario):
     from roomhear_svc.montecarlo import evaluate
 
     s = evaluate(scenario, 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
     assert s["planners"]["fast"]["wrong_successes"] == 0
+    ends = ("room not closed", "no progress", "step budget")
     for r in s["rows"]:
-        assert r["success"] or (not r["claimed"] and r["reason"].startswith("room not closed")), r["reason"]
+        if r["claimed"]:  # against the simulator's polygon: every corner
+            assert r["success"] and max(r["corner_error_cm"]) < 1.0, r
+        else:
+            assert r["reason"].startswith(ends), r["reason"]
 
 
 def _segments_cross(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:

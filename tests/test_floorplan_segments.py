@@ -191,3 +191,27 @@ def test_a_corner_cannot_cut_off_a_heard_part_of_a_wall():
     poly = close_floor_plan([bottom, ok, Segment(np.array([0.0, 1.0]), 3.0, -5.5, -0.5), left])
     assert poly is not None and poly.area == pytest.approx(18.0)
     assert math.isclose(float(np.max(poly.corners[:, 0])), 6.0)
+
+
+def test_a_known_wall_stands_where_it_was_heard_so_sound_and_the_robot_pass_its_line_elsewhere():
+    """The L's wall at y = 3 heard from its lower arm only stands over x >= 3.2 (and a little past where
+    it was heard): a path up into the other arm at x = 1.5 crosses its line and is not blocked, one at
+    x = 4.5 is; a wall known from its line only stands everywhere."""
+    from roomhear_svc.estimation.floorplan import stretches
+    from roomhear_svc.planning.floorplan import clear_run
+
+    corners = np.array(ROOMS["L"], dtype=float)
+    heard = echoes(corners, [np.array([x, 1.5]) for x in (4.0, 4.6, 5.2)])
+    y3 = canonical(np.array([0.0, 1.0]), 3.0)
+    (st,) = stretches(y3, heard)
+    assert min(st.a[0], st.b[0]) >= 3.2 and max(st.a[0], st.b[0]) <= 6.0
+    assert not st.blocks(np.array([1.5, 1.5]), np.array([1.5, 4.5]))
+    assert st.blocks(np.array([4.5, 1.5]), np.array([4.5, 4.5]))
+    (line,) = stretches(y3, [])
+    assert line.blocks(np.array([1.5, 1.5]), np.array([1.5, 4.5]))
+    up, c = np.array([0.0, 1.0]), 0.6
+    assert clear_run(np.array([1.5, 2.0]), up, [st], c, 2.0) == 2.0  # past the reflex corner, into the other arm
+    assert math.isclose(clear_run(np.array([4.5, 1.5]), up, [st], c, 2.0), 3.0 - c - 1.5)
+    assert math.isclose(clear_run(np.array([4.5, 3.9]), -up, [st], c, 2.0), 3.9 - 3.0 - c)  # from beyond it
+    moved = st.seen_from(np.array([1.0, 1.0, math.pi / 2]))  # the robot at (1, 1) facing +y: y = 3 is 2 m ahead
+    assert math.isclose(float(moved.wall.signed_distance(np.array([0.0, 0.0]))[0]), -2.0)

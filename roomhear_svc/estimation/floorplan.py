@@ -25,9 +25,19 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal, canonical, reflection_points
-from roomhear_svc.geometry import polygon_area
+from roomhear_svc.estimation.walls import (
+    HeardEcho,
+    Polygon,
+    Wall,
+    approx_equal,
+    canonical,
+    reflection_points,
+    to_local,
+)
+from roomhear_svc.geometry import polygon_area, rotation
 
+OPEN_NEAR_M = 0.5  # a crossing this near where sound went through a line is through that opening
+STRETCH_MARGIN_M = 0.3  # a wall is taken to go on this far past where it was heard reflecting
 GAP_M = 0.6  # reflection points farther apart than this along a wall are two parts (maybe one wall)
 MIN_TURN_DEG = 10.0  # walls meeting at a shallower angle than this are not told apart from one wall
 UNREACHABLE = 1e9  # the cost of a successor that cannot follow (no corner beyond both heard parts)
@@ -57,6 +67,55 @@ class Segment:
     @property
     def wall(self) -> Wall:
         return canonical(self.normal, self.offset_m)
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """Where a known wall stands: from ``a`` to ``b`` on its line, the part heard reflecting (or, for a
+    wall known from its line only, the whole line: ``a`` and ``b`` far apart)."""
+
+    wall: Wall
+    a: np.ndarray
+    b: np.ndarray
+
+    def covers(self, x: np.ndarray, margin_m: float) -> bool:
+        """Is ``x`` (on or near the line) within the stretch, ``margin_m`` past its ends?"""
+        d = self.b - self.a
+        length = float(np.linalg.norm(d))
+        t = float((x - self.a) @ d) / max(length, 1e-9)
+        return -margin_m <= t <= length + margin_m
+
+    def distance(self, x: np.ndarray) -> float:
+        """How far ``x`` is from the stretch (a segment)."""
+        d = self.b - self.a
+        t = float(np.clip((x - self.a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0))
+        return float(np.linalg.norm(self.a + t * d - x))
+
+    def blocks(self, p: np.ndarray, q: np.ndarray, margin_m: float = STRETCH_MARGIN_M) -> bool:
+        """Does the segment p -> q cross the wall's line within the stretch (``margin_m`` past its ends)?"""
+        dp, dq = float(self.wall.signed_distance(p)[0]), float(self.wall.signed_distance(q)[0])
+        if dp * dq >= 0:
+            return False
+        return self.covers(p + (q - p) * (dp / (dp - dq)), margin_m)
+
+    def seen_from(self, pose: np.ndarray) -> Stretch:
+        """The stretch in the frame of a robot at ``pose`` (x, y, heading)."""
+        r = rotation(pose[2])
+        return Stretch(to_local(self.wall, pose), r.T @ (self.a - pose[:2]), r.T @ (self.b - pose[:2]))
+
+
+def stretches(
+    wall: Wall,
+    heard: Sequence[HeardEcho],
+    angle_tol_rad: float = math.radians(2.0),
+    offset_tol_m: float = 0.05,
+) -> list[Stretch]:
+    """``wall``'s heard parts (``segments_of``) as stretches; its whole line if no echo matched it."""
+    parts = segments_of(wall, heard, angle_tol_rad, offset_tol_m)
+    if not parts:
+        d = np.array([-wall.normal[1], wall.normal[0]])
+        return [Stretch(wall, wall.point - 1e3 * d, wall.point + 1e3 * d)]
+    return [Stretch(wall, s.at(s.lo_m), s.at(s.hi_m)) for s in parts]
 
 
 def segments_of(
@@ -238,3 +297,15 @@ def reflex_corners(poly: Polygon) -> list[int]:
         if u[0] * v[1] - u[1] * v[0] < 0:
             out.append(k)
     return out
+
+
+def through_opening(p: np.ndarray, q: np.ndarray, wall: Wall, through: np.ndarray) -> bool:
+    """Does the segment p -> q cross ``wall``'s line near a place where sound went through it?"""
+    if len(through) == 0:
+        return False
+    dp, dq = float(wall.signed_distance(p)[0]), float(wall.signed_distance(q)[0])
+    if dp * dq >= 0:
+        return False
+    x = p + (q - p) * (dp / (dp - dq))
+    on_line = np.abs(wall.signed_distance(through).ravel()) < 0.05
+    return bool(np.any(on_line & (np.linalg.norm(through - x, axis=1) < OPEN_NEAR_M)))

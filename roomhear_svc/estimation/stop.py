@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from roomhear_svc.estimation.clusters import Cluster, cluster
+from roomhear_svc.estimation.floorplan import Stretch
 from roomhear_svc.estimation.images import VERTICAL_XY_M, Candidates, TrilaterationParams, common_images
 from roomhear_svc.estimation.toa import pick
-from roomhear_svc.estimation.walls import Wall, approx_equal, reflective_point_ok, wall_from_image
+from roomhear_svc.estimation.walls import Wall, approx_equal, reflection_points, reflective_point_ok, wall_from_image
 
 
 @dataclass(frozen=True)
@@ -193,7 +194,7 @@ SELF_ANGLE_RAD, SELF_OFFSET_M = math.radians(2.0), 0.05  # a candidate this near
 
 
 def first_order_candidates(
-    stop: StopAnalysis, prm: StopParams, known: list[Wall] | None = None
+    stop: StopAnalysis, prm: StopParams, known: list[Wall] | None = None, where: list[list[Stretch]] | None = None
 ) -> list[tuple[Cluster, Wall]]:
     """Strong clusters in the paper's order (nearest first) that pass the reflective-point test
     against the known walls and the walls of the candidates accepted before them. Robot frame.
@@ -201,13 +202,22 @@ def first_order_candidates(
     A known wall is not held against its own echo heard again: its reflection points lie on it,
     and the map's estimate may be a centimetre nearer than this stop's view (drift, the speed of
     sound), which put them "beyond" it and threw the echo away (in noisy rooms, half the time).
+    ``where`` (robot frame, one list per known wall, ``estimation.floorplan.stretches``): where each
+    known wall stands on its line, on a floor plan; an echo whose paths cross a known wall's line
+    elsewhere is not held against it (an L's other arm, heard past the reflex corner).
     """
     walls = list(known or [])
+    stands = dict(zip(map(id, walls), where, strict=True)) if where is not None else {}
     out: list[tuple[Cluster, Wall]] = []
     origin = np.zeros(2)
     for c in stop.strong(prm):
         w = wall_from_image(c.position, origin, spread=c.spread_m / 2, support=c.support)
         others = [k for k in walls if not approx_equal(k, w, SELF_ANGLE_RAD, SELF_OFFSET_M)]
+        if stands:
+            pts = reflection_points(c.position, stop.mics_of(c), origin)
+            others = [
+                k for k in others if id(k) not in stands or any(s.blocks(origin, q) for s in stands[id(k)] for q in pts)
+            ]
         if not reflective_point_ok(c.position, stop.mics_of(c), origin, others):
             continue
         out.append((c, w))

@@ -26,7 +26,7 @@ it would hear them.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,6 +111,7 @@ def possible_chamfers(
     min_wall_m: float,
     robot_radius_m: float,
     reached: np.ndarray | None = None,
+    reflex: Collection[int] = (),
 ) -> list[Chamfers]:
     """For every corner of the (counter-clockwise) polygon, the chamfers nothing has ruled out yet.
 
@@ -118,10 +119,15 @@ def possible_chamfers(
     ``visited``: every place the robot has been (a chamfer cannot cut them off); ``reached``
     (``wall_reach``): how near each corner its two walls were heard reflecting, for a chamfer
     cuts off the part of a wall nearer the corner than its end, where no echo can then reflect.
+    ``reflex``: a floor plan's reflex corners, which have no chamfer (the room lies outside their angle:
+    what could hide there is a corner unreached, ``corners_unreached``), and whose polygon's middle may
+    lie outside it: a chamfer's room side is then the side away from its corner.
     """
     out = []
     n = len(corners)
     for k in range(n):
+        if k in reflex:
+            continue
         c, pa, pb = corners[k], corners[k - 1], corners[(k + 1) % n]
         la, lb = float(np.linalg.norm(pa - c)), float(np.linalg.norm(pb - c))
         ua, ub = (pa - c) / la, (pb - c) / lb
@@ -132,7 +138,8 @@ def possible_chamfers(
         length = np.linalg.norm(seg, axis=1)
         keep = length >= min_wall_m
         inward = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / length[:, None]
-        inward *= np.sign(np.sum((corners.mean(axis=0) - p1) * inward, axis=1))[:, None]  # towards the room
+        inside = corners.mean(axis=0) if not reflex else c  # towards the room (from the corner: away)
+        inward *= (np.sign(np.sum((inside - p1) * inward, axis=1)) * (1 if not reflex else -1))[:, None]
         for x in visited:  # the robot stood there: the room reaches at least its footprint beyond
             keep &= np.sum((x - p1) * inward, axis=1) >= robot_radius_m
         for s in stops:
@@ -152,7 +159,11 @@ def possible_chamfers(
 
 
 def listening_point(
-    ch: Chamfers, inside: np.ndarray, clearance_m: float, walls: Sequence[Wall] = ()
+    ch: Chamfers,
+    inside: np.ndarray,
+    clearance_m: float,
+    walls: Sequence[Wall] = (),
+    fits: Callable[[np.ndarray], bool] | None = None,
 ) -> np.ndarray | None:
     """Where to stand to hear most of the chamfers still possible at a corner; None where the robot
     fits in no strip of theirs (an acute corner's: only echoes reflecting near the corner rule them out).
@@ -160,7 +171,8 @@ def listening_point(
     Candidates lie on the corner's bisector and beside it (``inside`` is a point well inside
     the room), and on the middle line of the strips of some of the chamfers themselves (a strip
     can be narrower than the bisector grid's steps), all at least ``clearance_m`` inside
-    ``walls`` (the room's: a point nearer one is where the robot cannot go). A candidate counts
+    ``walls`` (the room's: a point nearer one is where the robot cannot go), or where ``fits`` says
+    the robot fits (a floor plan's, whose walls' lines cut the room). A candidate counts
     the chamfers whose strip it stands in, at least ``clearance_m`` in front of them; a chamfer
     that would cut it off is one the robot hears (or bumps) on its way there.
     """
@@ -181,7 +193,7 @@ def listening_point(
     best, best_score = None, (0, -np.inf)
     m = STRIP_MARGIN_M / length
     for p in grid + strips:
-        if any(float(w.signed_distance(p)[0]) > -clearance_m for w in walls):
+        if any(float(w.signed_distance(p)[0]) > -clearance_m for w in walls) or (fits is not None and not fits(p)):
             continue
         d = np.sum((p - ch.p1) * inward, axis=1)
         t = np.sum((p - ch.p1) * seg, axis=1) / length**2

@@ -18,6 +18,9 @@
 - A closed polygon is not yet the room: every corner must be shown not to hide
   a short wall (``planning.corners``), by a stop in front of it or by its
   corner image; the robot goes to listen where that is not yet shown.
+- Where that polygon fails and the evidence says the room is not convex (sound
+  heard through its walls, a contact inside it), the map becomes the floor plan
+  of segments (``planning.floorplan``) and the robot explores for it.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
+from roomhear_svc.estimation.floorplan import Stretch, segments_of, stretches
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
 from roomhear_svc.estimation.walls import (
     Polygon,
@@ -60,12 +64,24 @@ from roomhear_svc.planning.base import (
 from roomhear_svc.planning.corners import (
     Chamfers,
     corners_unreached,
+    heard_through,
     in_front_of,
     listening_point,
     not_closed_reason,
     possible_chamfers,
     unreached_reason,
     wall_reach,
+)
+from roomhear_svc.planning.floorplan import (
+    clear_run,
+    confirmed_echoes,
+    edge_distance,
+    floor_plan,
+    heard_openings,
+    inside_clear,
+    is_reflex,
+    opening_crossings,
+    reflex_listening_points,
 )
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
@@ -198,6 +214,20 @@ class FastPlanner:
         self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
         self.transits = True  # until one ran into something: the map then lacks a wall, listen at every step
         self.backing = False  # the move under way backs off from a contact made in transit
+        # the floor plan of segments (``planning.floorplan``): entered only where the convex polygon failed
+        self.plan = False
+        self.through = np.zeros((0, 2))  # where sound went through a wall's line (map frame)
+        self.heard_open = np.zeros((0, 2))  # ... as ``heard_through`` found it on a polygon that failed
+        self.stands: list[list[Stretch]] = []  # per confirmed wall, where it stands (its heard stretches)
+        self.survey_goal: tuple[np.ndarray, float] | None = None  # a known wall's part listened for, how far
+        self.survey_tries = 0
+        self.surveyed: list[np.ndarray] = []  # ... given up: no nearer after CORNER_TRIES stops
+        self.blocked: list[tuple[np.ndarray, np.ndarray]] = []  # where a move ran into something, and its way
+        self.heading_for: np.ndarray | None = None  # the way of the move under way (map frame, unit)
+        self.opening_goal: np.ndarray | None = None
+        # an opening being crossed: its middle, in front of it, beyond it, going beyond yet, tries, nearest yet
+        self.crossing: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int, float] | None = None
+        self.crossed: list[np.ndarray] = []  # the openings' middles gone through (or given up)
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -216,6 +246,8 @@ class FastPlanner:
             self.visited.append(self.pose[:2].copy())
             if obs.contact:
                 self.contacts.append(self.pose[:2].copy())
+                if self.heading_for is not None:
+                    self.blocked.append((self.pose[:2].copy(), self.heading_for))
                 if self.transit is not None and not self.backing:
                     return self._back_off()
             self.backing = False
@@ -238,7 +270,8 @@ class FastPlanner:
         prm = self.noisy_prm if obs.averaged else self.prm
         stop = analyse(self.configs, prm)
         known = [to_local(w, self.pose) for w in self.map.walls()]
-        fo = first_order_candidates(stop, prm, known)
+        where = [[st.seen_from(self.pose) for st in sts] for sts in self.stands] if self.plan else None
+        fo = first_order_candidates(stop, prm, known, where)
         positions = [cl.position for cl, _ in fo]
         # settled: no candidate moved by more than 2 mm, or than its own scatter where noise makes it wider
         stable = (
@@ -276,24 +309,23 @@ class FastPlanner:
                 corner = self._corner_to_reach()
             if corner is None:
                 unresolved = self._unresolved()
-                if unresolved:
+                if unresolved and not self.plan and self._not_convex():
+                    self._to_floor_plan()
+                    corner = self._corner_to_reach() if self.map.polygon is not None else None
+                elif not unresolved:
+                    return self._closed()
+                if corner is None and self.plan:
+                    corner = self._explore()
+                if corner is None:
                     n = len(self.map.confirmed)
                     args = (self.map.polygon, self.map.examined, self.places, self.images, n)
                     return Finish(False, not_closed_reason(unresolved, *args))
-                note = ""
-                strays = [t for t in self.tracks if t.stray]
-                if strays:
-                    note += (
-                        f"; apart from {len(strays)} echo(es) heard from one place and not from"
-                        f" {FOLLOW_TRIES} stops beside it (not walls)"
-                    )
-                return Finish(
-                    True, "room closed: every wall meets two others (Theorem 1), nothing heard inside it" + note
-                )
             self.goal = corner
         elif self.map.polygon is not None:
             self.goal = self._follow_candidate()
-        elif self.since_progress >= STUCK_STOPS:
+        elif self.plan:
+            self.goal = self._explore()
+        if self.goal is None and self.map.polygon is None and self.since_progress >= STUCK_STOPS:
             self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
             budget = f"step budget: {self.cfg.max_stops} stops without closing the room"
@@ -302,6 +334,93 @@ class FastPlanner:
             return Finish(False, f"no progress: no new wall in {self.since_progress} stops; {self._left_open()}")
         self.extension = self._next_extension(walls)
         return self._next_move(walls)
+
+    def _closed(self) -> Finish:
+        note = ""
+        strays = [t for t in self.tracks if t.stray]
+        if strays:
+            note += (
+                f"; apart from {len(strays)} echo(es) heard from one place and not from"
+                f" {FOLLOW_TRIES} stops beside it (not walls)"
+            )
+        how = (
+            "its walls, heard as segments, close a simple polygon (not convex: the convex one left sound"
+            " or contact unexplained), every corner shown"
+            if self.plan
+            else "every wall meets two others (Theorem 1)"
+        )
+        return Finish(True, f"room closed: {how}, nothing heard inside it" + note)
+
+    def _not_convex(self) -> bool:
+        """The convex polygon failed and the evidence says the room is not it: sound heard through one of
+        its walls, or a contact inside it. Only then does the planner switch to the floor plan of segments,
+        so no convex room the polygon maps is mapped any other way."""
+        poly = self.map.polygon
+        assert poly is not None
+        return bool(self._odd_contacts(poly)) or bool(heard_through(poly, self.map.examined, self.places, self.images))
+
+    def _to_floor_plan(self) -> None:
+        """Map the walls as segments from now on; corners given up on the convex polygon get their tries again
+        (the way to them now goes round what blocked it)."""
+        self.plan = True
+        self.reach_tries, self.reach_goal = {}, None
+        self._heard_open()
+        self._confirm()
+
+    def _heard_open(self) -> None:
+        """Keep where sound was heard through the polygon's walls: an echo beyond a wall's line, which the
+        reflective-point test holds against that line, is heard as a wall only once it is known to be open."""
+        poly = self.map.polygon
+        if poly is None:
+            return
+        for x, _ in heard_through(poly, self.map.examined, self.places, self.images):
+            if not len(self.heard_open) or float(np.min(np.linalg.norm(self.heard_open - x, axis=1))) > 0.05:
+                self.heard_open = np.vstack([self.heard_open, x])
+
+    def _explore(self) -> np.ndarray | None:
+        """The floor plan open: confirm a wall heard lately, else go through an opening sound went through."""
+        self._heard_open()
+        self.goal = self.opening_goal = self._confirm_beyond()
+        if self.goal is None:
+            self.goal = self._beyond_opening()
+        if self.goal is None:
+            self.goal = self.opening_goal = self._survey()
+        return self.goal
+
+    def _survey(self) -> np.ndarray | None:
+        """Nothing heard to follow: listen in front of the part of a known wall farthest from every stop so
+        far (its ends and its middle, the clearance and half a metre in), where walls not yet heard meet it;
+        None once every such place is within a metre of a stop."""
+        walls = self.map.walls()
+        mine = confirmed_echoes(walls, self.map.examined, self._tols())
+        inset = clearance(self.cfg) + 0.5
+        points = [
+            seg.at(t) - inset * seg.normal
+            for w in walls
+            for seg in segments_of(w, mine, *self._tols())
+            for t in (seg.lo_m, (seg.lo_m + seg.hi_m) / 2, seg.hi_m)
+        ]
+        here = self.pose[:2]
+        if self.survey_goal is not None:  # one try more unless the last move got nearer
+            nearer = float(np.linalg.norm(self.survey_goal[0] - here)) < self.survey_goal[1] - 0.05
+            self.survey_tries += not nearer
+            if self.survey_tries >= CORNER_TRIES:
+                self.surveyed.append(self.survey_goal[0])
+        places = np.asarray(self.places)
+        far = [
+            (bool(self._reachable(here, q)), float(np.min(np.linalg.norm(places - q, axis=1))), q)
+            for q in points
+            if all(float(np.linalg.norm(q - g)) > 0.5 for g in self.surveyed)
+        ]
+        far = [f for f in far if f[1] > 1.0]
+        if not far:
+            self.survey_goal = None
+            return None
+        _, _, q = max(far, key=lambda f: (f[0], f[1]))  # the farthest the robot can drive straight to, first
+        if self.survey_goal is None or float(np.linalg.norm(q - self.survey_goal[0])) > 1e-6:
+            self.survey_tries = 0
+        self.survey_goal = (q, float(np.linalg.norm(q - here)))
+        return q
 
     def _corrected(self, odometry: np.ndarray) -> np.ndarray:
         xy = self.fix[:2] + rotation(self.fix[2]) @ odometry[:2]
@@ -371,6 +490,7 @@ class FastPlanner:
 
     def _move(self, dx: float, dy: float) -> Move:
         """A displacement in the map frame, as the odometry (which the base follows) sees it."""
+        self.heading_for = np.array([dx, dy]) / max(math.hypot(dx, dy), 1e-9)
         return Move(*rotate(dx, dy, -self.fix[2]), face=True)
 
     def _add_view(self, w: Wall) -> None:
@@ -388,9 +508,16 @@ class FastPlanner:
     def _confirm(self) -> None:
         """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
         confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
-        poly = room_polygon([w for _, w in confirmed], drop_redundant=True)
-        if poly is not None:  # keep the walls that bound the room
-            confirmed = [(t, w) for t, w in confirmed if any(w is e for e in poly.walls)]
+        walls = [w for _, w in confirmed]
+        if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room, none is dropped
+            self.through = heard_openings(walls, self.map.examined, self._tols())
+            poly = floor_plan(walls, self.map.examined, self.through, self._tols())
+            mine = confirmed_echoes(walls, self.map.examined, self._tols())
+            self.stands = [stretches(w, mine, *self._tols()) for w in walls]
+        else:
+            poly = room_polygon(walls, drop_redundant=True)
+            if poly is not None:  # keep the walls that bound the room
+                confirmed = [(t, w) for t, w in confirmed if any(w is e for e in poly.walls)]
         self.map.confirmed = [ConfirmedWall(w, list(t.views)) for t, w in confirmed]
         self.map.polygon = poly
 
@@ -407,12 +534,16 @@ class FastPlanner:
         assert poly is not None
         left = self._chamfers_left(poly)
         here = self.pose[:2]
-        inside = poly.corners.mean(axis=0)
         todo: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}  # corner, where to listen, tries
         self.unchecked = []  # from the evidence as it stands: a later stop may show a given-up corner free
         for ch in left:
             key = corner_key(ch.apex)
-            point = listening_point(ch, inside, clearance(self.cfg), poly.walls)
+            if self.plan:  # the lines of a floor plan's walls cut it: a point inside it, clear of its edges
+                inside = in_front_of(poly, ch.corner, 0.75)
+                fits = lambda q: inside_clear(poly, q, clearance(self.cfg))  # noqa: E731
+                point = listening_point(ch, inside, clearance(self.cfg), fits=fits)
+            else:
+                point = listening_point(ch, poly.corners.mean(axis=0), clearance(self.cfg), poly.walls)
             limit = CORNER_TRIES
             if point is None:  # no strip to stand in: hear both walls reflecting as near the corner as it can
                 point = in_front_of(poly, ch.corner, clearance(self.cfg) + 0.05)
@@ -441,20 +572,19 @@ class FastPlanner:
         shown free of a short wall, contacts no wall of the polygon explains (an L-shaped room's
         reflex corner, bumped into on the way to a corner the polygon has and the room has not), and
         neighbouring walls so nearly parallel that they may be one wall confirmed twice (odometry
-        drift the relocalisation did not catch: seen in noisy3d, 24 cm off)."""
+        drift the relocalisation did not catch: seen in noisy3d, 24 cm off). On a floor plan, also sound
+        heard through its walls (``heard_through``): the convex polygon names that only in a failure,
+        as it fires now and then in convex rooms; a floor plan was entered on such evidence, and closes
+        only where none is left."""
         poly = self.map.polygon
         assert poly is not None
         why = []
         if self.unchecked:
             where = ", ".join(f"({x / 20:.2f}, {y / 20:.2f})" for x, y in self.unchecked)
             why.append(f"corners at {where} m (start frame) not shown free of a wall of {MIN_WALL_M} m or more")
-        reach_m = clearance(self.cfg) + CONTACT_SLACK_M
-        odd = {
-            (round(float(c[0]), 2), round(float(c[1]), 2))
-            for c in self.contacts
-            if min(abs(float(w.signed_distance(c)[0])) for w in poly.walls) > reach_m
-        }
+        odd = self._odd_contacts(poly)
         if odd:
+            reach_m = clearance(self.cfg) + CONTACT_SLACK_M
             where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in sorted(odd))
             why.append(f"contact at {where} m (start frame) more than {reach_m:.2f} m from every wall of the map")
         open_corners = self._corners_unreached(poly)
@@ -470,7 +600,20 @@ class FastPlanner:
                     f"walls meeting at ({x:.2f}, {y:.2f}) m turn by {turn:.1f} degrees only: one wall heard twice"
                     f" through drift, or a corner too shallow to tell (under {SHALLOW_DEG:g})"
                 )
+        if self.plan and heard_through(poly, self.map.examined, self.places, self.images):
+            why.append("sound heard through the floor plan's walls")
         return "; ".join(why)
+
+    def _odd_contacts(self, poly: Polygon) -> set[tuple[float, float]]:
+        """Contacts no wall of ``poly`` explains: something unmapped stands there."""
+        reach_m = clearance(self.cfg) + CONTACT_SLACK_M
+
+        def away(c: np.ndarray) -> float:
+            if self.plan:  # a floor plan's walls are its edges: their lines go on through the room
+                return edge_distance(poly, c)
+            return min(abs(float(w.signed_distance(c)[0])) for w in poly.walls)
+
+        return {(round(float(c[0]), 2), round(float(c[1]), 2)) for c in self.contacts if away(c) > reach_m}
 
     def _left_open(self) -> str:
         """What a mission cut short (its stop budget, or no progress) leaves open, with what it confirmed."""
@@ -500,6 +643,7 @@ class FastPlanner:
             MIN_WALL_M,
             self.cfg.robot_radius_m,
             wall_reach(poly, self.map.examined),
+            reflex=[k for k in range(len(poly.corners)) if is_reflex(poly, k)] if self.plan else (),
         )
 
     def _corner_to_reach(self) -> np.ndarray | None:
@@ -528,13 +672,79 @@ class FastPlanner:
             return None
         key, c = min(todo.items(), key=lambda kc: float(np.linalg.norm(kc[1] - here)))
         k = int(np.argmin(np.linalg.norm(poly.corners - c, axis=1)))
-        farther = 0.25 * self.reach_tries.get(key, 0)  # a try again: farther in
-        point = in_front_of(poly, k, clearance(self.cfg) + 0.05, farther)
+        tries = self.reach_tries.get(key, 0)
+        if is_reflex(poly, k):  # the room outside the angle: in front of one wall, then the other
+            point = reflex_listening_points(poly, k, clearance(self.cfg))[tries % 2]
+        else:
+            point = in_front_of(poly, k, clearance(self.cfg) + 0.05, 0.25 * tries)  # a try again: farther in
         self.reach_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
 
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
+
+    def _confirm_beyond(self) -> np.ndarray | None:
+        """A wall heard lately, not yet from three places, where the plan is open: listen again nearer to it,
+        on the way its echo came (a wall heard through an opening is heard from the far side of it), else
+        beside where it was heard, along it; never where the way there meets a wall of the map."""
+        here = self.pose[:2]
+        young = [t for t in self._unconfirmed() if not t.stray and self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS]
+        c = clearance(self.cfg)
+        for t in sorted(young, key=lambda t: (-t.independent(), -len(t.views), -max(t.stops))):
+            w = t.wall
+            tangent = np.array([-w.normal[1], w.normal[0]])
+            k = len(t.places) + t.misses
+            gap = -float(w.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
+            nearer = min(0.5 * k, gap - c - 0.1)
+            points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
+            points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
+            points = [q for q in points if self._reachable(here, q)]
+            if points:
+                self.following = t
+                return points[0]
+        return None
+
+    def _reachable(self, here: np.ndarray, q: np.ndarray) -> bool:
+        """``q`` reached from ``here`` in a straight line, the clearance kept from every wall where it stands."""
+        d = q - here
+        dist = float(np.linalg.norm(d))
+        c = clearance(self.cfg)
+        return dist < 1e-6 or clear_run(here, d / dist, [st for sts in self.stands for st in sts], c, dist) >= dist
+
+    def _beyond_opening(self) -> np.ndarray | None:
+        """Sound went through a wall's line: go through there, square in front of the opening first, and
+        listen beyond it. One crossing at a time, kept until it is done (the robot there, or no nearer:
+        after ``CORNER_TRIES`` stops that got no nearer it is given up)."""
+        here = self.pose[:2]
+        if self.crossing is not None:
+            mid, near, far, through, tries, before = self.crossing
+            goal = far if through else near
+            dist = float(np.linalg.norm(goal - here))
+            tries += dist > before - 0.05
+            if dist <= ARRIVED_M * 3 and not through:
+                self.crossing = (mid, near, far, True, 0, float(np.linalg.norm(far - here)))
+                self.opening_goal = far
+                return far
+            if dist <= ARRIVED_M * 3 or tries >= CORNER_TRIES:
+                self.crossed.append(mid)
+                self.crossing = None
+            else:
+                self.crossing = (mid, near, far, through, tries, min(dist, before))
+                self.opening_goal = goal
+                return goal
+        todo = [
+            c
+            for c in opening_crossings(
+                self.map.walls(), np.vstack([self.through, self.heard_open]), here, clearance(self.cfg)
+            )
+            if all(float(np.linalg.norm(c[0] - m)) > 1.0 for m in self.crossed)
+        ]
+        if not todo:
+            return None
+        mid, near, far = min(todo, key=lambda c: float(np.linalg.norm(c[1] - here)))
+        self.crossing = (mid, near, far, False, 0, float(np.linalg.norm(near - here)))
+        self.opening_goal = near
+        return near
 
     def _count_miss(self) -> None:
         """The stop the last move went to for a candidate: if it did not hear it, one miss more."""
@@ -608,11 +818,65 @@ class FastPlanner:
         """
         d = goal - self.pose[:2]
         dist = float(np.linalg.norm(d))
-        s = min(reach(self.pose, d / max(dist, 1e-9), obstacles, self.cfg), dist)
-        drift = self._drift_bound(self.driven_m - self.listened_m + s)[1]
-        if dist <= ARRIVED_M / 2 or s < min(0.2, dist) or (drift > TRANSIT_DRIFT_M and self.driven_m > self.listened_m):
+        if dist <= ARRIVED_M / 2:
             return None
-        return self._move(float(d[0] / dist * s), float(d[1] / dist * s))
+        for u in self._ways(d, obstacles):
+            s = min(self._reach(u, obstacles), dist)
+            drift = self._drift_bound(self.driven_m - self.listened_m + s)[1]
+            if drift > TRANSIT_DRIFT_M and self.driven_m > self.listened_m:
+                return None
+            if s >= min(0.2, dist):
+                return self._move(float(u[0] * s), float(u[1] * s))
+        return None
+
+    def _ways(self, d: np.ndarray, walls: list[Wall]) -> list[np.ndarray]:
+        """Which ways to try towards ``d``: straight, and on a floor plan whose straight way passes a contact
+        no wall explains (an L's reflex corner, before its walls are heard), round it along the walls'
+        directions first, the larger part of ``d`` first, backing off from the rest."""
+        unit = d / max(float(np.linalg.norm(d)), 1e-9)
+        if not self.plan:
+            return [unit]
+        here, near = self.pose[:2], clearance(self.cfg) + CONTACT_SLACK_M
+        known = [st for sts in self.stands for st in sts]
+        odd = [c for c in self.contacts if all(st.distance(c) > near for st in known)]
+        length = float(np.linalg.norm(d))
+        blocked = False
+        for c in odd:
+            t = float(np.clip((c - here) @ unit, 0.0, length))
+            blocked |= float(np.linalg.norm(here + t * unit - c)) < near
+        if not blocked:
+            return self._open_ways([unit])
+        out = []
+        for w in walls:
+            for tan in (np.array([-w.normal[1], w.normal[0]]), w.normal):
+                along = float(unit @ tan)
+                if abs(along) < 0.2:
+                    continue
+                rest = unit - along * tan
+                v = np.sign(along) * tan - 0.5 * rest / max(float(np.linalg.norm(rest)), 1e-9)
+                out.append((abs(along), v / float(np.linalg.norm(v))))
+        out.sort(key=lambda p: -p[0])
+        return self._open_ways([v for _, v in out] + [unit])
+
+    def _open_ways(self, ways: list[np.ndarray]) -> list[np.ndarray]:
+        """On a floor plan, the ways not within 60 degrees of one that ran into something from here: the map
+        lacks what stopped it, and the same move would stop again."""
+        if not self.plan:
+            return ways
+        here = self.pose[:2]
+        stopped = [m for p, m in self.blocked if float(np.linalg.norm(p - here)) < ARRIVED_M]
+        return [u for u in ways if all(float(u @ m) < 0.5 for m in stopped)]
+
+    def _reach(self, u: np.ndarray, obstacles: list[Wall]) -> float:
+        """How far along ``u`` the robot may go: on a floor plan, a confirmed wall bounds it where it stands
+        only (this stop's candidates, as lines)."""
+        if not self.plan:
+            return reach(self.pose, u, obstacles, self.cfg)
+        known = self.map.walls()
+        lines = [w for w in obstacles if not any(w is k for k in known)]
+        here = self.pose[:2]
+        run = clear_run(here, u, [st for sts in self.stands for st in sts], clearance(self.cfg), self.cfg.step_m)
+        return min(run, reach(self.pose, u, lines, self.cfg))
 
     def _next_move(self, walls: list[Wall]) -> Action:
         heard = [t.wall for t in self.tracks]
@@ -629,7 +893,7 @@ class FastPlanner:
         else:
             goal = here + self.rng.normal(size=2)
         a0 = self.rng.uniform(0, 2 * math.pi)
-        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
+        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None] + [self.opening_goal]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             step = self._step_to(self.goal, obstacles)
             self.transit = (self.goal, obstacles) if step is not None and self.transits else None
@@ -646,8 +910,8 @@ class FastPlanner:
         if dist > 0.2:
             candidates.append(d / dist)
         candidates += [np.array([math.cos(a0 + k * math.pi / 4), math.sin(a0 + k * math.pi / 4)]) for k in range(8)]
-        for u in candidates:
-            s = reach(self.pose, u, obstacles, self.cfg)
+        for u in self._open_ways(candidates):
+            s = self._reach(u, obstacles)
             if s >= 0.2:
                 return self._move(float(u[0] * s), float(u[1] * s))
         a = self.rng.uniform(0, 2 * math.pi)
