@@ -52,6 +52,22 @@ def test_a_contact_the_walls_of_the_map_explain_leaves_it_closed_and_one_they_do
     assert "contact at (1.00, 0.50) m" in why and "corners" not in why
 
 
+def test_only_evidence_against_the_convex_polygon_switches_to_the_floor_plan_and_it_keeps_the_walls():
+    """A closed box whose corners are not all shown, nothing else against it: the mission ends there
+    (no switch). A contact 1.5 m inside every wall is evidence the room is not the box: the walls become
+    segments, and the box's stretches are where its walls were heard (so its lines are passable elsewhere)."""
+    p = closed_box(near_corners=False)
+    p.places, p.images = [np.zeros(2)], [np.zeros((0, 2))]
+    assert p._unresolved() and not p._not_convex()
+    p.contacts.append(np.array([1.0, 0.5]))
+    assert p._not_convex()
+    p._to_floor_plan()
+    assert p.plan and len(p.stands) == 4
+    for w, sts in zip(p.map.walls(), p.stands, strict=True):
+        assert all(approx_equal(st.wall, w) for st in sts)
+        assert all(np.linalg.norm(st.b - st.a) < 1.0 for st in sts)  # heard from the middle only
+
+
 def test_a_corner_given_up_and_later_shown_free_is_no_longer_reported():
     """The corners given up (their tries spent) are those the evidence, as it stands, leaves open: a later
     stop's echoes beside a corner show it, and it leaves the list."""
@@ -169,18 +185,36 @@ def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["lshape", "floorplan"])
-def test_rooms_that_are_not_convex_are_mapped_or_end_as_honest_failures_never_as_a_wrong_map(tmp_path, scenario):
+def test_an_lshape_trial_is_mapped_or_ends_as_an_honest_failure_never_as_a_wrong_map(tmp_path):
     from roomhear_svc.montecarlo import evaluate
 
-    s = evaluate(scenario, 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
+    s = evaluate("lshape", 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
     assert s["planners"]["fast"]["wrong_successes"] == 0
-    ends = ("room not closed", "no progress", "step budget")
     for r in s["rows"]:
         if r["claimed"]:  # against the simulator's polygon: every corner
             assert r["success"] and max(r["corner_error_cm"]) < 1.0, r
         else:
-            assert r["reason"].startswith(ends), r["reason"]
+            assert r["reason"].startswith(("room not closed", "no progress", "step budget")), r["reason"]
+
+
+@pytest.mark.slow
+def test_a_floorplan_trial_cut_to_20_stops_claims_no_map_the_evidence_does_not_support():
+    """The `floorplan` scenario's first room (8 walls), on a budget short of what it needs: whatever the
+    robot has heard by then, it says what is open, and any map it claims is the simulator's polygon."""
+    from roomhear_svc.config import world_spec
+    from roomhear_svc.montecarlo import scenario_trial, trial_seed
+
+    seed = trial_seed(1, "floorplan", 0)
+    spec = scenario_trial("floorplan", seed)
+    rig = sim_rig(spec["world"], spec["audio"])
+    cfg = MissionConfig(seed=seed, planner="fast", max_stops=20, **world_spec(spec["world"]))
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    if res["success"]:
+        assert res["errors"]["shape_correct"] and res["errors"]["max_corner_error_m"] < 0.01
+    else:
+        assert res["reason"].startswith(("room not closed", "no progress", "step budget")), res["reason"]
+        assert "walls confirmed" in res["reason"]
+    _on_true_walls(res, spec["world"]["room"]["corners"], rig.world.truth())  # every wall it confirmed is real
 
 
 def _segments_cross(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:

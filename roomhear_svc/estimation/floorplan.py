@@ -36,7 +36,6 @@ from roomhear_svc.estimation.walls import (
 )
 from roomhear_svc.geometry import polygon_area, rotation
 
-OPEN_NEAR_M = 0.5  # a crossing this near where sound went through a line is through that opening
 STRETCH_MARGIN_M = 0.3  # a wall is taken to go on this far past where it was heard reflecting
 GAP_M = 0.6  # reflection points farther apart than this along a wall are two parts (maybe one wall)
 MIN_TURN_DEG = 10.0  # walls meeting at a shallower angle than this are not told apart from one wall
@@ -297,15 +296,3 @@ def reflex_corners(poly: Polygon) -> list[int]:
         if u[0] * v[1] - u[1] * v[0] < 0:
             out.append(k)
     return out
-
-
-def through_opening(p: np.ndarray, q: np.ndarray, wall: Wall, through: np.ndarray) -> bool:
-    """Does the segment p -> q cross ``wall``'s line near a place where sound went through it?"""
-    if len(through) == 0:
-        return False
-    dp, dq = float(wall.signed_distance(p)[0]), float(wall.signed_distance(q)[0])
-    if dp * dq >= 0:
-        return False
-    x = p + (q - p) * (dp / (dp - dq))
-    on_line = np.abs(wall.signed_distance(through).ravel()) < 0.05
-    return bool(np.any(on_line & (np.linalg.norm(through - x, axis=1) < OPEN_NEAR_M)))

@@ -336,6 +336,7 @@ class FastPlanner:
         return self._next_move(walls)
 
     def _closed(self) -> Finish:
+        """The success, saying which closure it rests on and what it set aside."""
         note = ""
         strays = [t for t in self.tracks if t.stray]
         if strays:
@@ -344,8 +345,8 @@ class FastPlanner:
                 f" {FOLLOW_TRIES} stops beside it (not walls)"
             )
         how = (
-            "its walls, heard as segments, close a simple polygon (not convex: the convex one left sound"
-            " or contact unexplained), every corner shown"
+            "its walls, heard as segments, close a simple polygon (their lines' convex polygon left sound"
+            " or a contact unexplained), every corner shown"
             if self.plan
             else "every wall meets two others (Theorem 1)"
         )
@@ -368,8 +369,8 @@ class FastPlanner:
         self._confirm()
 
     def _heard_open(self) -> None:
-        """Keep where sound was heard through the polygon's walls: an echo beyond a wall's line, which the
-        reflective-point test holds against that line, is heard as a wall only once it is known to be open."""
+        """Keep where sound was heard through the polygon's walls: openings to go through (``_beyond_opening``)
+        once the polygon that showed them has been replaced."""
         poly = self.map.polygon
         if poly is None:
             return
@@ -378,7 +379,8 @@ class FastPlanner:
                 self.heard_open = np.vstack([self.heard_open, x])
 
     def _explore(self) -> np.ndarray | None:
-        """The floor plan open: confirm a wall heard lately, else go through an opening sound went through."""
+        """Where to listen while the floor plan is open or unresolved: nearer a wall heard lately, else through an
+        opening sound went through, else in front of the known walls' parts least listened to."""
         self._heard_open()
         self.goal = self.opening_goal = self._confirm_beyond()
         if self.goal is None:
@@ -620,6 +622,8 @@ class FastPlanner:
         poly = self.map.polygon
         n = len(self.map.confirmed)
         if poly is None:
+            if self.plan:
+                return f"{n} walls confirmed, whose heard stretches close no floor plan (the room not convex)"
             return f"{n} walls confirmed, whose lines close no polygon"
         if self.map.open_candidates(*self._tols()):
             return f"{n} walls confirmed, and echoes heard inside their polygon that no stop has explained"

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from roomhear_svc.estimation.floorplan import Stretch, close_floor_plan, openings, segments_of
+from roomhear_svc.estimation.floorplan import Stretch, close_floor_plan, openings, reflex_corners, segments_of
 from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal
 
 
@@ -81,10 +81,8 @@ def opening_crossings(walls: Sequence[Wall], through: np.ndarray, here: np.ndarr
 
 
 def is_reflex(poly: Polygon, k: int) -> bool:
-    n = len(poly.corners)
-    u = poly.corners[k] - poly.corners[k - 1]
-    v = poly.corners[(k + 1) % n] - poly.corners[k]
-    return u[0] * v[1] - u[1] * v[0] < 0
+    """Is corner k reflex (the room outside its angle)?"""
+    return k in reflex_corners(poly)
 
 
 def reflex_listening_points(poly: Polygon, k: int, clearance_m: float) -> list[np.ndarray]:
