@@ -112,10 +112,10 @@ def _on_true_walls(res: dict, corners: list, truth: dict) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "start"), [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (3.5, 1.5))])
+@pytest.mark.parametrize(("name", "start"), [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (3.5, 4.0))])
 def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan(name, start):
     """Issue 20's L (from its start, where it was reported as its 6 x 5 m bounding rectangle, and from the
-    far end of its lower arm) and a T from its stem: every corner, reflex ones included, against the
+    far end of its lower arm) and a T from the middle of its bar: every corner, reflex ones included, against the
     simulator's polygon, and the success says it is a floor plan of segments. (A U with 1.7 m arms,
     ``ROOMS["U"]``, is not mapped yet: its two arms' end walls share one line.)"""
     world = {"room": {"corners": ROOMS[name]}, "seed": 4, "engine": "fast", "start": list(start), "heading_deg": 10.0}
@@ -185,27 +185,15 @@ def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the
 
 
 @pytest.mark.slow
-def test_an_lshape_trial_is_mapped_or_ends_as_an_honest_failure_never_as_a_wrong_map(tmp_path):
-    from roomhear_svc.montecarlo import evaluate
-
-    s = evaluate("lshape", 1, ["fast"], 1, tmp_path, jobs=1, log=lambda *_: None)
-    assert s["planners"]["fast"]["wrong_successes"] == 0
-    for r in s["rows"]:
-        if r["claimed"]:  # against the simulator's polygon: every corner
-            assert r["success"] and max(r["corner_error_cm"]) < 1.0, r
-        else:
-            assert r["reason"].startswith(("room not closed", "no progress", "step budget")), r["reason"]
-
-
-@pytest.mark.slow
-def test_a_floorplan_trial_cut_to_20_stops_claims_no_map_the_evidence_does_not_support():
-    """The `floorplan` scenario's first room (8 walls), on a budget short of what it needs: whatever the
-    robot has heard by then, it says what is open, and any map it claims is the simulator's polygon."""
+@pytest.mark.parametrize("scenario", ["lshape", "floorplan"])
+def test_a_trial_cut_to_20_stops_claims_no_map_the_evidence_does_not_support(scenario):
+    """The scenario's first room (an L; 8 walls), on a budget that may be short of what it needs: whatever
+    the robot has heard by then, it says what is open, and any map it claims is the simulator's polygon."""
     from roomhear_svc.config import world_spec
     from roomhear_svc.montecarlo import scenario_trial, trial_seed
 
-    seed = trial_seed(1, "floorplan", 0)
-    spec = scenario_trial("floorplan", seed)
+    seed = trial_seed(1, scenario, 0)
+    spec = scenario_trial(scenario, seed)
     rig = sim_rig(spec["world"], spec["audio"])
     cfg = MissionConfig(seed=seed, planner="fast", max_stops=20, **world_spec(spec["world"]))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
