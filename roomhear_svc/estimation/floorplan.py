@@ -110,7 +110,11 @@ def stretches(
     offset_tol_m: float = 0.05,
 ) -> list[Stretch]:
     """``wall``'s heard parts (``segments_of``) as stretches; its whole line if no echo matched it."""
-    parts = segments_of(wall, heard, angle_tol_rad, offset_tol_m)
+    return stretches_of(wall, segments_of(wall, heard, angle_tol_rad, offset_tol_m))
+
+
+def stretches_of(wall: Wall, parts: Sequence[Segment]) -> list[Stretch]:
+    """``stretches`` from ``wall``'s heard parts, already found."""
     if not parts:
         d = np.array([-wall.normal[1], wall.normal[0]])
         return [Stretch(wall, wall.point - 1e3 * d, wall.point + 1e3 * d)]

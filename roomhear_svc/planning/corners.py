@@ -138,8 +138,10 @@ def possible_chamfers(
         length = np.linalg.norm(seg, axis=1)
         keep = length >= min_wall_m
         inward = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / length[:, None]
-        inside = corners.mean(axis=0) if not reflex else c  # towards the room (from the corner: away)
-        inward *= (np.sign(np.sum((inside - p1) * inward, axis=1)) * (1 if not reflex else -1))[:, None]
+        # towards the room: the polygon's middle, or on a floor plan (its middle maybe outside) away from c
+        inside = corners.mean(axis=0) - p1 if not reflex else p1 - c
+        towards = np.sum(inside * inward, axis=1)
+        inward *= np.sign(towards)[:, None]
         for x in visited:  # the robot stood there: the room reaches at least its footprint beyond
             keep &= np.sum((x - p1) * inward, axis=1) >= robot_radius_m
         for s in stops:

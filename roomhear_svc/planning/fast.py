@@ -33,7 +33,15 @@ from typing import NamedTuple
 import numpy as np
 
 from roomhear_svc.config import MissionConfig
-from roomhear_svc.estimation.floorplan import Stretch, segments_of, stretches
+from roomhear_svc.estimation.floorplan import (
+    Segment,
+    Stretch,
+    close_floor_plan,
+    openings,
+    reflex_corners,
+    segments_of,
+    stretches_of,
+)
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, first_order_candidates
 from roomhear_svc.estimation.walls import (
     Polygon,
@@ -76,8 +84,6 @@ from roomhear_svc.planning.floorplan import (
     clear_run,
     confirmed_echoes,
     edge_distance,
-    floor_plan,
-    heard_openings,
     inside_clear,
     is_reflex,
     opening_crossings,
@@ -218,7 +224,8 @@ class FastPlanner:
         self.plan = False
         self.through = np.zeros((0, 2))  # where sound went through a wall's line (map frame)
         self.heard_open = np.zeros((0, 2))  # ... as ``heard_through`` found it on a polygon that failed
-        self.stands: list[list[Stretch]] = []  # per confirmed wall, where it stands (its heard stretches)
+        self.parts: list[list[Segment]] = []  # per confirmed wall, its heard parts (oriented segments)
+        self.stands: list[list[Stretch]] = []  # ... as stretches: where it stands
         self.survey_goal: tuple[np.ndarray, float] | None = None  # a known wall's part listened for, how far
         self.survey_tries = 0
         self.surveyed: list[np.ndarray] = []  # ... given up: no nearer after CORNER_TRIES stops
@@ -382,24 +389,22 @@ class FastPlanner:
         """Where to listen while the floor plan is open or unresolved: nearer a wall heard lately, else through an
         opening sound went through, else in front of the known walls' parts least listened to."""
         self._heard_open()
-        self.goal = self.opening_goal = self._confirm_beyond()
-        if self.goal is None:
-            self.goal = self._beyond_opening()
-        if self.goal is None:
-            self.goal = self.opening_goal = self._survey()
-        return self.goal
+        goal = self.opening_goal = self._confirm_beyond()
+        if goal is None:
+            goal = self._beyond_opening()  # sets ``opening_goal`` itself
+        if goal is None:
+            goal = self.opening_goal = self._survey()
+        return goal
 
     def _survey(self) -> np.ndarray | None:
         """Nothing heard to follow: listen in front of the part of a known wall farthest from every stop so
         far (its ends and its middle, the clearance and half a metre in), where walls not yet heard meet it;
         None once every such place is within a metre of a stop."""
-        walls = self.map.walls()
-        mine = confirmed_echoes(walls, self.map.examined, self._tols())
         inset = clearance(self.cfg) + 0.5
         points = [
             seg.at(t) - inset * seg.normal
-            for w in walls
-            for seg in segments_of(w, mine, *self._tols())
+            for parts in self.parts
+            for seg in parts
             for t in (seg.lo_m, (seg.lo_m + seg.hi_m) / 2, seg.hi_m)
         ]
         here = self.pose[:2]
@@ -512,10 +517,11 @@ class FastPlanner:
         confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
         walls = [w for _, w in confirmed]
         if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room, none is dropped
-            self.through = heard_openings(walls, self.map.examined, self._tols())
-            poly = floor_plan(walls, self.map.examined, self.through, self._tols())
             mine = confirmed_echoes(walls, self.map.examined, self._tols())
-            self.stands = [stretches(w, mine, *self._tols()) for w in walls]
+            self.through = openings(walls, mine, *self._tols())
+            self.parts = [segments_of(w, mine, *self._tols()) for w in walls]
+            poly = close_floor_plan([seg for p in self.parts for seg in p], self.through)
+            self.stands = [stretches_of(w, p) for w, p in zip(walls, self.parts, strict=True)]
         else:
             poly = room_polygon(walls, drop_redundant=True)
             if poly is not None:  # keep the walls that bound the room
@@ -647,7 +653,7 @@ class FastPlanner:
             MIN_WALL_M,
             self.cfg.robot_radius_m,
             wall_reach(poly, self.map.examined),
-            reflex=[k for k in range(len(poly.corners)) if is_reflex(poly, k)] if self.plan else (),
+            reflex=reflex_corners(poly) if self.plan else (),
         )
 
     def _corner_to_reach(self) -> np.ndarray | None:

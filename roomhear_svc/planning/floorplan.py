@@ -15,33 +15,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from roomhear_svc.estimation.floorplan import Stretch, close_floor_plan, openings, reflex_corners, segments_of
+from roomhear_svc.estimation.floorplan import Stretch, reflex_corners
 from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal
 
 
-def heard_openings(walls: Sequence[Wall], heard: Sequence[HeardEcho], tols: tuple[float, float]) -> np.ndarray:
-    """Where the echoes of confirmed walls crossed another confirmed wall's line (rows, map frame).
-
-    Only confirmed walls' echoes count: they are first-order (heard from three places), so their paths
-    are sound that travelled through the room; a higher-order image's bisector runs outside it.
-    """
-    return openings(walls, confirmed_echoes(walls, heard, tols), *tols)
-
-
 def confirmed_echoes(walls: Sequence[Wall], heard: Sequence[HeardEcho], tols: tuple[float, float]) -> list[HeardEcho]:
-    """The echoes of ``walls`` among ``heard``: the ones whose paths are known to be sound in the room."""
+    """The echoes of ``walls`` among ``heard``: the confirmed walls' own (heard from three places, so first
+    order), whose paths are sound that went through the room; a candidate heard once may be of a higher
+    order, its bisector outside the room and its "path" not one sound took."""
     return [h for h in heard if any(approx_equal(h.wall, w, *tols) for w in walls)]
-
-
-def floor_plan(
-    walls: Sequence[Wall], heard: Sequence[HeardEcho], through: np.ndarray, tols: tuple[float, float]
-) -> Polygon | None:
-    """The simple polygon the confirmed walls' heard stretches close, or None. Only their own echoes
-    break a stretch where they crossed it (a candidate heard once may be of a higher order, its path
-    not one sound took)."""
-    mine = confirmed_echoes(walls, heard, tols)
-    segments = [s for w in walls for s in segments_of(w, mine, *tols)]
-    return close_floor_plan(segments, through)
 
 
 def clear_run(p: np.ndarray, u: np.ndarray, stands: Sequence[Stretch], clearance_m: float, limit_m: float) -> float:
