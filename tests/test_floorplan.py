@@ -57,7 +57,7 @@ def test_only_evidence_against_the_convex_polygon_switches_to_the_floor_plan_and
     (no switch). A contact 1.5 m inside every wall is evidence the room is not the box: the walls become
     segments, and the box's stretches are where its walls were heard (so its lines are passable elsewhere)."""
     p = closed_box(near_corners=False)
-    p.places, p.images = [np.zeros(2)], [np.zeros((0, 2))]
+    p.places, p.images, p.loud = [np.zeros(2)], [np.zeros((0, 2))], [np.zeros((0, 2))]
     assert p._unresolved() and not p._not_convex()
     p.contacts.append(np.array([1.0, 0.5]))
     assert p._not_convex()
@@ -112,12 +112,14 @@ def _on_true_walls(res: dict, corners: list, truth: dict) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "start"), [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (3.5, 4.0))])
+@pytest.mark.parametrize(("name", "start"), [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0))])
 def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan(name, start):
     """Issue 20's L (from its start, where it was reported as its 6 x 5 m bounding rectangle, and from the
-    far end of its lower arm) and a T from the middle of its bar: every corner, reflex ones included, against the
-    simulator's polygon, and the success says it is a floor plan of segments. (A U with 1.7 m arms,
-    ``ROOMS["U"]``, is not mapped yet: its two arms' end walls share one line.)"""
+    far end of its lower arm) and a T from one end of its bar (whose four walls close a 7 x 2 m rectangle by
+    Theorem 1, every corner shown; its stem's far wall, heard through the bar's wall, holds it open):
+    every corner, reflex ones included, against the simulator's polygon, and the success says it is a floor
+    plan of segments. (A U with 1.7 m arms, ``ROOMS["U"]``, is not mapped yet: its two arms' end walls
+    share one line.)"""
     world = {"room": {"corners": ROOMS[name]}, "seed": 4, "engine": "fast", "start": list(start), "heading_deg": 10.0}
     rig = sim_rig(world, {"fidelity": "rir"})
     res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
@@ -155,7 +157,8 @@ def test_a_corner_no_echo_shows_both_walls_reaching_leaves_the_room_unresolved_a
     p = closed_box(near_corners=False)
     why = p._unresolved()
     assert "no echo shows both walls reaching" in why and why.count("(") >= 4
-    p.places, p.images = [np.zeros(2)], [np.array([[6.0, 4.0], [-6.0, 4.0], [-6.0, -4.0], [6.0, -4.0]])]
+    p.places, p.loud = [np.zeros(2)], [np.zeros((0, 2))]
+    p.images = [np.array([[6.0, 4.0], [-6.0, 4.0], [-6.0, -4.0], [6.0, -4.0]])]
     assert p._unresolved() == ""  # the corner images of a stop at the middle: 2 * corner - stop
 
 
@@ -182,6 +185,25 @@ def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the
     assert all(abs(float(x[1]) - 2.0) < 1e-9 for x, _ in found)
     assert "sound heard through the map's walls at (-1.00, 2.00)" in through_reason(found)
     assert heard_through(poly, p.map.examined, places[:1], images[:1]) == []
+
+
+def test_a_wall_heard_beyond_the_convex_polygon_as_loud_and_as_often_as_a_wall_is_confirmed_holds_it_open():
+    """A T's bar closes as a rectangle by Theorem 1; its stem's far wall (y = -4.5, below the box's bottom
+    wall) is heard through the gap in that wall. Loud, from three places: the box is not the room, and the
+    planner switches to the floor plan. Faint, or from two places, it is what a convex room's stray images
+    do: the box stands."""
+    p = closed_box()
+    stem = Wall(-math.pi / 2, 4.5)  # its image no image of the box's (y = -5 would be the top's in the bottom)
+    places = [np.array([x, -1.0]) for x in (0.8, 1.1, 1.4)]
+    far = [echo(stem, q).image[None] for q in places]
+    p.places, p.images, p.loud = places, far, far
+    why = p._unresolved()
+    assert "a wall heard through the map's walls at (0.80, -2.00), (1.40, -2.00) m" in why  # 0.5 m apart
+    assert p._not_convex()
+    p.loud = [np.zeros((0, 2))] * 3  # heard, but not among the strong images
+    assert p._unresolved() == ""
+    p.places, p.images, p.loud = places[:2], far[:2], far[:2]
+    assert p._unresolved() == ""
 
 
 @pytest.mark.slow
@@ -248,7 +270,7 @@ def paper_box(near_corners: bool, closure: str = "evidence") -> PaperPlanner:
     p.heard = [echo(w, np.zeros(2)) for w in BOX]
     if near_corners:
         p.heard += [echo(w, np.array([x, y])) for w in BOX for x in (-2.3, 2.3) for y in (-1.3, 1.3)]
-    p.places, p.images = [np.zeros(2)], [np.zeros((0, 2))]
+    p.places, p.images, p.loud = [np.zeros(2)], [np.zeros((0, 2))], [np.zeros((0, 2))]
     return p
 
 

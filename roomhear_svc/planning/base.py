@@ -13,7 +13,7 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.clusters import Cluster
-from roomhear_svc.estimation.stop import StopAnalysis
+from roomhear_svc.estimation.stop import StopAnalysis, StopParams
 from roomhear_svc.estimation.walls import Polygon, Wall, approx_equal, reflective_point_ok, transform
 from roomhear_svc.geometry import rotation
 
@@ -125,9 +125,11 @@ class Planner(Protocol):
     def observe(self, obs: Observation) -> Action: ...
 
 
-def stop_images(pose: np.ndarray, analysis: StopAnalysis) -> np.ndarray:
-    """Every image a stop's clusters put in the start frame (rows), where a corner's own echo is looked for."""
-    clusters = np.asarray([cl.position for cl in analysis.clusters], dtype=float).reshape(-1, 2)
+def stop_images(pose: np.ndarray, analysis: StopAnalysis, prm: StopParams | None = None) -> np.ndarray:
+    """Every image a stop's clusters put in the start frame (rows), where a corner's own echo is looked for;
+    with ``prm``, only its strong ones (``StopAnalysis.strong``: heard as loudly as a wall's first order)."""
+    cls = analysis.clusters if prm is None else analysis.strong(prm)
+    clusters = np.asarray([cl.position for cl in cls], dtype=float).reshape(-1, 2)
     return pose[:2] + clusters @ rotation(pose[2]).T
 
 

@@ -295,7 +295,11 @@ def polygon_images(poly: Polygon, p: np.ndarray, order: int) -> np.ndarray:
 
 
 def heard_through(
-    poly: Polygon, heard: Sequence[HeardEcho], places: Sequence[np.ndarray], images: Sequence[np.ndarray]
+    poly: Polygon,
+    heard: Sequence[HeardEcho],
+    places: Sequence[np.ndarray],
+    images: Sequence[np.ndarray],
+    min_places: int = 2,
 ) -> list[tuple[np.ndarray, Wall]]:
     """Where sound was heard through a wall of ``poly``: (the crossing point, the wall heard beyond).
 
@@ -305,7 +309,8 @@ def heard_through(
     heard reflecting, and the same wall beyond is heard so from two places at least 0.2 m apart, the
     line may hold an opening there: the room is not convex (an L's far wall heard through the opening
     beside its reflex corner). Not proof: in convex rooms an image of a higher order, or a spurious
-    one, can pass these tests too, so a mission names it only in a failure, as what it could not explain.
+    one, can pass these tests too, so a mission names it only in a failure, as what it could not explain
+    (``walls_beyond`` is the strict form a success must not leave).
     """
     n = len(poly.walls)
     edges = [(poly.corners[(i + 1) % n] - poly.corners[i]) / poly.sides[i] for i in range(n)]
@@ -329,20 +334,57 @@ def heard_through(
                     found.append((x, wall_from_image(q, p), p))
     out = []
     for x, w, _ in found:
-        places_heard = [r for _, v, r in found if approx_equal(v, w)]
-        if any(np.linalg.norm(r - places_heard[0]) >= 0.2 for r in places_heard):
+        if independent_places([r for _, v, r in found if approx_equal(v, w)]) >= min_places:
             out.append((x, w))
     return out
+
+
+def independent_places(places: Sequence[np.ndarray], apart_m: float = 0.2) -> int:
+    """How many of ``places`` lie at least ``apart_m`` from each other (a revisited place adds nothing)."""
+    kept: list[np.ndarray] = []
+    for p in places:
+        if all(np.linalg.norm(p - q) >= apart_m for q in kept):
+            kept.append(p)
+    return len(kept)
+
+
+BEYOND_PLACES = 3  # a wall beyond the map's, heard from this many places: as many as confirm a wall
+
+
+def walls_beyond(
+    poly: Polygon, heard: Sequence[HeardEcho], places: Sequence[np.ndarray], loud: Sequence[np.ndarray]
+) -> list[tuple[np.ndarray, Wall]]:
+    """``heard_through`` on the evidence that confirms a wall: among each stop's strong images (``loud``,
+    heard as loudly as a first-order echo), the same wall beyond one of ``poly``'s, heard from
+    ``BEYOND_PLACES`` places. The map cannot explain a wall it would confirm: a T's stem, heard through
+    the gap in its bar's wall. Convex rooms' stray images come from two places at most, and faint."""
+    return heard_through(poly, heard, places, loud, BEYOND_PLACES)
+
+
+def beyond_reason(found: Sequence[tuple[np.ndarray, Wall]]) -> str:
+    """What ``walls_beyond`` found, as a mission's reason names it (start frame); empty if nothing."""
+    if not found:
+        return ""
+    where = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in _apart([x for x, _ in found])[:3])
+    return (
+        f"a wall heard through the map's walls at {where} m (start frame), as loud and from as many places"
+        f" ({BEYOND_PLACES}) as a wall is confirmed from: the room goes on there"
+    )
+
+
+def _apart(points: Sequence[np.ndarray], apart_m: float = 0.5) -> list[tuple[float, float]]:
+    where: list[tuple[float, float]] = []
+    for x in points:
+        if all(math.dist(x, q) > apart_m for q in where):
+            where.append((float(x[0]), float(x[1])))
+    return where
 
 
 def through_reason(found: Sequence[tuple[np.ndarray, Wall]]) -> str:
     """What ``heard_through`` found, as a mission's reason names it (start frame); empty if nothing."""
     if not found:
         return ""
-    where: list[tuple[float, float]] = []
-    for x, _ in found:
-        if all(math.dist(x, q) > 0.5 for q in where):
-            where.append((float(x[0]), float(x[1])))
+    where = _apart([x for x, _ in found])
     text = ", ".join(f"({x:.2f}, {y:.2f})" for x, y in where[:3])
     more = f" and {len(where) - 3} more places" if len(where) > 3 else ""
     return (

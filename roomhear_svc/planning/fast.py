@@ -71,14 +71,17 @@ from roomhear_svc.planning.base import (
 )
 from roomhear_svc.planning.corners import (
     Chamfers,
+    beyond_reason,
     corners_unreached,
     heard_through,
     in_front_of,
+    independent_places,
     listening_point,
     not_closed_reason,
     possible_chamfers,
     unreached_reason,
     wall_reach,
+    walls_beyond,
 )
 from roomhear_svc.planning.floorplan import (
     clear_run,
@@ -178,11 +181,7 @@ class Track:
 
     def independent(self, apart_m: float = 0.2) -> int:
         """Views from places at least ``apart_m`` apart (a revisited place adds nothing)."""
-        kept: list[np.ndarray] = []
-        for p in self.places:
-            if all(np.linalg.norm(p - q) >= apart_m for q in kept):
-                kept.append(p)
-        return len(kept)
+        return independent_places(self.places, apart_m)
 
 
 class FastPlanner:
@@ -208,6 +207,7 @@ class FastPlanner:
         self.since_progress = 0
         self.places: list[np.ndarray] = []  # where each stop listened (start frame)
         self.images: list[np.ndarray] = []  # every cluster each stop heard (start frame)
+        self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
         self.visited: list[np.ndarray] = [np.zeros(2)]
         self.goal: np.ndarray | None = None
         self.corner_tries: dict[tuple[int, int], int] = {}
@@ -299,6 +299,7 @@ class FastPlanner:
         heard = hear(self.stop_no, self.pose, stop, fo)  # type: ignore[arg-type]
         self.places.append(self.pose[:2].copy())
         self.images.append(stop_images(self.pose, stop))  # type: ignore[arg-type]
+        self.loud.append(stop_images(self.pose, stop, self.noisy_prm if obs.averaged else self.prm))  # type: ignore[arg-type]
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.map.examined += heard
         walls = [h.wall for h in heard]
@@ -583,7 +584,8 @@ class FastPlanner:
         drift the relocalisation did not catch: seen in noisy3d, 24 cm off). On a floor plan, also sound
         heard through its walls (``heard_through``): the convex polygon names that only in a failure,
         as it fires now and then in convex rooms; a floor plan was entered on such evidence, and closes
-        only where none is left."""
+        only where none is left. The convex polygon holds against a wall heard beyond it as strongly and
+        from as many places as a wall is confirmed (``walls_beyond``: a T's stem through its bar's wall)."""
         poly = self.map.polygon
         assert poly is not None
         why = []
@@ -610,6 +612,10 @@ class FastPlanner:
                 )
         if self.plan and heard_through(poly, self.map.examined, self.places, self.images):
             why.append("sound heard through the floor plan's walls")
+        elif not self.plan:
+            beyond = beyond_reason(walls_beyond(poly, self.map.examined, self.places, self.loud))
+            if beyond:
+                why.append(beyond)
         return "; ".join(why)
 
     def _odd_contacts(self, poly: Polygon) -> set[tuple[float, float]]:

@@ -17,9 +17,10 @@
   convex room it can only be a higher-order image's bisector, and kept it
   would hold the room open for ever.
 - Not the paper's: by default (``closure = "evidence"``) the closed polygon is a
-  success only if the echoes heard show each corner reached by both its walls;
-  else the mission ends ``success: false`` naming the corners (an L room closes
-  as its bounding rectangle under Theorem 1). ``closure = "paper"`` keeps the
+  success only if the echoes heard show each corner reached by both its walls,
+  and no wall is heard beyond it as a wall is confirmed (a T's stem, through its
+  bar's wall); else the mission ends ``success: false`` naming what is open (an
+  L room closes as its bounding rectangle under Theorem 1). ``closure = "paper"`` keeps the
   rule as written, for the reproduction.
 """
 
@@ -54,7 +55,13 @@ from roomhear_svc.planning.base import (
     reach,
     stop_images,
 )
-from roomhear_svc.planning.corners import corners_unreached, not_closed_reason, unreached_reason
+from roomhear_svc.planning.corners import (
+    beyond_reason,
+    corners_unreached,
+    not_closed_reason,
+    unreached_reason,
+    walls_beyond,
+)
 
 
 class PaperPlanner:
@@ -77,6 +84,7 @@ class PaperPlanner:
         self.heard: list[Heard] = []  # every first-order echo heard (start frame), for the corner evidence
         self.places: list[np.ndarray] = []  # where each stop's images were heard from ...
         self.images: list[np.ndarray] = []  # ... and its images (start frame), for the corners' own echoes
+        self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
 
     # --- protocol ---------------------------------------------------------------------
     def start(self) -> Action:
@@ -142,14 +150,16 @@ class PaperPlanner:
     def _closed(self, poly: Polygon) -> Finish:
         """Theorem 1 closed the polygon. The paper calls that a success; in a room that is not convex it
         may be the bounding box of an L, so by default the evidence must also show every corner reached
-        by both its walls (``corners_unreached``), or the mission ends unresolved, naming the corners."""
+        by both its walls (``corners_unreached``), and no wall be heard beyond it as a wall is confirmed
+        (``walls_beyond``), or the mission ends unresolved, naming what is open."""
         closed = "room closed: every wall meets two others (Theorem 1)"
         if self.cfg.closure == "paper":
             return self._finish(True, closed)
         open_corners = corners_unreached(poly, self.heard, self.places, self.images)
-        if not open_corners:
+        beyond = walls_beyond(poly, self.heard, self.places, self.loud)
+        if not open_corners and not beyond:
             return self._finish(True, closed + ", every corner heard reached by both its walls")
-        why = unreached_reason(open_corners)
+        why = "; ".join(r for r in (unreached_reason(open_corners) if open_corners else "", beyond_reason(beyond)) if r)
         n = len(self.map.confirmed)
         return self._finish(False, not_closed_reason(why, poly, self.heard, self.places, self.images, n))
 
@@ -168,6 +178,7 @@ class PaperPlanner:
         self.heard += heard  # every echo, confirmed walls' too: where each wall was heard reaching
         self.places.append(obs.pose[:2].copy())
         self.images.append(stop_images(obs.pose, obs.analysis))
+        self.loud.append(stop_images(obs.pose, obs.analysis, self.prm))
         self.map.clusters += [(h.stop, h.image, h.support) for h in heard]
         self.obstacles = [h.wall for h in heard]
         fresh = []
