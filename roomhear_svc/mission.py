@@ -91,6 +91,16 @@ class Acquirer:
         self.level: float | None = None  # the noise level last measured (dB re the source at 1 m)
         self.used = 0.0  # the extension of the scan under way
 
+    def draw_in(self, extension_m: float) -> None:
+        """Arms in to ``extension_m`` (where they are longer) before the base drives nearer a wall than they
+        reach out; the base stops at contact if they do not go (the simulator and a rig alike)."""
+        if self.ext <= extension_m + 1e-9:
+            return
+        state = self.arms.set(ArmsSet(rotation_rad=self.rot, extensions_m=[extension_m] * 4))
+        if state.ok:
+            self.k.rig_time_s += self.cfg.rig_time.arms(0.0, max(state.extensions_m) - self.ext)
+            self.ext = max(state.extensions_m)
+
     def acquire(
         self, r: float, c_m_s: float, started: Callable[[], None], extension_m: float | None = None
     ) -> Acquired | None:
@@ -272,6 +282,8 @@ def run_mission(
                     progress(stop_line(planner, scan, log.counters))
             else:
                 assert isinstance(action, Move)
+                if action.arms_m is not None:
+                    acquirer.draw_in(action.arms_m)
                 obs = drive(base, action, log, cfg, journal)
             action = planner.observe(obs)
             log.observations.append(obs)

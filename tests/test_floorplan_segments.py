@@ -215,3 +215,36 @@ def test_a_known_wall_stands_where_it_was_heard_so_sound_and_the_robot_pass_its_
     assert math.isclose(clear_run(np.array([4.5, 3.9]), -up, [st], c, 2.0), 3.9 - 3.0 - c)  # from beyond it
     moved = st.seen_from(np.array([1.0, 1.0, math.pi / 2]))  # the robot at (1, 1) facing +y: y = 3 is 2 m ahead
     assert math.isclose(float(moved.wall.signed_distance(np.array([0.0, 0.0]))[0]), -2.0)
+
+
+def test_an_unheard_short_wall_leaves_the_ends_of_its_neighbours_free_and_says_which_way_the_room_lies():
+    """An L whose reflex wall at y = 2 is 0.8 m long, never heard (too near the arm's end wall to stand in
+    front of with the arms out): the plan stays open at the end wall's top and the reflex wall's foot, each
+    with the room on its -x side; heard, it closes and nothing is free."""
+    from roomhear_svc.estimation.floorplan import free_ends
+
+    corners = np.array([[0, 0], [3.1, 0], [3.1, 2], [2.3, 2], [2.3, 4.2], [0, 4.2]], dtype=float)
+    heard = echoes(corners, places_in(corners, step=0.3, margin=0.3))
+    lines = true_lines(corners)
+    short = lines[2]
+    assert abs(short.offset_m - 2.0) < 1e-9 and segments_of(short, heard)
+    unheard = [h for h in heard if h.wall is not short]
+    ends = free_ends([s for w in lines if w is not short for s in segments_of(w, unheard)])
+    assert len(ends) == 2
+    (top, out1, n1), (foot, out2, n2) = sorted(ends, key=lambda e: -float(e[0][0]))
+    assert abs(top[0] - 3.1) < 1e-9 and 1.5 < top[1] <= 2.0  # the end wall, heard up to below the short wall
+    assert abs(foot[0] - 2.3) < 1e-9 and 2.0 <= foot[1] < 2.5  # the reflex wall, from above it
+    assert np.allclose(out1, [0.0, 1.0]) and np.allclose(out2, [0.0, -1.0])  # each goes on towards the other
+    assert np.allclose(n1, [-1.0, 0.0]) and np.allclose(n2, [-1.0, 0.0])
+    assert free_ends([s for w in lines for s in segments_of(w, heard)]) == []
+
+
+def test_sound_through_a_wall_holds_the_plan_open_but_a_crossing_where_two_lines_meet_does_not():
+    """A path that crossed the L's reflex wall line y = 3 right beside the wall x = 0 lies on both lines:
+    no evidence against x = 0. Sound through x = 0 anywhere else is: no plan with that edge."""
+    corners = np.asarray(ROOMS["L"], dtype=float)
+    heard = echoes(corners, places_in(corners))
+    lines = true_lines(corners)
+    segments = [s for w in lines for s in segments_of(w, heard)]
+    assert close_floor_plan(segments, np.array([[0.0, 3.0]])) is not None
+    assert close_floor_plan(segments, np.array([[0.0, 2.0]])) is None

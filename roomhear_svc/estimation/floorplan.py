@@ -217,6 +217,24 @@ def _successor_costs(segments: Sequence[Segment], tol_m: float) -> tuple[np.ndar
     return cost, corners
 
 
+JOIN_M = 2.0  # a heard part's end that no wall meets within this (past both parts) is free
+
+
+def free_ends(segments: Sequence[Segment], tol_m: float = 0.05) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Where an open plan goes on unheard: the ends of heard parts that no other wall meets within ``JOIN_M``
+    (past both parts), each as (the end, the way out of the part there, its inward normal). The wall that
+    turns there was not heard: a short wall at a reflex corner, too near the room's other walls to stand in
+    front of with the arms out, is heard from in front of its neighbour's end."""
+    cost, _ = _successor_costs(segments, tol_m)
+    out = []
+    for i, seg in enumerate(segments):
+        if float(np.min(cost[i])) > JOIN_M:  # no successor near where it ends
+            out.append((seg.at(seg.hi_m), seg.direction, -seg.normal))
+        if float(np.min(cost[:, i])) > JOIN_M:  # no predecessor near where it starts
+            out.append((seg.at(seg.lo_m), -seg.direction, -seg.normal))
+    return out
+
+
 def _same_line(a: Segment, b: Segment, tol_m: float) -> bool:
     return float(a.normal @ b.normal) > math.cos(math.radians(1.0)) and abs(a.offset_m - b.offset_m) <= tol_m
 
@@ -256,16 +274,33 @@ def close_floor_plan(
 
 
 def _edge_through(pts: np.ndarray, through: np.ndarray, tol_m: float) -> bool:
-    """Does some point sound went through lie on an edge (off its ends by more than ``tol_m``)?"""
+    """Does some point sound went through lie on an edge (off its ends by more than ``tol_m``)?
+
+    A point where a path crossed another edge's line, and which lies on this edge only because the two
+    lines meet there (a path up the room beside its wall crosses a reflex wall's line at the side
+    wall), is no evidence against this edge: points on two lines at once are not counted."""
     n = len(pts)
+    lines: list[tuple[np.ndarray, float]] = []  # distinct lines (unit normal, offset); collinear edges share one
+    line_of = []
+    for i in range(n):
+        a, b = pts[i], pts[(i + 1) % n]
+        d = (b - a) / float(np.linalg.norm(b - a))
+        normal = np.array([d[1], -d[0]])
+        k = next(
+            (k for k, (m, o) in enumerate(lines) if float(m @ normal) > 1 - 1e-6 and abs(o - float(normal @ a)) < 0.01),
+            None,
+        )
+        if k is None:
+            k = len(lines)
+            lines.append((normal, float(normal @ a)))
+        line_of.append(k)
+    on = np.array([np.abs(through @ m - o) < 0.01 for m, o in lines])  # (line, point)
     for i in range(n):
         a, b = pts[i], pts[(i + 1) % n]
         length = float(np.linalg.norm(b - a))
-        d = (b - a) / length
-        rel = through - a
-        along = rel @ d
-        off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
-        if np.any((off < 0.01) & (along > tol_m) & (along < length - tol_m)):
+        along = (through - a) @ ((b - a) / length)
+        alone = on[line_of[i]] & (on.sum(axis=0) == 1)
+        if np.any(alone & (along > tol_m) & (along < length - tol_m)):
             return True
     return False
 

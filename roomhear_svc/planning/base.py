@@ -34,6 +34,7 @@ class Move:
     dx_m: float
     dy_m: float
     face: bool = False
+    arms_m: float | None = None  # the arms drawn in to this extension first: a place nearer a wall than they reach
 
 
 @dataclass(frozen=True)
@@ -149,17 +150,21 @@ def hear(stop_no: int, pose: np.ndarray, analysis: StopAnalysis, fo: list[tuple[
     ]
 
 
-def clearance(cfg: MissionConfig) -> float:
-    """How far the robot's centre keeps from any wall: footprint or full arms, whichever reaches farther, + 5 cm."""
-    return max(cfg.robot_radius_m, max(cfg.extensions_m) + 0.02) + 0.05
+def clearance(cfg: MissionConfig, arms_m: float | None = None) -> float:
+    """How far the robot's centre keeps from any wall: footprint or arms (at ``arms_m``, else fully out),
+    whichever reaches farther, + 5 cm."""
+    return max(cfg.robot_radius_m, (max(cfg.extensions_m) if arms_m is None else arms_m) + 0.02) + 0.05
 
 
-def reach(pose: np.ndarray, d: np.ndarray, walls: list[Wall], cfg: MissionConfig) -> float:
+def reach(
+    pose: np.ndarray, d: np.ndarray, walls: list[Wall], cfg: MissionConfig, clearance_m: float | None = None
+) -> float:
     """How far (up to one step) the robot may go along unit ``d`` and keep its clearance from ``walls``."""
     p = pose[:2]
     s = cfg.step_m
+    c = clearance(cfg) if clearance_m is None else clearance_m
     for w in walls:
         nd = float(w.normal @ d)
         if nd > 1e-9:
-            s = min(s, (w.offset_m - clearance(cfg) - float(w.normal @ p)) / nd)
+            s = min(s, (w.offset_m - c - float(w.normal @ p)) / nd)
     return max(s, 0.0)

@@ -37,6 +37,7 @@ from roomhear_svc.estimation.floorplan import (
     Segment,
     Stretch,
     close_floor_plan,
+    free_ends,
     openings,
     reflex_corners,
     segments_of,
@@ -100,6 +101,9 @@ CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from e
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
+BEYOND_LINE_M = 0.1  # a stop this far outside a wall's line: the line does not bound the room
+END_BACK_M = 0.35  # in front of a free end, this far back along its part: a wall turning there is heard clear
+TIGHT_STEP_M = 0.22  # along a wall heard from a tight place: just over what makes views independent
 BACK_OFF_M = 0.4  # back from a contact made on the way to a listening point, before listening
 TRANSIT_DRIFT_M = 0.05  # on the way to one, listen before the odometry may have drifted more than this
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
@@ -235,6 +239,10 @@ class FastPlanner:
         # an opening being crossed: its middle, in front of it, beyond it, going beyond yet, tries, nearest yet
         self.crossing: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int, float] | None = None
         self.crossed: list[np.ndarray] = []  # the openings' middles gone through (or given up)
+        self.tight = False  # the listening point under way is nearer a wall than the arms reach out: drawn in
+        self.join_goal: tuple[np.ndarray, float, int] | None = None  # between two free ends: where, how far, tries
+        self.joined: list[np.ndarray] = []  # ... listened at, or given up
+        self.tight_places: list[np.ndarray] = []  # where the robot listened so, arms drawn in
 
     def _tols(self) -> tuple[float, float]:
         return math.radians(self.cfg.angle_tol_deg), self.cfg.offset_tol_m
@@ -311,6 +319,9 @@ class FastPlanner:
         if len(self.map.confirmed) > before:
             self.since_progress = 0
         self.goal = None
+        if self.tight:
+            self.tight_places.append(self.pose[:2].copy())
+        self.tight = False
         if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
             corner = self._corner_to_check()
             if corner is None:
@@ -339,7 +350,10 @@ class FastPlanner:
             budget = f"step budget: {self.cfg.max_stops} stops without closing the room"
             return Finish(False, f"{budget}; {self._left_open()}")
         if self.since_progress >= self.cfg.no_progress_stops:
-            return Finish(False, f"no progress: no new wall in {self.since_progress} stops; {self._left_open()}")
+            if self.plan or not self._stood_beyond_a_wall():
+                return Finish(False, f"no progress: no new wall in {self.since_progress} stops; {self._left_open()}")
+            self._to_floor_plan()  # the lines' convex room cannot hold where the robot stood: segments
+            self.since_progress, self.goal = 0, self._explore()
         self.extension = self._next_extension(walls)
         return self._next_move(walls)
 
@@ -368,6 +382,12 @@ class FastPlanner:
         assert poly is not None
         return bool(self._odd_contacts(poly)) or bool(heard_through(poly, self.map.examined, self.places, self.images))
 
+    def _stood_beyond_a_wall(self) -> bool:
+        """A stop stood more than ``BEYOND_LINE_M`` outside a confirmed wall's line: the walls' half-planes do
+        not hold the room (an L's reflex wall, confirmed from its other arm, whose line cuts the room), so
+        no convex polygon of them will close it. Asked only where the mission would end "no progress"."""
+        return any(float(np.max(w.signed_distance(np.asarray(self.places)))) > BEYOND_LINE_M for w in self.map.walls())
+
     def _to_floor_plan(self) -> None:
         """Map the walls as segments from now on; corners given up on the convex polygon get their tries again
         (the way to them now goes round what blocked it)."""
@@ -394,8 +414,46 @@ class FastPlanner:
         if goal is None:
             goal = self._beyond_opening()  # sets ``opening_goal`` itself
         if goal is None:
+            goal = self.opening_goal = self._join_free_ends()
+        if goal is None:
             goal = self.opening_goal = self._survey()
         return goal
+
+    def _join_free_ends(self) -> np.ndarray | None:
+        """The ends of heard parts that no wall meets (``free_ends``): listen in front of each, where the wall
+        that turns there reflects, with the arms drawn in: there the walls beside may leave them no room (an
+        L's short reflex wall, in the corner its arm's end wall makes), and on a short wall arms out put half
+        their reflection points past its end. Each such place once; given up after ``CORNER_TRIES`` stops
+        that got no nearer."""
+        here = self.pose[:2]
+        tries, before = 0, math.inf
+        if self.join_goal is not None:
+            q, before, tries = self.join_goal
+            dist = float(np.linalg.norm(q - here))
+            tries += dist > before - 0.05
+            if dist <= ARRIVED_M * 3 or tries >= CORNER_TRIES:
+                self.joined.append(q)
+                self.join_goal, tries, before = None, 0, math.inf
+        stands = [st for sts in self.stands for st in sts]
+        points = []
+        for end, out, inward in free_ends([seg for p in self.parts for seg in p]):
+            for tight in (True, False):  # arms in: the wall that turns there may be short, its reflections few
+                c = clearance(self.cfg, min(self.cfg.extensions_m) if tight else None)
+                q = end - END_BACK_M * out + (c + 0.1) * inward
+                if all(st.distance(q) >= c for st in stands):
+                    if all(float(np.linalg.norm(q - g)) > 0.3 for g in self.joined):
+                        points.append((q, tight))
+                    break
+        if not points:
+            self.join_goal = None
+            return None
+        goal = self.join_goal
+        same = [p for p in points if goal is not None and float(np.linalg.norm(p[0] - goal[0])) < 0.3]
+        q, self.tight = same[0] if same else min(points, key=lambda p: float(np.linalg.norm(p[0] - here)))
+        if not same:
+            tries, before = 0, math.inf
+        self.join_goal = (q, min(before, float(np.linalg.norm(q - here))), tries)
+        return q
 
     def _survey(self) -> np.ndarray | None:
         """Nothing heard to follow: listen in front of the part of a known wall farthest from every stop so
@@ -499,7 +557,12 @@ class FastPlanner:
     def _move(self, dx: float, dy: float) -> Move:
         """A displacement in the map frame, as the odometry (which the base follows) sees it."""
         self.heading_for = np.array([dx, dy]) / max(math.hypot(dx, dy), 1e-9)
-        return Move(*rotate(dx, dy, -self.fix[2]), face=True)
+        arms = min(self.cfg.extensions_m) if self.tight else None
+        return Move(*rotate(dx, dy, -self.fix[2]), face=True, arms_m=arms)
+
+    def _clearance(self) -> float:
+        """The clearance the move under way keeps: the arms' full reach, or drawn in for a tight place."""
+        return clearance(self.cfg, min(self.cfg.extensions_m) if self.tight else None)
 
     def _add_view(self, w: Wall) -> None:
         here = self.pose[:2].copy()
@@ -702,29 +765,40 @@ class FastPlanner:
     def _confirm_beyond(self) -> np.ndarray | None:
         """A wall heard lately, not yet from three places, where the plan is open: listen again nearer to it,
         on the way its echo came (a wall heard through an opening is heard from the far side of it), else
-        beside where it was heard, along it; never where the way there meets a wall of the map."""
+        beside where it was heard, along it; never where the way there meets a wall of the map. Where the
+        walls beside leave the arms no room (a short wall, heard from a tight place), in shorter steps with
+        the arms drawn in."""
         here = self.pose[:2]
         young = [t for t in self._unconfirmed() if not t.stray and self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS]
-        c = clearance(self.cfg)
         for t in sorted(young, key=lambda t: (-t.independent(), -len(t.views), -max(t.stops))):
             w = t.wall
             tangent = np.array([-w.normal[1], w.normal[0]])
             k = len(t.places) + t.misses
             gap = -float(w.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
-            nearer = min(0.5 * k, gap - c - 0.1)
-            points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
-            points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
-            points = [q for q in points if self._reachable(here, q)]
-            if points:
-                self.following = t
-                return points[0]
+            tight_heard = any(float(np.linalg.norm(t.places[-1] - q)) < ARRIVED_M for q in self.tight_places)
+            for tight in (True, False) if tight_heard else (False, True):
+                c = clearance(self.cfg, min(self.cfg.extensions_m) if tight else None)
+                nearer = min(0.5 * k, gap - c - 0.1)
+                points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
+                if tight:  # a short wall: just past the places it was heard from, either way
+                    along = [float(q @ tangent) for q in t.places]
+                    points += [
+                        t.places[-1] + (x - float(t.places[-1] @ tangent)) * tangent
+                        for x in (max(along) + TIGHT_STEP_M, min(along) - TIGHT_STEP_M)
+                    ]
+                else:
+                    points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
+                points = [q for q in points if self._reachable(here, q, c)]
+                if points:
+                    self.following, self.tight = t, tight
+                    return points[0]
         return None
 
-    def _reachable(self, here: np.ndarray, q: np.ndarray) -> bool:
+    def _reachable(self, here: np.ndarray, q: np.ndarray, clearance_m: float | None = None) -> bool:
         """``q`` reached from ``here`` in a straight line, the clearance kept from every wall where it stands."""
         d = q - here
         dist = float(np.linalg.norm(d))
-        c = clearance(self.cfg)
+        c = clearance(self.cfg) if clearance_m is None else clearance_m
         return dist < 1e-6 or clear_run(here, d / dist, [st for sts in self.stands for st in sts], c, dist) >= dist
 
     def _beyond_opening(self) -> np.ndarray | None:
@@ -801,7 +875,10 @@ class FastPlanner:
         ]
 
     def _next_extension(self, walls: list[Wall]) -> float:
-        """Shorter arms where two walls meet within a metre: the corner's echoes crowd there."""
+        """Shorter arms where two walls meet within a metre: the corner's echoes crowd there; drawn in at a
+        tight place."""
+        if self.tight:
+            return min(self.cfg.extensions_m)
         near = [w for w in walls if abs(float(w.signed_distance(self.pose[:2])[0])) < 1.0]
         for i in range(len(near)):
             for j in range(i + 1, len(near)):
@@ -891,8 +968,9 @@ class FastPlanner:
         known = self.map.walls()
         lines = [w for w in obstacles if not any(w is k for k in known)]
         here = self.pose[:2]
-        run = clear_run(here, u, [st for sts in self.stands for st in sts], clearance(self.cfg), self.cfg.step_m)
-        return min(run, reach(self.pose, u, lines, self.cfg))
+        c = self._clearance()
+        run = clear_run(here, u, [st for sts in self.stands for st in sts], c, self.cfg.step_m)
+        return min(run, reach(self.pose, u, lines, self.cfg, c))
 
     def _next_move(self, walls: list[Wall]) -> Action:
         heard = [t.wall for t in self.tracks]
