@@ -240,7 +240,7 @@ class FastPlanner:
         self.crossing: tuple[np.ndarray, np.ndarray, np.ndarray, bool, int, float] | None = None
         self.crossed: list[np.ndarray] = []  # the openings' middles gone through (or given up)
         self.tight = False  # the listening point under way is nearer a wall than the arms reach out: drawn in
-        self.join_goal: tuple[np.ndarray, float, int] | None = None  # between two free ends: where, how far, tries
+        self.join_goal: tuple[np.ndarray, float, int] | None = None  # at a free end: where, how near yet, tries
         self.joined: list[np.ndarray] = []  # ... listened at, or given up
         self.tight_places: list[np.ndarray] = []  # where the robot listened so, arms drawn in
 
