@@ -111,23 +111,33 @@ def _on_true_walls(res: dict, corners: list, truth: dict) -> None:
         ), w
 
 
+def _map_room(case: tuple[str, tuple[float, float]]) -> tuple[dict, dict]:
+    """One mission in ``ROOMS[name]`` from ``start`` (a worker's job): its result and the simulator's truth."""
+    name, start = case
+    world = {"room": {"corners": ROOMS[name]}, "seed": 4, "engine": "fast", "start": list(start), "heading_deg": 10.0}
+    rig = sim_rig(world, {"fidelity": "rir"})
+    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
+    return res, rig.world.truth()
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "start"), [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0))])
-def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan(name, start):
+def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan():
     """Issue 20's L (from its start, where it was reported as its 6 x 5 m bounding rectangle, and from the
     far end of its lower arm) and a T from one end of its bar (whose four walls close a 7 x 2 m rectangle by
     Theorem 1, every corner shown; its stem's far wall, heard through the bar's wall, holds it open):
     every corner, reflex ones included, against the simulator's polygon, and the success says it is a floor
-    plan of segments. (A U with 1.7 m arms, ``ROOMS["U"]``, is not mapped yet: its two arms' end walls
-    share one line.)"""
-    world = {"room": {"corners": ROOMS[name]}, "seed": 4, "engine": "fast", "start": list(start), "heading_deg": 10.0}
-    rig = sim_rig(world, {"fidelity": "rir"})
-    res = run_mission(rig.base, rig.arms, rig.audio, MissionConfig(seed=4, planner="fast"), truth=rig.world.truth())
-    assert res["success"], res["reason"]
-    assert "heard as segments, close a simple polygon" in res["reason"]
-    assert len(res["corners"]) == len(ROOMS[name]) and res["errors"]["shape_correct"]
-    assert res["errors"]["max_corner_error_m"] < 0.01
-    _on_true_walls(res, ROOMS[name], rig.world.truth())
+    plan of segments. The missions run two at a time (they are independent and each is deterministic).
+    (A U with 1.7 m arms, ``ROOMS["U"]``, is not mapped yet: its two arms' end walls share one line.)"""
+    from concurrent.futures import ProcessPoolExecutor
+
+    cases = [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0))]
+    with ProcessPoolExecutor(2) as pool:
+        for (name, start), (res, truth) in zip(cases, pool.map(_map_room, cases), strict=True):
+            assert res["success"], (name, start, res["reason"])
+            assert "heard as segments, close a simple polygon" in res["reason"]
+            assert len(res["corners"]) == len(ROOMS[name]) and res["errors"]["shape_correct"], (name, start)
+            assert res["errors"]["max_corner_error_m"] < 0.01, (name, start)
+            _on_true_walls(res, ROOMS[name], truth)
 
 
 @pytest.mark.slow
