@@ -438,7 +438,7 @@ class FastPlanner:
         points = []
         for end, out, inward in free_ends([seg for p in self.parts for seg in p]):
             for tight in (True, False):  # arms in: the wall that turns there may be short, its reflections few
-                c = clearance(self.cfg, min(self.cfg.extensions_m) if tight else None)
+                c = self._clearance(tight)
                 q = end - END_BACK_M * out + (c + 0.1) * inward
                 if all(st.distance(q) >= c for st in stands):
                     if all(float(np.linalg.norm(q - g)) > 0.3 for g in self.joined):
@@ -557,12 +557,16 @@ class FastPlanner:
     def _move(self, dx: float, dy: float) -> Move:
         """A displacement in the map frame, as the odometry (which the base follows) sees it."""
         self.heading_for = np.array([dx, dy]) / max(math.hypot(dx, dy), 1e-9)
-        arms = min(self.cfg.extensions_m) if self.tight else None
-        return Move(*rotate(dx, dy, -self.fix[2]), face=True, arms_m=arms)
+        return Move(*rotate(dx, dy, -self.fix[2]), face=True, arms_m=self._arms(self.tight))
 
-    def _clearance(self) -> float:
-        """The clearance the move under way keeps: the arms' full reach, or drawn in for a tight place."""
-        return clearance(self.cfg, min(self.cfg.extensions_m) if self.tight else None)
+    def _arms(self, tight: bool) -> float | None:
+        """The arms' extension for a tight place (drawn in to their shortest); None: as they are."""
+        return min(self.cfg.extensions_m) if tight else None
+
+    def _clearance(self, tight: bool | None = None) -> float:
+        """The clearance kept at a tight place or not (by default, the move under way's): the arms' full
+        reach, or drawn in."""
+        return clearance(self.cfg, self._arms(self.tight if tight is None else tight))
 
     def _add_view(self, w: Wall) -> None:
         here = self.pose[:2].copy()
@@ -777,7 +781,7 @@ class FastPlanner:
             gap = -float(w.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
             tight_heard = any(float(np.linalg.norm(t.places[-1] - q)) < ARRIVED_M for q in self.tight_places)
             for tight in (True, False) if tight_heard else (False, True):
-                c = clearance(self.cfg, min(self.cfg.extensions_m) if tight else None)
+                c = self._clearance(tight)
                 nearer = min(0.5 * k, gap - c - 0.1)
                 points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
                 if tight:  # a short wall: just past the places it was heard from, either way
