@@ -101,27 +101,42 @@ def test_the_base_stops_at_contact_and_says_so():
 
 
 def test_arms_drawn_in_before_a_move_let_the_base_go_nearer_a_wall_than_they_reach_out():
-    """A move that asks for the arms in (``Move.arms_m``: a listening place beside a short wall; the mission
-    draws them in, ``Acquirer.draw_in``, before it) gets there; with the arms out it stops at contact.
-    Drawing them in costs rig time, once."""
+    """A move that asks for the arms in (``Move.arms_m``: a listening place beside a short wall) gets there:
+    the mission draws them in (``Acquirer.draw_in``) before the base moves; with the arms out it stops at
+    contact. Drawing them in costs rig time, once."""
     from roomhear_svc.contracts.messages import ArmsSet
-    from roomhear_svc.mission import Acquirer, Counters, MissionLog, drive
-    from roomhear_svc.planning.base import Move, clearance
+    from roomhear_svc.mission import Acquirer, Counters
+    from roomhear_svc.planning.base import Finish, MapState, Move, MoveResult, clearance
+
+    class OneMove:  # a planner that drives 0.5 m ahead, towards x = 0 from 0.8 m, and stops
+        def __init__(self, arms: float | None) -> None:
+            self.map, self.arms = MapState(), arms
+            self.result: MoveResult | None = None
+
+        def start(self) -> Move:
+            return Move(0.5, 0.0, arms_m=self.arms)
+
+        def observe(self, obs: MoveResult) -> Finish:
+            self.result = obs
+            return Finish(False, "one move")
 
     cfg = MissionConfig(seed=0)
     for arms in (None, 0.15):
         rig = sim_rig({"room": RECT, "seed": 0, "start": [0.8, 2.5], "heading_deg": 180.0}, {})
         rig.arms.set(ArmsSet(rotation_rad=0.0, extensions_m=[0.5] * 4))
-        k = Counters()
-        acq = Acquirer(rig.arms, rig.audio, cfg, k)
-        if arms is not None:
-            acq.draw_in(arms)
-            spent = k.rig_time_s
-            acq.draw_in(arms)
-            assert spent > 0 and k.rig_time_s == spent and rig.arms.state().extensions_m == [0.15] * 4
-        out = drive(rig.base, Move(0.5, 0.0, arms_m=arms), MissionLog(), cfg, None)  # ahead, to 0.3 m from x = 0
-        assert out.contact == (arms is None)
+        planner = OneMove(arms)
+        run_mission(rig.base, rig.arms, rig.audio, cfg, planner=planner)  # type: ignore[arg-type]
+        assert planner.result is not None and planner.result.contact == (arms is None)
         assert rig.world.pose[0] == pytest.approx(0.3 if arms else clearance(cfg) - 0.05, abs=2e-3)
+        assert rig.arms.state().extensions_m == [arms or 0.5] * 4
+    rig = sim_rig({"room": RECT, "seed": 0, "start": [0.8, 2.5], "heading_deg": 180.0}, {})
+    rig.arms.set(ArmsSet(rotation_rad=0.0, extensions_m=[0.5] * 4))
+    k = Counters()
+    acq = Acquirer(rig.arms, rig.audio, cfg, k)
+    acq.draw_in(0.15)
+    spent = k.rig_time_s
+    acq.draw_in(0.15)
+    assert spent > 0 and k.rig_time_s == spent
 
 
 def test_a_move_asked_to_face_its_way_ends_facing_it_and_turns_once():
