@@ -91,6 +91,7 @@ ROOMS = {
     "L": L_ROOM["corners"],
     "T": [[2, 0], [5, 0], [5, 3], [7, 3], [7, 5], [0, 5], [0, 3], [2, 3]],
     "U": [[0, 0], [6, 0], [6, 5], [4.3, 5], [4.3, 2.2], [1.7, 2.2], [1.7, 5], [0, 5]],
+    "notch": [[0, 0], [3.2, 0], [3.2, 1.8], [2.3, 1.8], [2.3, 4], [0, 4]],  # an L of 3.2 x 4 m, 0.9 m notch
 }
 
 
@@ -126,11 +127,14 @@ def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan():
     far end of its lower arm) and a T from one end of its bar (whose four walls close a 7 x 2 m rectangle by
     Theorem 1, every corner shown; its stem's far wall, heard through the bar's wall, holds it open):
     every corner, reflex ones included, against the simulator's polygon, and the success says it is a floor
-    plan of segments. The missions run two at a time (they are independent and each is deterministic).
+    plan of segments. And an L with a 0.9 m notch from (1.0, 3.0), which said success on its 3.2 x 4 m
+    bounding rectangle when its reflex wall, heard from two places, was set aside as a stray after four
+    stops on the way to where it was to be heard again (none of them there).
+    The missions run two at a time (they are independent and each is deterministic).
     (A U with 1.7 m arms, ``ROOMS["U"]``, is not mapped yet: its two arms' end walls share one line.)"""
     from concurrent.futures import ProcessPoolExecutor
 
-    cases = [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0))]
+    cases = [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0)), ("notch", (1.0, 3.0))]
     with ProcessPoolExecutor(2) as pool:
         for (name, start), (res, truth) in zip(cases, pool.map(_map_room, cases), strict=True):
             assert res["success"], (name, start, res["reason"])
@@ -138,6 +142,24 @@ def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan():
             assert len(res["corners"]) == len(ROOMS[name]) and res["errors"]["shape_correct"], (name, start)
             assert res["errors"]["max_corner_error_m"] < 0.01, (name, start)
             _on_true_walls(res, ROOMS[name], truth)
+
+
+def test_a_candidate_is_missed_only_where_it_was_to_be_heard_again_not_on_the_way_there():
+    """A stop short of the point a candidate is to be heard from, and nearer it than before, is on the way:
+    no miss. Arrived there, or no nearer, and not heard: one miss."""
+    p = closed_box()
+    t = Track([(1, Wall(0.0, 1.0))], [np.array([0.0, 0.0])], [0.0])
+    p.tracks.append(t)
+    point = np.array([0.0, 1.5])
+    p.stop_no = 2
+    for y, misses in ((0.5, 0), (1.0, 0), (1.0, 1), (1.0, 1), (1.48, 2)):
+        p.following, p.pose = (t, point), np.array([0.0, y, 0.0])
+        p._count_miss()
+        assert t.misses == misses, y
+    t.views.append((2, Wall(0.0, 1.0)))  # heard at this stop: no miss, wherever the robot is
+    p.following, p.pose = (t, point), np.array([0.0, 0.2, 0.0])
+    p._count_miss()
+    assert t.misses == 2 and not t.stray
 
 
 @pytest.mark.slow

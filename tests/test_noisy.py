@@ -273,6 +273,7 @@ def test_a_candidate_not_heard_again_from_beside_where_it_was_heard_is_a_stray_a
         goals.append(float(goal @ tangent))
         assert float(goal @ cut.normal) == pytest.approx(0.0)  # beside the place it was heard from
         p.stop_no += 1  # the stop there: the candidate not heard
+        p.pose = np.array([goal[0], goal[1], 0.0])
         p._count_miss()
     assert np.sign(goals) == pytest.approx([1, -1, 1, -1]) and np.abs(goals) == pytest.approx([0.3, 0.6, 0.9, 1.2])
     assert p._follow_candidate() is None and p.map.open_candidates(*p._tols()) == []

@@ -155,6 +155,7 @@ class Track:
     places: list[np.ndarray] = field(default_factory=list)  # where each view was heard from
     driven_m: list[float] = field(default_factory=list)  # the path length at each view
     misses: int = 0  # stops sent to hear it again that did not (reset by a new view)
+    nearest_m: float = math.inf  # how near the robot has got to the point it is sent to hear it from
 
     @property
     def wall(self) -> Wall:
@@ -217,7 +218,7 @@ class FastPlanner:
         self.corner_tries: dict[tuple[int, int], int] = {}
         self.corner_goal: Goal | None = None
         self.unchecked: list[tuple[int, int]] = []
-        self.following: Track | None = None  # the candidate the last move went to hear again
+        self.following: tuple[Track, np.ndarray] | None = None  # the candidate the last move went to hear, where
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
         self.reach_tries: dict[tuple[int, int], int] = {}
         self.reach_goal: Goal | None = None
@@ -780,7 +781,8 @@ class FastPlanner:
             k = len(t.places) + t.misses
             gap = -float(w.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
             tight_heard = any(float(np.linalg.norm(t.places[-1] - q)) < ARRIVED_M for q in self.tight_places)
-            for tight in (True, False) if tight_heard else (False, True):
+            # arms drawn in first where it was heard so, or where two stops with them out missed it
+            for tight in (True, False) if tight_heard or t.misses >= 2 else (False, True):
                 c = self._clearance(tight)
                 nearer = min(0.5 * k, gap - c - 0.1)
                 points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
@@ -794,7 +796,7 @@ class FastPlanner:
                     points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
                 points = [q for q in points if self._reachable(here, q, c)]
                 if points:
-                    self.following, self.tight = t, tight
+                    self.following, self.tight = (t, points[0]), tight
                     return points[0]
         return None
 
@@ -841,10 +843,19 @@ class FastPlanner:
         return near
 
     def _count_miss(self) -> None:
-        """The stop the last move went to for a candidate: if it did not hear it, one miss more."""
-        t, self.following = self.following, None
-        if t is not None and self.stop_no not in t.stops:
-            t.misses += 1
+        """The stop the last move went to for a candidate: if it did not hear it there, one miss more. A stop
+        short of that point, nearer than any before, is on the way and no miss (a move is one step: a miss
+        counted on the way would send the next step back, and the candidate be set aside unheard)."""
+        sent, self.following = self.following, None
+        if sent is not None and self.stop_no not in sent[0].stops:
+            t, point = sent
+            dist = float(np.linalg.norm(point - self.pose[:2]))
+            if dist > ARRIVED_M * 1.5 and dist < t.nearest_m - 0.05:
+                t.nearest_m = dist
+            else:
+                t.misses, t.nearest_m = t.misses + 1, math.inf
+        elif sent is not None:
+            sent[0].nearest_m = math.inf
         self.map.strays = [t.wall for t in self.tracks if t.stray]
 
     def _follow_candidate(self) -> np.ndarray | None:
@@ -854,8 +865,9 @@ class FastPlanner:
         for t in self._unconfirmed():
             if t.stray or np.all(t.wall.signed_distance(poly.corners) <= 1e-3):
                 continue  # not a wall, or it cuts nothing off the room
-            self.following = t
-            return t.strip_step()
+            point = t.strip_step()
+            self.following = (t, point)
+            return point
         return None
 
     def _follow_young(self) -> np.ndarray | None:
