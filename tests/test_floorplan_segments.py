@@ -217,6 +217,36 @@ def test_a_known_wall_stands_where_it_was_heard_so_sound_and_the_robot_pass_its_
     assert math.isclose(float(moved.wall.signed_distance(np.array([0.0, 0.0]))[0]), -2.0)
 
 
+def test_the_way_from_one_arm_of_a_u_to_the_other_goes_round_the_inner_walls_and_keeps_the_clearance():
+    """In the U, from its right arm to its left: the straight way meets the inner wall x = 4.3, so the way
+    starts down the right arm, below the inner walls' ends; followed leg by leg (each a straight run the
+    walls allow), it reaches the left arm. Walled in, there is no way."""
+    from roomhear_svc.estimation.floorplan import Stretch
+    from roomhear_svc.planning.floorplan import clear_run, route
+
+    def stand(a: tuple[float, float], b: tuple[float, float], normal: tuple[float, float]) -> Stretch:
+        n = np.asarray(normal, dtype=float)
+        return Stretch(canonical(n, float(n @ np.asarray(a, dtype=float))), np.asarray(a, float), np.asarray(b, float))
+
+    inner = [stand((4.3, 2.2), (4.3, 5.0), (1.0, 0.0)), stand((1.7, 2.2), (4.3, 2.2), (0.0, 1.0))]
+    inner.append(stand((1.7, 2.2), (1.7, 5.0), (-1.0, 0.0)))
+    c, here, goal = 0.57, np.array([5.1, 4.0]), np.array([0.85, 4.0])
+    visited = np.array([[3.0, 1.0], [5.1, 4.0], [0.85, 1.0]])
+    first = route(here, goal, inner, c, visited)
+    assert first is not None and first[1] < 2.2 - c + 0.1  # below the inner walls' ends
+    for _ in range(6):  # leg by leg, as the planner goes
+        q = route(here, goal, inner, c, visited)
+        if q is None:
+            break
+        gap = float(np.linalg.norm(q - here))
+        assert clear_run(here, (q - here) / gap, inner, c, gap) >= gap - 1e-6
+        here = q
+    assert np.linalg.norm(here - goal) < 1e-9
+    box = [stand((0.0, 0.0), (6.0, 0.0), (0.0, -1.0)), stand((6.0, 0.0), (6.0, 5.0), (1.0, 0.0))]
+    box += [stand((6.0, 5.0), (0.0, 5.0), (0.0, 1.0)), stand((0.0, 5.0), (0.0, 0.0), (-1.0, 0.0))]
+    assert route(np.array([3.0, 2.5]), np.array([8.0, 2.5]), box, c, np.array([[3.0, 2.5], [8.0, 2.5]])) is None
+
+
 def test_an_unheard_short_wall_leaves_the_ends_of_its_neighbours_free_and_says_which_way_the_room_lies():
     """An L whose reflex wall at y = 2 is 0.8 m long, never heard (too near the arm's end wall to stand in
     front of with the arms out): the plan stays open at the end wall's top and the reflex wall's foot, each

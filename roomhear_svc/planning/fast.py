@@ -92,6 +92,7 @@ from roomhear_svc.planning.floorplan import (
     is_reflex,
     opening_crossings,
     reflex_listening_points,
+    route,
 )
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
@@ -650,10 +651,12 @@ class FastPlanner:
         reflex corner, bumped into on the way to a corner the polygon has and the room has not), and
         neighbouring walls so nearly parallel that they may be one wall confirmed twice (odometry
         drift the relocalisation did not catch: seen in noisy3d, 24 cm off). On a floor plan, also sound
-        heard through its walls (``heard_through``): the convex polygon names that only in a failure,
-        as it fires now and then in convex rooms; a floor plan was entered on such evidence, and closes
-        only where none is left. The convex polygon holds against a wall heard beyond it as strongly and
-        from as many places as a wall is confirmed (``walls_beyond``: a T's stem through its bar's wall)."""
+        heard through its walls among the stops' strong clusters (``heard_through`` on them, from two
+        places): the convex polygon names that only in a failure, as it fires now and then in convex
+        rooms; a floor plan was entered on such evidence, and closes only where none is left. Faint
+        images are left out: a U's late echoes (beyond the third order) read as walls 10 m past its
+        arms' unheard ends. The convex polygon holds against a wall heard beyond it as strongly and from
+        as many places as a wall is confirmed (``walls_beyond``: a T's stem through its bar's wall)."""
         poly = self.map.polygon
         assert poly is not None
         why = []
@@ -678,7 +681,7 @@ class FastPlanner:
                     f"walls meeting at ({x:.2f}, {y:.2f}) m turn by {turn:.1f} degrees only: one wall heard twice"
                     f" through drift, or a corner too shallow to tell (under {SHALLOW_DEG:g})"
                 )
-        if self.plan and heard_through(poly, self.map.examined, self.places, self.images):
+        if self.plan and heard_through(poly, self.map.examined, self.places, self.loud):
             why.append("sound heard through the floor plan's walls")
         elif not self.plan:
             beyond = beyond_reason(walls_beyond(poly, self.map.examined, self.places, self.loud))
@@ -929,8 +932,13 @@ class FastPlanner:
         dist = float(np.linalg.norm(d))
         if dist <= ARRIVED_M / 2:
             return None
-        for u in self._ways(d, obstacles):
-            s = min(self._reach(u, obstacles), dist)
+        q = self._round_walls(goal)
+        ways = [(u, dist) for u in self._ways(d, obstacles)]
+        if q is not None:  # round a wall first, no farther than the way's turn
+            gap = float(np.linalg.norm(q - self.pose[:2]))
+            ways = [(u, gap) for u in self._open_ways([(q - self.pose[:2]) / gap])] + ways
+        for u, limit in ways:
+            s = min(self._reach(u, obstacles), limit)
             drift = self._drift_bound(self.driven_m - self.listened_m + s)[1]
             if drift > TRANSIT_DRIFT_M and self.driven_m > self.listened_m:
                 return None
@@ -966,6 +974,20 @@ class FastPlanner:
                 out.append((abs(along), v / float(np.linalg.norm(v))))
         out.sort(key=lambda p: -p[0])
         return self._open_ways([v for _, v in out] + [unit])
+
+    def _round_walls(self, goal: np.ndarray) -> np.ndarray | None:
+        """On a floor plan, where a wall stands across the straight way to ``goal``: the first point of the
+        way round it (``planning.floorplan.route``). None if the straight way is clear or no way round is
+        known."""
+        if not self.plan:
+            return None
+        here, stands, c = self.pose[:2], [st for sts in self.stands for st in sts], self._clearance()
+        d = goal - here
+        dist = float(np.linalg.norm(d))
+        if dist < 1e-6 or clear_run(here, d / dist, stands, c, dist) >= dist - 1e-6:
+            return None
+        q = route(here, goal, stands, c, np.asarray(self.visited))
+        return None if q is None or float(np.linalg.norm(q - here)) < 1e-6 else q
 
     def _open_ways(self, ways: list[np.ndarray]) -> list[np.ndarray]:
         """On a floor plan, the ways not within 60 degrees of one that ran into something from here: the map
@@ -1018,7 +1040,8 @@ class FastPlanner:
         dist = float(np.linalg.norm(d))
         candidates = []
         if dist > 0.2:
-            candidates.append(d / dist)
+            q = self._round_walls(goal)
+            candidates += [d / dist] if q is None else [(q - here) / float(np.linalg.norm(q - here)), d / dist]
         candidates += [np.array([math.cos(a0 + k * math.pi / 4), math.sin(a0 + k * math.pi / 4)]) for k in range(8)]
         for u in self._open_ways(candidates):
             s = self._reach(u, obstacles)

@@ -11,6 +11,7 @@ the robot goes through those openings to hear what lies beyond.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -100,3 +101,85 @@ def inside_clear(poly: Polygon, p: np.ndarray, clearance_m: float) -> bool:
     dy = np.where(crosses, b[:, 1] - a[:, 1], 1.0)
     x = a[:, 0] + (p[1] - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
     return bool(np.sum(crosses & (x > p[0])) % 2)
+
+
+ROUTE_CELL_M = 0.1  # the grid a route is searched on
+ROUTE_MARGIN_M = 1.0  # ... around the places it may use: where the robot has been, and the goal
+
+
+def route(
+    here: np.ndarray, goal: np.ndarray, stands: Sequence[Stretch], clearance_m: float, places: np.ndarray
+) -> np.ndarray | None:
+    """Where to head for first on the way to ``goal`` round the walls where they stand: the farthest point
+    of the shortest way (on a grid, 8-connected, kept ``clearance_m`` from every stretch as ``clear_run``
+    keeps it) that the robot reaches from ``here`` in a straight line. None if no way is known.
+
+    A floor plan's listening point is often behind a wall from where the robot is (the other arm of a U):
+    the straight way stops at the wall, and a step along it goes nowhere. The way is searched within the
+    box of the places the robot has been, so it runs through space it knows."""
+    pts = np.vstack([places, here, goal])
+    lo, hi = pts.min(axis=0) - ROUTE_MARGIN_M, pts.max(axis=0) + ROUTE_MARGIN_M
+    nx, ny = (np.ceil((hi - lo) / ROUTE_CELL_M).astype(int) + 1).tolist()
+    xs, ys = lo[0] + ROUTE_CELL_M * np.arange(nx), lo[1] + ROUTE_CELL_M * np.arange(ny)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    free = np.ones((nx, ny), dtype=bool)
+    keep = clearance_m + ROUTE_CELL_M / 2  # a cell's centre this far: the whole cell keeps the clearance
+    for st in stands:
+        w, d = st.wall, st.b - st.a
+        length = float(np.linalg.norm(d))
+        along = ((gx - st.a[0]) * d[0] + (gy - st.a[1]) * d[1]) / max(length, 1e-9)
+        across = gx * w.normal[0] + gy * w.normal[1] - w.offset_m
+        free &= ~((np.abs(across) < keep) & (along > -keep) & (along < length + keep))
+    start, end = (_cell(p, lo, (nx, ny)) for p in (here, goal))
+    free[start] = True
+    if not free[end]:
+        return None
+    way = _shortest_way(free, start, end)
+    if way is None:
+        return None
+    path = [lo + ROUTE_CELL_M * np.asarray(c, dtype=float) for c in way]
+    path[-1] = np.asarray(goal, dtype=float)
+    for q in reversed(path[1:]):
+        gap = q - here
+        dist = float(np.linalg.norm(gap))
+        if dist > 1e-6 and clear_run(here, gap / dist, stands, clearance_m, dist) >= dist - 1e-6:
+            return q
+    return path[1] if len(path) > 1 else None
+
+
+def _cell(p: np.ndarray, lo: np.ndarray, shape: tuple[int, int]) -> tuple[int, int]:
+    i, j = np.clip(np.round((p - lo) / ROUTE_CELL_M).astype(int), 0, np.asarray(shape) - 1).tolist()
+    return i, j
+
+
+def _shortest_way(free: np.ndarray, start: tuple[int, int], end: tuple[int, int]) -> list[tuple[int, int]] | None:
+    """The free cells from ``start`` to ``end``, 8-connected (diagonals cost sqrt 2); None if cut off."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    nx, ny = free.shape
+    ids = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, costs = [], [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        (ax, bx), (ay, by) = _shifted(nx, dx), _shifted(ny, dy)
+        both = free[ax, ay] & free[bx, by]
+        rows.append(ids[ax, ay][both])
+        cols.append(ids[bx, by][both])
+        costs.append(np.full(int(both.sum()), math.hypot(dx, dy)))
+    r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(costs)
+    graph = coo_matrix((w, (r, c)), shape=(nx * ny, nx * ny)).tocsr()
+    s, e = int(ids[start]), int(ids[end])
+    dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
+    if not np.isfinite(dist[e]):
+        return None
+    out, k = [], e
+    while k != s and k >= 0:
+        out.append(k)
+        k = int(pred[k])
+    out.append(s)
+    return [divmod(k, ny) for k in reversed(out)]
+
+
+def _shifted(n: int, k: int) -> tuple[slice, slice]:
+    """The index ranges ``i`` and ``i + k`` over ``range(n)`` where both are in it."""
+    return (slice(0, n - k), slice(k, n)) if k >= 0 else (slice(-k, n), slice(0, n + k))
