@@ -130,11 +130,12 @@ def test_rooms_that_are_not_convex_are_mapped_as_their_floor_plan():
     plan of segments. And an L with a 0.9 m notch from (1.0, 3.0), which said success on its 3.2 x 4 m
     bounding rectangle when its reflex wall, heard from two places, was set aside as a stray after four
     stops on the way to where it was to be heard again (none of them there).
-    The missions run two at a time (they are independent and each is deterministic).
-    (A U with 1.7 m arms, ``ROOMS["U"]``, is not mapped yet: its two arms' end walls share one line.)"""
+    And a U with 1.7 m arms from its left arm, its arms' end walls on one line (the robot goes round
+    the inner walls to the other arm). The missions run two at a time (they are independent and each
+    is deterministic)."""
     from concurrent.futures import ProcessPoolExecutor
 
-    cases = [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0)), ("notch", (1.0, 3.0))]
+    cases = [("L", (1.5, 1.5)), ("L", (4.5, 1.5)), ("T", (1.0, 4.0)), ("notch", (1.0, 3.0)), ("U", (0.85, 3.5))]
     with ProcessPoolExecutor(2) as pool:
         for (name, start), (res, truth) in zip(cases, pool.map(_map_room, cases), strict=True):
             assert res["success"], (name, start, res["reason"])
