@@ -163,6 +163,20 @@ def test_a_candidate_is_missed_only_where_it_was_to_be_heard_again_not_on_the_wa
     assert t.misses == 2 and not t.stray
 
 
+def test_a_transit_that_has_driven_twice_the_way_and_a_metre_more_stops_to_listen():
+    """Two ways round a wall, each step turning back, kept a polygon trial driving for ever (odometry
+    without drift never stops a transit): past twice the straight way from the last stop, and a metre
+    more, the robot listens where it is."""
+    p = closed_box()
+    p.map.stops = [np.zeros(3)]
+    p.pose, p.listened_m = np.array([0.5, 0.0, 0.0]), 0.0
+    goal = np.array([1.5, 0.0])
+    p.driven_m = 0.5
+    assert p._step_to(goal, p.map.walls()) is not None
+    p.driven_m = 2 * 1.5 + 1.0 + 0.01
+    assert p._step_to(goal, p.map.walls()) is None
+
+
 @pytest.mark.slow
 def test_an_l_room_cut_short_by_its_stop_budget_names_what_it_leaves_open():
     world = {"room": L_ROOM, "seed": 4, "engine": "fast", "start": [1.5, 1.5], "heading_deg": 10.0}

@@ -107,6 +107,8 @@ END_BACK_M = 0.35  # in front of a free end, this far back along its part: a wal
 TIGHT_STEP_M = 0.22  # along a wall heard from a tight place: just over what makes views independent
 BACK_OFF_M = 0.4  # back from a contact made on the way to a listening point, before listening
 TRANSIT_DRIFT_M = 0.05  # on the way to one, listen before the odometry may have drifted more than this
+TRANSIT_DETOUR = 2.0  # ... or before the way driven since the last stop is this many times as long as the
+TRANSIT_SLACK_M = 1.0  # straight way from there to the point, and this much more (a way round walls is)
 FOLLOW_TRIES = 4  # stops listening along a candidate that cuts the room, not hearing it, before it is a stray
 # in noise a far wall's image is found by far fewer orientations than a near one's: there a cluster
 # counts from a quarter of the best one's support (still three configurations, StopParams.min_support);
@@ -932,6 +934,9 @@ class FastPlanner:
         dist = float(np.linalg.norm(d))
         if dist <= ARRIVED_M / 2:
             return None
+        since = float(np.linalg.norm(goal - self.map.stops[-1][:2])) if self.map.stops else dist
+        if self.driven_m - self.listened_m > TRANSIT_DETOUR * since + TRANSIT_SLACK_M:
+            return None  # going round in circles (two ways round a wall, each step turning back): listen
         q = self._round_walls(goal)
         ways = [(u, dist) for u in self._ways(d, obstacles)]
         if q is not None:  # round a wall first, no farther than the way's turn
