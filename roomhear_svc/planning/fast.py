@@ -934,7 +934,7 @@ class FastPlanner:
         dist = float(np.linalg.norm(d))
         if dist <= ARRIVED_M / 2:
             return None
-        since = float(np.linalg.norm(goal - self.map.stops[-1][:2])) if self.map.stops else dist
+        since = float(np.linalg.norm(goal - self.map.stops[-1][:2])) if self.map.stops else math.inf
         if self.driven_m - self.listened_m > TRANSIT_DETOUR * since + TRANSIT_SLACK_M:
             return None  # going round in circles (two ways round a wall, each step turning back): listen
         q = self._round_walls(goal)
