@@ -15,6 +15,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from roomhear_svc.estimation.floorplan import Stretch, reflex_corners
 from roomhear_svc.estimation.walls import HeardEcho, Polygon, Wall, approx_equal
@@ -154,9 +156,6 @@ def _cell(p: np.ndarray, lo: np.ndarray, shape: tuple[int, int]) -> tuple[int, i
 
 def _shortest_way(free: np.ndarray, start: tuple[int, int], end: tuple[int, int]) -> list[tuple[int, int]] | None:
     """The free cells from ``start`` to ``end``, 8-connected (diagonals cost sqrt 2); None if cut off."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     nx, ny = free.shape
     ids = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, costs = [], [], []
