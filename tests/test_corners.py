@@ -184,3 +184,22 @@ def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_o
     assert np.array([back.dx_m, back.dy_m]) @ towards < 0  # the way it came
     assert isinstance(touched.observe(MoveResult(np.array([0.88, 0.86, 0.0]), 0.4, False)), Scan)
     assert touched.transit is None and not touched.transits  # and from now on after every step
+
+
+def test_a_way_that_ran_into_something_is_not_tried_again_from_there_in_a_convex_room_too() -> None:
+    """An L's reflex corner stands in the way to its bounding box's middle before the planner knows the room
+    is not convex: a move that stopped in contact there must not be repeated from the same place."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.planning.base import Move, MoveResult, Scan
+    from roomhear_svc.planning.fast import FastPlanner
+
+    for seed in range(12):
+        pl = FastPlanner(MissionConfig(seed=seed, planner="fast"))
+        pl.pose = np.array([1.0, 1.0, 0.0])
+        first = pl._move(0.5, 0.0)
+        assert isinstance(first, Move) and not pl.plan
+        assert isinstance(pl.observe(MoveResult(np.array([1.1, 1.0, 0.0]), 0.1, True)), Scan)
+        for _ in range(3):
+            again = pl._next_move([])
+            assert isinstance(again, Move)
+            assert again.dx_m / math.hypot(again.dx_m, again.dy_m) < 0.5  # not within 60 degrees of +x

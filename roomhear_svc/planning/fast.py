@@ -995,10 +995,9 @@ class FastPlanner:
         return None if q is None or float(np.linalg.norm(q - here)) < 1e-6 else q
 
     def _open_ways(self, ways: list[np.ndarray]) -> list[np.ndarray]:
-        """On a floor plan, the ways not within 60 degrees of one that ran into something from here: the map
-        lacks what stopped it, and the same move would stop again."""
-        if not self.plan:
-            return ways
+        """The ways not within 60 degrees of one that ran into something from here: the map lacks what
+        stopped it, and the same move would stop again (an L's reflex corner, before its walls are heard,
+        stops every move towards the polygon's middle)."""
         here = self.pose[:2]
         stopped = [m for p, m in self.blocked if float(np.linalg.norm(p - here)) < ARRIVED_M]
         return [u for u in ways if all(float(u @ m) < 0.5 for m in stopped)]
