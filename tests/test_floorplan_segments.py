@@ -269,6 +269,23 @@ def test_an_unheard_short_wall_leaves_the_ends_of_its_neighbours_free_and_says_w
     assert free_ends([s for w in lines for s in segments_of(w, heard)]) == []
 
 
+def test_a_wall_two_ends_reach_for_leaves_one_of_them_free():
+    """An L whose stub (1.6 x 0.9 m) the robot has not entered: its wall x = 1.59 unheard. Each end beside
+    the stub has a wall within reach alone (the top wall's end the right wall, the reflex wall's end the
+    left wall), but not both at once: the stub is where the plan goes on, and an end there is free."""
+    from roomhear_svc.estimation.floorplan import free_ends
+
+    corners = np.array([[0, 0], [2.26, 0], [2.26, 3.06], [1.59, 3.06], [1.59, 3.95], [0, 3.95]], dtype=float)
+    main = [p for p in places_in(corners, step=0.25, margin=0.35) if p[1] < 2.9]
+    heard = echoes(corners, main)
+    lines = true_lines(corners)
+    stub = next(w for w in lines if abs(w.offset_m - 1.59) < 1e-9 and abs(math.cos(w.angle_rad)) > 0.99)
+    assert not segments_of(stub, heard)  # not heard from the main part
+    ends = free_ends([s for w in lines for s in segments_of(w, heard)])
+    near = [_point_segment(e[0], corners[3], corners[4]) for e in ends]
+    assert len(ends) == 2 and max(near) < 0.3  # the two ends beside the unheard wall
+
+
 def test_sound_through_a_wall_holds_the_plan_open_but_a_crossing_where_two_lines_meet_does_not():
     """A path that crossed the L's reflex wall line y = 3 right beside the wall x = 0 lies on both lines:
     no evidence against x = 0. Sound through x = 0 anywhere else is: no plan with that edge."""

@@ -224,13 +224,25 @@ def free_ends(segments: Sequence[Segment], tol_m: float = 0.05) -> list[tuple[np
     """Where an open plan goes on unheard: the ends of heard parts that no other wall meets within ``JOIN_M``
     (past both parts), each as (the end, the way out of the part there, its inward normal). The wall that
     turns there was not heard: a short wall at a reflex corner, too near the room's other walls to stand in
-    front of with the arms out, is heard from in front of its neighbour's end."""
+    front of with the arms out, is heard from in front of its neighbour's end.
+
+    Also the ends the walls' one-to-one joining leaves without a partner (the choice that extends the
+    parts least, as ``close_floor_plan`` makes it): each end alone may have a wall near it to meet, the
+    same wall for two ends (an L's short reflex wall unheard, both walls beside it reaching for the end
+    wall that only one of them meets)."""
     cost, _ = _successor_costs(segments, tol_m)
+    no_succ = {i for i in range(len(segments)) if float(np.min(cost[i])) > JOIN_M}  # none near where it ends
+    no_pred = {i for i in range(len(segments)) if float(np.min(cost[:, i])) > JOIN_M}  # ... where it starts
+    if len(segments) >= 2:
+        rows, cols = linear_sum_assignment(cost)
+        unpaired = cost[rows, cols] >= UNREACHABLE
+        no_succ |= set(rows[unpaired].tolist())
+        no_pred |= set(cols[unpaired].tolist())
     out = []
     for i, seg in enumerate(segments):
-        if float(np.min(cost[i])) > JOIN_M:  # no successor near where it ends
+        if i in no_succ:
             out.append((seg.at(seg.hi_m), seg.direction, -seg.normal))
-        if float(np.min(cost[:, i])) > JOIN_M:  # no predecessor near where it starts
+        if i in no_pred:
             out.append((seg.at(seg.lo_m), -seg.direction, -seg.normal))
     return out
 
