@@ -163,6 +163,28 @@ def test_a_candidate_is_missed_only_where_it_was_to_be_heard_again_not_on_the_wa
     assert t.misses == 2 and not t.stray
 
 
+def test_a_short_wall_heard_from_a_tight_place_is_listened_for_again_within_the_stretch_it_was_heard_along():
+    """A 0.76 m wall at y = 1.97 (an L's reflex wall over its narrow arm), heard twice, arms drawn in, from
+    places 0.2 m apart along it: past those places its reflection points run off its end, so on a floor
+    plan the robot listens next from farther back, between them; the follow-up of a convex room's
+    candidate steps along its strip instead."""
+    p = closed_box()
+    wall = Wall(math.pi / 2, 1.97)
+    places = [np.array([2.52, 1.6]), np.array([2.71, 1.6])]  # as near as the arms drawn in let it
+    t = Track([(12, wall), (19, wall)], places, [0.0, 1.0])
+    p.tracks.append(t)
+    p.stop_no, p.pose, p.plan = 20, np.array([2.71, 1.6, 0.0]), True
+    p.tight_places = [places[-1].copy()]
+    q = p._listen_again(t)
+    assert q is not None and p.tight and p.following == (t, q)
+    assert 2.52 <= q[0] <= 2.71  # within where it was heard along it
+    assert q[1] < 1.6 - 0.2  # farther back than either place
+    assert min(float(np.linalg.norm(q - x)) for x in places) >= 0.2  # a third place, apart from both
+    p.plan = False
+    follow = p._follow_candidate()
+    assert follow is not None and abs(float(follow[1]) - 1.6) < 1e-9  # along the strip, at the same distance
+
+
 def test_a_transit_that_has_driven_twice_the_way_and_a_metre_more_stops_to_listen():
     """Two ways round a wall, each step turning back, kept a polygon trial driving for ever (odometry
     without drift never stops a transit): past twice the straight way from the last stop, and a metre

@@ -773,36 +773,53 @@ class FastPlanner:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
 
     def _confirm_beyond(self) -> np.ndarray | None:
-        """A wall heard lately, not yet from three places, where the plan is open: listen again nearer to it,
-        on the way its echo came (a wall heard through an opening is heard from the far side of it), else
-        beside where it was heard, along it; never where the way there meets a wall of the map. Where the
-        walls beside leave the arms no room (a short wall, heard from a tight place), in shorter steps with
-        the arms drawn in."""
-        here = self.pose[:2]
+        """A wall heard lately, not yet from three places, where the plan is open: listen to it again
+        (``_listen_again``)."""
         young = [t for t in self._unconfirmed() if not t.stray and self.stop_no - max(t.stops) <= YOUNG_RECENT_STOPS]
         for t in sorted(young, key=lambda t: (-t.independent(), -len(t.views), -max(t.stops))):
-            w = t.wall
-            tangent = np.array([-w.normal[1], w.normal[0]])
-            k = len(t.places) + t.misses
-            gap = -float(w.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
-            tight_heard = any(float(np.linalg.norm(t.places[-1] - q)) < ARRIVED_M for q in self.tight_places)
-            # arms drawn in first where it was heard so, or where two stops with them out missed it
-            for tight in (True, False) if tight_heard or t.misses >= 2 else (False, True):
-                c = self._clearance(tight)
-                nearer = min(0.5 * k, gap - c - 0.1)
-                points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
-                if tight:  # a short wall: just past the places it was heard from, either way
-                    along = [float(q @ tangent) for q in t.places]
-                    points += [
-                        t.places[-1] + (x - float(t.places[-1] @ tangent)) * tangent
-                        for x in (max(along) + TIGHT_STEP_M, min(along) - TIGHT_STEP_M)
-                    ]
-                else:
-                    points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
-                points = [q for q in points if self._reachable(here, q, c)]
-                if points:
-                    self.following, self.tight = (t, points[0]), tight
-                    return points[0]
+            point = self._listen_again(t)
+            if point is not None:
+                return point
+        return None
+
+    def _listen_again(self, t: Track) -> np.ndarray | None:
+        """Where to hear candidate ``t`` again on a floor plan: nearer to it, on the way its echo came (a wall
+        heard through an opening is heard from the far side of it), else beside where it was heard, along
+        it; never where the way there meets a wall of the map. Where the walls beside leave the arms no
+        room (a short wall, heard from a tight place), in shorter steps with the arms drawn in, or farther
+        back within the stretch it was heard along (a short wall's reflection points stay on it there).
+        None if no such place can be reached."""
+        here = self.pose[:2]
+        w = t.wall
+        tangent = np.array([-w.normal[1], w.normal[0]])
+        k = len(t.places) + t.misses
+        gap = -float(w.signed_distance(t.places[-1])[0])  # how far inside the wall it was heard from
+        tight_heard = any(float(np.linalg.norm(t.places[-1] - q)) < ARRIVED_M for q in self.tight_places)
+        # arms drawn in first where it was heard so, or where two stops with them out missed it
+        for tight in (True, False) if tight_heard or t.misses >= 2 else (False, True):
+            c = self._clearance(tight)
+            nearer = min(0.5 * k, gap - c - 0.1)
+            points = [t.places[-1] + nearer * w.normal] if nearer >= 0.2 else []
+            if tight:  # a short wall: just past the places it was heard from, either way, or back from it
+                along = [float(q @ tangent) for q in t.places]
+                past = [
+                    t.places[-1] + (x - float(t.places[-1] @ tangent)) * tangent
+                    for x in (max(along) + TIGHT_STEP_M, min(along) - TIGHT_STEP_M)
+                ]
+                back = max(-float(w.signed_distance(q)[0]) for q in t.places) + TIGHT_STEP_M
+                q = (max(along) + min(along)) / 2 * tangent + (float(w.offset_m) - back) * w.normal
+                if all(float(np.linalg.norm(q - p)) >= TIGHT_STEP_M for p in t.places):
+                    # back first once heard from places apart along it (those tell a wall from a corner's
+                    # image): past the places, a short wall's reflection points run off its end
+                    spread = max(along) - min(along) >= TIGHT_STEP_M - 0.05
+                    past = [q, *past] if spread else [*past, q]
+                points += past
+            else:
+                points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
+            points = [q for q in points if self._reachable(here, q, c)]
+            if points:
+                self.following, self.tight = (t, points[0]), tight
+                return points[0]
         return None
 
     def _reachable(self, here: np.ndarray, q: np.ndarray, clearance_m: float | None = None) -> bool:
@@ -870,6 +887,9 @@ class FastPlanner:
         for t in self._unconfirmed():
             if t.stray or np.all(t.wall.signed_distance(poly.corners) <= 1e-3):
                 continue  # not a wall, or it cuts nothing off the room
+            point = self._listen_again(t) if self.plan else None
+            if point is not None:  # on a floor plan, where the robot can stand (its strip may cross a wall)
+                return point
             point = t.strip_step()
             self.following = (t, point)
             return point
