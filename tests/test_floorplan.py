@@ -185,6 +185,24 @@ def test_a_short_wall_heard_from_a_tight_place_is_listened_for_again_within_the_
     assert follow is not None and abs(float(follow[1]) - 1.6) < 1e-9  # along the strip, at the same distance
 
 
+def test_a_free_end_is_listened_at_from_where_it_was_sent_not_from_a_stop_short_of_it():
+    """An L's stub 0.5 m deep: its side wall reflects only within 0.25 m of the listening point in front of
+    the top wall's free end. A stop 0.26 m short of that point has not listened there; it is tried again
+    (until its tries run out), and set aside once the robot stands there."""
+    from roomhear_svc.estimation.floorplan import Segment
+
+    p = FastPlanner(MissionConfig(planner="fast"))
+    p.plan, p.stop_no = True, 30
+    p.parts = [[Segment(np.array([0.0, 1.0]), 4.33, -1.51, -0.3)]]  # the top wall, heard up to x = 1.51
+    first = p._join_free_ends()
+    assert first is not None and p.tight
+    p.pose = np.array([first[0] - 0.21, first[1] - 0.16, 0.0])
+    assert p._join_free_ends() is not None and np.allclose(p.join_goal[0], first)
+    p.pose = np.array([first[0] - 0.05, first[1], 0.0])
+    again = p._join_free_ends()
+    assert any(np.allclose(q, first) for q in p.joined) and (again is None or not np.allclose(again, first))
+
+
 def test_a_transit_that_has_driven_twice_the_way_and_a_metre_more_stops_to_listen():
     """Two ways round a wall, each step turning back, kept a polygon trial driving for ever (odometry
     without drift never stops a transit): past twice the straight way from the last stop, and a metre

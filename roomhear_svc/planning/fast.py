@@ -435,7 +435,7 @@ class FastPlanner:
             q, before, tries = self.join_goal
             dist = float(np.linalg.norm(q - here))
             tries += dist > before - 0.05
-            if dist <= ARRIVED_M * 3 or tries >= CORNER_TRIES:
+            if dist <= ARRIVED_M * 1.5 or tries >= CORNER_TRIES:
                 self.joined.append(q)
                 self.join_goal, tries, before = None, 0, math.inf
         stands = [st for sts in self.stands for st in sts]
@@ -786,9 +786,10 @@ class FastPlanner:
         """Where to hear candidate ``t`` again on a floor plan: nearer to it, on the way its echo came (a wall
         heard through an opening is heard from the far side of it), else beside where it was heard, along
         it; never where the way there meets a wall of the map. Where the walls beside leave the arms no
-        room (a short wall, heard from a tight place), in shorter steps with the arms drawn in, or farther
-        back within the stretch it was heard along (a short wall's reflection points stay on it there).
-        None if no such place can be reached."""
+        room (a short wall, heard from a tight place), with the arms drawn in: first farther back, within
+        the stretch it was heard along (a short wall's reflection points stay on it there; three places
+        on one line along its normal tell it from a corner's image unless the corner is on that line),
+        then just past the places. None if no such place can be reached."""
         here = self.pose[:2]
         w = t.wall
         tangent = np.array([-w.normal[1], w.normal[0]])
@@ -809,10 +810,7 @@ class FastPlanner:
                 back = max(-float(w.signed_distance(q)[0]) for q in t.places) + TIGHT_STEP_M
                 q = (max(along) + min(along)) / 2 * tangent + (float(w.offset_m) - back) * w.normal
                 if all(float(np.linalg.norm(q - p)) >= TIGHT_STEP_M for p in t.places):
-                    # back first once heard from places apart along it (those tell a wall from a corner's
-                    # image): past the places, a short wall's reflection points run off its end
-                    spread = max(along) - min(along) >= TIGHT_STEP_M - 0.05
-                    past = [q, *past] if spread else [*past, q]
+                    past = [q, *past]  # back first: past the places, a short wall's reflections run off its end
                 points += past
             else:
                 points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
