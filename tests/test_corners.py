@@ -141,6 +141,44 @@ def test_an_acute_corners_chamfer_no_strip_fits_is_listened_for_from_in_front_of
     assert float(point @ u_a) == pytest.approx(0.57 / math.tan(half))  # the nearest place to it along each wall
 
 
+def test_an_acute_corner_no_strip_fits_is_listened_for_with_the_arms_drawn_in():
+    """A 50-degree corner of a triangle: with the arms out the robot stands so far back from it that both
+    walls reflect beyond a metre's chamfer (polygon trial 193, seed 1). The planner goes there with the
+    arms drawn in, clear of both walls by the drawn-in clearance only, and moves with them in."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.estimation.walls import Wall
+    from roomhear_svc.planning.base import Move, clearance
+    from roomhear_svc.planning.corners import Chamfers
+    from roomhear_svc.planning.fast import FastPlanner, Track
+
+    a = math.radians(50.0)
+    walls = [Wall(-math.pi / 2, 0.0), Wall(a + math.pi / 2, 0.0), Wall(0.0, 6.0)]  # y = 0, the slant, x = 6
+    cfg = MissionConfig(seed=0, planner="fast")
+    p = FastPlanner(cfg)
+    places = [np.array([x, y]) for x, y in ((3.0, 1.0), (3.5, 1.0), (3.0, 1.5))]
+    p.tracks = [Track([(s, w) for s in (1, 2, 3)], places, [0.0, 0.5, 1.0]) for w in walls]
+    p._confirm()
+    poly = p.map.polygon
+    assert poly is not None
+    k = int(np.argmin(np.linalg.norm(poly.corners, axis=1)))
+    u_b = np.array([math.cos(a), math.sin(a)])
+    ch = Chamfers(k, np.array([[1.09, 0.0]]), (0.05 * u_b)[None], poly.corners[k].copy())  # the one left
+    assert listening_point(ch, poly.corners.mean(axis=0), clearance(cfg), poly.walls) is None
+    p._chamfers_left = lambda _poly: [ch]  # type: ignore[method-assign]
+    p.pose = np.array([1.8, 0.7, 0.0])
+    goal = p._corner_to_check()
+    assert goal is not None and p.tight
+    inner = min(cfg.extensions_m)
+    c = clearance(cfg, inner)
+    assert c < clearance(cfg) - 0.2
+    assert [float(w.signed_distance(goal)[0]) for w in walls[:2]] == [
+        pytest.approx(-(c + 0.05), abs=1e-6),
+        pytest.approx(-(c + 0.05), abs=1e-6),
+    ]
+    move = p._move(0.1, 0.0)
+    assert isinstance(move, Move) and move.arms_m == inner
+
+
 def test_the_robot_drives_to_a_listening_point_in_steps_and_listens_only_there_or_where_it_touched():
     """Between listening points in a closed polygon a stop hears only walls confirmed already: the
     planner asks for step after step (each a base move, at most ``step_m``) and a scan on arrival.

@@ -615,6 +615,7 @@ class FastPlanner:
         left = self._chamfers_left(poly)
         here = self.pose[:2]
         todo: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}  # corner, where to listen, tries
+        drawn_in: set[tuple[int, int]] = set()  # ... listened for with the arms drawn in
         self.unchecked = []  # from the evidence as it stands: a later stop may show a given-up corner free
         for ch in left:
             key = corner_key(ch.apex)
@@ -625,15 +626,18 @@ class FastPlanner:
             else:
                 point = listening_point(ch, poly.corners.mean(axis=0), clearance(self.cfg), poly.walls)
             limit = CORNER_TRIES
-            if point is None:  # no strip to stand in: hear both walls reflecting as near the corner as it can
-                point = in_front_of(poly, ch.corner, clearance(self.cfg) + 0.05)
+            if point is None:  # no strip to stand in: hear both walls reflecting as near the corner as it can,
+                # the arms drawn in (with them out an acute corner keeps the robot so far back that both
+                # walls reflect beyond a metre's chamfer)
+                point = in_front_of(poly, ch.corner, self._clearance(True) + 0.05)
                 done = any(np.linalg.norm(p - point) <= ARRIVED_M for p in self.places)
                 limit = 0 if done else CORNER_TRIES + 1
+                drawn_in.add(key)
             todo[key] = (ch.apex, point, limit)
         if self.corner_goal is not None:
             nearer = approaching(self.corner_goal, todo, here)
             if nearer is not None:
-                self.corner_goal = nearer
+                self.corner_goal, self.tight = nearer, nearer[0] in drawn_in
                 return nearer[1]
             key = self.corner_goal[0]
             self.corner_tries[key] = self.corner_tries.get(key, 0) + 1  # arrived, or no nearer: a try
@@ -644,7 +648,7 @@ class FastPlanner:
             self.corner_goal = None
             return None
         key, (_, point, _) = min(todo.items(), key=lambda kv: float(np.linalg.norm(kv[1][0] - here)))
-        self.corner_goal = (key, point, float(np.linalg.norm(point - here)))
+        self.corner_goal, self.tight = (key, point, float(np.linalg.norm(point - here))), key in drawn_in
         return point
 
     def _unresolved(self) -> str:
@@ -1024,7 +1028,7 @@ class FastPlanner:
         """How far along ``u`` the robot may go: on a floor plan, a confirmed wall bounds it where it stands
         only (this stop's candidates, as lines)."""
         if not self.plan:
-            return reach(self.pose, u, obstacles, self.cfg)
+            return reach(self.pose, u, obstacles, self.cfg, self._clearance())
         known = self.map.walls()
         lines = [w for w in obstacles if not any(w is k for k in known)]
         here = self.pose[:2]
