@@ -185,6 +185,22 @@ def test_a_short_wall_heard_from_a_tight_place_is_listened_for_again_within_the_
     assert follow is not None and abs(float(follow[1]) - 1.6) < 1e-9  # along the strip, at the same distance
 
 
+def test_a_candidate_is_not_listened_for_again_from_a_place_it_was_heard_from():
+    """Heard from two places 0.8 m apart along it, the next place beside the last one, one way, is the
+    first: it adds nothing (lshape trial 2, seed 1, went back and forth between two such places for 75
+    stops). The other way is taken."""
+    p = closed_box()
+    wall = Wall(math.pi / 2, 1.97)
+    places = [np.array([0.0, 1.5]), np.array([0.8, 1.5])]
+    t = Track([(5, wall), (6, wall)], places, [0.0, 1.0])
+    p.tracks.append(t)
+    p.stop_no, p.pose, p.plan = 7, np.array([0.8, 1.5, 0.0]), True
+    q = p._listen_again(t)
+    assert q is not None and not p.tight
+    assert min(float(np.linalg.norm(q - x)) for x in places) >= 0.2
+    assert q == pytest.approx([1.6, 1.5])
+
+
 def test_a_free_end_is_listened_at_from_where_it_was_sent_not_from_a_stop_short_of_it():
     """An L's stub 0.5 m deep: its side wall reflects only within 0.25 m of the listening point in front of
     the top wall's free end. A stop 0.26 m short of that point has not listened there; it is tried again

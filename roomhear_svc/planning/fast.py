@@ -818,7 +818,10 @@ class FastPlanner:
                 points += past
             else:
                 points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
-            points = [q for q in points if self._reachable(here, q, c)]
+            # a place it was heard from already adds nothing (two such places, each the other's next, and
+            # the robot went back and forth between them, the wall never heard from a third)
+            new = [q for q in points if all(float(np.linalg.norm(q - p)) >= TIGHT_STEP_M for p in t.places)]
+            points = [q for q in new if self._reachable(here, q, c)]
             if points:
                 self.following, self.tight = (t, points[0]), tight
                 return points[0]
