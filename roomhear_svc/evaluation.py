@@ -41,8 +41,19 @@ def errors(est_corners: np.ndarray | None, truth_corners: np.ndarray) -> dict[st
     est = np.asarray(est_corners, dtype=float)
     ew = true_walls(est)
     sides = np.linalg.norm(np.roll(est, -1, axis=0) - est, axis=1)
+    # edges on one line (a T's shoulders, a floor plan's notch) are told apart by where they lie
+    est_mid = (est + np.roll(est, -1, axis=0)) / 2
+    true_mid = (truth_corners + np.roll(truth_corners, -1, axis=0)) / 2
     cost = np.array(
-        [[angle_diff(a.angle_rad, b.angle_rad) * 10.0 + abs(a.offset_m - b.offset_m) for b in tw] for a in ew]
+        [
+            [
+                angle_diff(a.angle_rad, b.angle_rad) * 10.0
+                + abs(a.offset_m - b.offset_m)
+                + 1e-3 * float(np.linalg.norm(est_mid[i] - true_mid[j]))
+                for j, b in enumerate(tw)
+            ]
+            for i, a in enumerate(ew)
+        ]
     )
     rows, cols = linear_sum_assignment(cost)
     true_sides = np.linalg.norm(np.roll(truth_corners, -1, axis=0) - truth_corners, axis=1)

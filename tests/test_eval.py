@@ -3,6 +3,7 @@
 import json
 import shlex
 
+import numpy as np
 import pytest
 
 from roomhear_svc.cli import main
@@ -140,3 +141,15 @@ def test_a_success_with_a_wrong_shape_or_a_corner_or_height_5_cm_off_is_counted_
     assert wrong_success({**said, "success": False, "corner_error_cm": []})  # said so, with a wrong shape
     assert not wrong_success({"reason": "room not closed: ...", "success": False, "corner_error_cm": []})
     assert wrong_success({"wrong_success": True, "reason": "", "success": False, "corner_error_cm": []})
+
+
+def test_a_floor_plans_edges_on_one_line_are_matched_by_where_they_lie():
+    """A floor plan with a notch in its left wall: two edges on x = 0, 1.51 and 3.67 m long. Mapped
+    exactly, every side is right (matched by their line alone the two could swap, 2.2 m off)."""
+    from roomhear_svc.evaluation import errors
+
+    room = np.array([[0, 0], [8.5, 0], [8.5, 6.9], [0, 6.9], [0, 5.4], [4.0, 5.4], [4.0, 3.7], [0, 3.7]], float)
+    room -= [2.0, 2.0]  # in the start frame: the robot (the origin) inside
+    for k in range(len(room)):  # the map's corners may start anywhere round the room
+        err = errors(np.roll(room, k, axis=0) + 1e-4, np.roll(room, 1, axis=0))
+        assert err["shape_correct"] and max(err["side_error_m"]) < 1e-6, k
