@@ -627,12 +627,15 @@ class FastPlanner:
                 point = listening_point(ch, poly.corners.mean(axis=0), clearance(self.cfg), poly.walls)
             limit = CORNER_TRIES
             if point is None:  # no strip to stand in: hear both walls reflecting as near the corner as it can,
-                # the arms drawn in (with them out an acute corner keeps the robot so far back that both
-                # walls reflect beyond a metre's chamfer)
-                point = in_front_of(poly, ch.corner, self._clearance(True) + 0.05)
+                # in a convex room with the arms drawn in (with them out an acute corner keeps the robot so
+                # far back that both walls reflect beyond a metre's chamfer; a floor plan's narrow arm
+                # is not such a corner, and its corners are listened for with the arms out)
+                arms_in = not self.plan
+                point = in_front_of(poly, ch.corner, self._clearance(arms_in) + 0.05)
                 done = any(np.linalg.norm(p - point) <= ARRIVED_M for p in self.places)
                 limit = 0 if done else CORNER_TRIES + 1
-                drawn_in.add(key)
+                if arms_in:
+                    drawn_in.add(key)
             todo[key] = (ch.apex, point, limit)
         if self.corner_goal is not None:
             nearer = approaching(self.corner_goal, todo, here)
