@@ -816,9 +816,7 @@ class FastPlanner:
                 ]
                 back = max(-float(w.signed_distance(q)[0]) for q in t.places) + TIGHT_STEP_M
                 q = (max(along) + min(along)) / 2 * tangent + (float(w.offset_m) - back) * w.normal
-                if all(float(np.linalg.norm(q - p)) >= TIGHT_STEP_M for p in t.places):
-                    past = [q, *past]  # back first: past the places, a short wall's reflections run off its end
-                points += past
+                points += [q, *past]  # back first: past the places, a short wall's reflections run off its end
             else:
                 points += [t.places[-1] + sign * 0.4 * k * tangent for sign in (1.0, -1.0)]
             # a place it was heard from already adds nothing (two such places, each the other's next, and
