@@ -7,7 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from roomhear_svc.planning.corners import listening_point, possible_chamfers
+from roomhear_svc.estimation.walls import Wall, room_polygon
+from roomhear_svc.planning.corners import corners_unreached, listening_point, possible_chamfers
+from sim.images import image_sources
+from sim.room import Room
 
 RECT = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 5.0], [0.0, 5.0]])
 MIDDLE = [np.array([3.0, 2.5]), np.array([3.4, 2.3]), np.array([2.7, 2.8])]
@@ -31,6 +34,35 @@ def test_heard_corner_images_prove_right_angled_corners():
     images[2] = images[2][[0, 1, 3]]
     left = possible_chamfers(RECT, MIDDLE, images, np.array(MIDDLE), 1.0, 0.2)
     assert [c.corner for c in left] == [2]
+
+
+def heard_from(room: Room, stops: list[np.ndarray]) -> list[np.ndarray]:
+    """Every image ``room`` gives a stop (to the third order) that the simulator lets one of its four
+    microphones (arms out 0.3 m) hear."""
+    arms = 0.3 * np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    return [np.array([im.position for im in image_sources(room, s, s + arms, 3) if im.visible.any()]) for s in stops]
+
+
+def test_an_l_rooms_missing_corner_is_not_shown_by_an_echo_that_only_sits_on_its_image():
+    """The L's stub is 0.68 m deep; from 0.68 m above the floor wall, the floor wall, the side and the
+    stub's wall parallel to the top give an image on the bounding rectangle's corner's, and moving
+    along the floor wall keeps it there. Only places apart across both walls show a corner by echo."""
+    l_room = Room(np.array([[0, 0], [6, 0], [6, 2.95], [3.8, 2.95], [3.8, 3.63], [0, 3.63]], dtype=float))
+    box = room_polygon([Wall(-math.pi / 2, 0.0), Wall(0.0, 6.0), Wall(math.pi / 2, 3.63), Wall(math.pi, 0.0)])
+    assert box is not None
+    top_right = int(np.argmin(np.linalg.norm(box.corners - [6.0, 3.63], axis=1)))
+    along = [np.array([x, 3.63 - 2.95]) for x in (2.3, 2.8, 3.3)]
+    images = heard_from(l_room, along)
+    for s, imgs in zip(along, images, strict=True):  # the coincidence, from the simulator's own images
+        assert np.min(np.linalg.norm(imgs - (2 * box.corners[top_right] - s), axis=1)) < 1e-9
+    assert any(np.allclose(c, [6.0, 3.63]) for c in corners_unreached(box, [], along, images))
+
+    across = [np.array([2.3, 0.68]), np.array([2.6, 1.1]), np.array([2.9, 1.5])]
+    rect = Room(box.corners)
+    left = corners_unreached(box, [], across, heard_from(rect, across))
+    assert left == []  # the rectangle's corners, each heard from places apart across its walls
+    left = corners_unreached(box, [], across, heard_from(l_room, across))
+    assert [tuple(np.round(c, 2)) for c in left] == [(6.0, 3.63)]
 
 
 def test_a_wall_heard_reflecting_near_a_corner_rules_out_the_chamfers_that_would_cut_it_off():

@@ -256,13 +256,25 @@ def test_neighbouring_walls_too_nearly_parallel_to_tell_from_one_wall_heard_twic
 
 def test_a_corner_no_echo_shows_both_walls_reaching_leaves_the_room_unresolved_and_its_echo_shows_it():
     """Walls heard only from the middle: an L room's arm could open beside any corner. A corner's own
-    echo (the double reflection, through the corner of a right angle) shows both walls reach it."""
+    echo (the double reflection, through the corner of a right angle) shows both walls reach it, heard
+    from two places apart across both walls: from one, or from places along a wall, another path's
+    image can sit where the corner's does."""
     p = closed_box(near_corners=False)
     why = p._unresolved()
     assert "no echo shows both walls reaching" in why and why.count("(") >= 4
-    p.places, p.loud = [np.zeros(2)], [np.zeros((0, 2))]
-    p.images = [np.array([[6.0, 4.0], [-6.0, 4.0], [-6.0, -4.0], [6.0, -4.0]])]
-    assert p._unresolved() == ""  # the corner images of a stop at the middle: 2 * corner - stop
+    corners = np.array([[3.0, 2.0], [-3.0, 2.0], [-3.0, -2.0], [3.0, -2.0]])
+
+    def heard_at(*places: tuple[float, float]) -> None:
+        p.places = [np.array(q) for q in places]
+        p.loud = [np.zeros((0, 2)) for _ in places]
+        p.images = [2 * corners - q for q in p.places]  # a right angle's corner image: 2 * corner - stop
+
+    heard_at((0.0, 0.0))
+    assert why.count("(") == p._unresolved().count("(")
+    heard_at((0.0, 0.0), (0.4, 0.0))
+    assert why.count("(") == p._unresolved().count("(")
+    heard_at((0.0, 0.0), (0.4, 0.0), (0.3, 0.3))
+    assert p._unresolved() == ""
 
 
 def test_sound_heard_through_a_walls_line_away_from_where_it_reflected_shows_the_room_is_not_convex():

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 
@@ -38,6 +39,7 @@ STRIP_MARGIN_M = 0.3  # the microphones' reflection points lie within this of th
 IMAGE_TOL_M = 0.03  # a heard cluster this close to a predicted corner image is that image
 STRIP_SAMPLES = 12  # chamfers whose strips give listening points of their own
 CORNER_REACH_M = 1.0  # a corner is shown when echoes put both its walls this near it
+ECHO_CROSS_M = 2 * IMAGE_TOL_M  # a corner's echo heard from two places this far apart across each of its walls
 REFLECT_MARGIN_M = 0.05  # a reflection point this much nearer the corner than a chamfer's end rules it out
 REACH_MATCH_M, REACH_MATCH_DEG = 0.2, 5.0  # an echo this near a wall of the map (and this parallel) shows that wall
 
@@ -251,19 +253,46 @@ def corners_unreached(
 ) -> list[np.ndarray]:
     """Corners of ``poly`` whose two walls no echo shows reaching them: a wall heard only far from its
     corner may stop short of it (an L room's arm opens there), and the polygon's corner is then not in
-    the room. A corner is shown by its own echo (heard from one of ``places``, among that stop's
-    ``images``, its double reflection touching both walls within ``CORNER_REACH_M`` of it) or by both
-    walls' first-order reflection points that near (``wall_reach``)."""
+    the room. A corner is shown by its own echo (``corner_echo_shown``) or by both walls' first-order
+    reflection points within ``CORNER_REACH_M`` of it (``wall_reach``)."""
     reach = wall_reach(poly, heard)
     out = []
     for k in range(len(poly.walls)):
         if max(reach[k]) <= CORNER_REACH_M:
             continue
-        echo = [corner_image_reach(poly.corners, k, s, imgs) for s, imgs in zip(places, images, strict=True)]
-        if any(e is not None and max(e) <= CORNER_REACH_M for e in echo):
+        if corner_echo_shown(poly, k, places, images):
             continue
         out.append(poly.corners[k])
     return out
+
+
+def corner_echo_places(
+    poly: Polygon, k: int, places: Sequence[np.ndarray], images: Sequence[np.ndarray]
+) -> list[np.ndarray]:
+    """The places that heard corner k's own echo (among their ``images``), its path touching both walls
+    within ``CORNER_REACH_M`` of it."""
+    heard = []
+    for s, imgs in zip(places, images, strict=True):
+        reach = corner_image_reach(poly.corners, k, s, imgs)
+        if reach is not None and max(reach) <= CORNER_REACH_M:
+            heard.append(np.asarray(s, dtype=float))
+    return heard
+
+
+def echo_crosses(poly: Polygon, k: int, p: np.ndarray, q: np.ndarray) -> bool:
+    """``q`` is apart from ``p`` by ``ECHO_CROSS_M`` across each of corner k's walls."""
+    return all(abs(float((q - p) @ w.normal)) >= ECHO_CROSS_M for w in (poly.walls[k - 1], poly.walls[k]))
+
+
+def corner_echo_shown(poly: Polygon, k: int, places: Sequence[np.ndarray], images: Sequence[np.ndarray]) -> bool:
+    """Corner k's own echo heard from two places apart across each of its walls (``echo_crosses``).
+    From one place another path's image can sit on the corner's (an L's stub: the floor wall, the side,
+    then the stub's wall parallel to the top), and from places along one wall it stays there: an odd
+    number of reflections mirrors a move, the corner's two turn it, and the two agree along one
+    direction, that of a wall where walls are parallel or at right angles. A move across both walls
+    parts them."""
+    heard = corner_echo_places(poly, k, places, images)
+    return any(echo_crosses(poly, k, p, q) for p, q in combinations(heard, 2))
 
 
 def unreached_reason(corners: Sequence[np.ndarray]) -> str:

@@ -73,7 +73,9 @@ from roomhear_svc.planning.base import (
 from roomhear_svc.planning.corners import (
     Chamfers,
     beyond_reason,
+    corner_echo_places,
     corners_unreached,
+    echo_crosses,
     heard_through,
     in_front_of,
     independent_places,
@@ -100,6 +102,7 @@ MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
+ACROSS_STEP_M, ACROSS_WAYS = 0.4, 16  # a step to hear a corner's echo again across its walls, the ways tried
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
 BEYOND_LINE_M = 0.1  # a stop this far outside a wall's line: the line does not bound the room
@@ -225,6 +228,8 @@ class FastPlanner:
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
         self.reach_tries: dict[tuple[int, int], int] = {}
         self.reach_goal: Goal | None = None
+        self.across_goal: np.ndarray | None = None  # a step across a corner's walls, to hear its echo again
+        self.across_done: set[tuple[int, int]] = set()  # ... the corners it was taken for
         self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
         self.transits = True  # until one ran into something: the map then lacks a wall, listen at every step
         self.backing = False  # the move under way backs off from a contact made in transit
@@ -749,8 +754,12 @@ class FastPlanner:
         poly = self.map.polygon
         assert poly is not None
         here = self.pose[:2]
+        unreached = self._corners_unreached(poly)
+        across = self._echo_across(poly, unreached)
+        if across is not None:
+            return across
         todo = {}
-        for c in self._corners_unreached(poly):
+        for c in unreached:
             key = corner_key(c)
             if self.reach_tries.get(key, 0) < REACH_TRIES:
                 todo[key] = c
@@ -775,6 +784,36 @@ class FastPlanner:
             point = in_front_of(poly, k, clearance(self.cfg) + 0.05, 0.25 * tries)  # a try again: farther in
         self.reach_goal = (key, point, float(np.linalg.norm(point - here)))
         return point
+
+    def _echo_across(self, poly: Polygon, unreached: list[np.ndarray]) -> np.ndarray | None:
+        """A step for the corners whose own echo was heard, but not from places apart across both their
+        walls (``corner_echo_shown``): from one step across, the next stop hears it again or not, where
+        walking to the corner would cost stops. The way that crosses the most of them, nearest the middle;
+        once per corner."""
+        due = []
+        for c in unreached:
+            key = corner_key(c)
+            k = int(np.argmin(np.linalg.norm(poly.corners - c, axis=1)))
+            heard = corner_echo_places(poly, k, self.places, self.images) if key not in self.across_done else []
+            if heard:
+                due.append((key, k, heard))
+        if not due:
+            return None
+        here, middle = self.pose[:2], poly.corners.mean(axis=0)
+        best: tuple[tuple[int, float], np.ndarray, list[tuple[int, int]]] | None = None
+        for a in np.arange(ACROSS_WAYS) * (2 * math.pi / ACROSS_WAYS):
+            q = here + ACROSS_STEP_M * np.array([math.cos(a), math.sin(a)])
+            if not inside_clear(poly, q, clearance(self.cfg)):
+                continue
+            crossed = [key for key, k, heard in due if any(echo_crosses(poly, k, p, q) for p in heard)]
+            score = (len(crossed), -float(np.linalg.norm(q - middle)))
+            if crossed and (best is None or score > best[0]):
+                best = (score, q, crossed)
+        if best is None:
+            return None
+        self.across_done.update(best[2])
+        self.across_goal = best[1]
+        return best[1]
 
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
@@ -1055,7 +1094,8 @@ class FastPlanner:
         else:
             goal = here + self.rng.normal(size=2)
         a0 = self.rng.uniform(0, 2 * math.pi)
-        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None] + [self.opening_goal]
+        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
+        listening += [self.opening_goal, self.across_goal]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             step = self._step_to(self.goal, obstacles)
             self.transit = (self.goal, obstacles) if step is not None and self.transits else None
