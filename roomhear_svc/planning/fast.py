@@ -1094,7 +1094,7 @@ class FastPlanner:
         else:
             goal = here + self.rng.normal(size=2)
         a0 = self.rng.uniform(0, 2 * math.pi)
-        listening = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
+        listening: list[np.ndarray | None] = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
         listening += [self.opening_goal, self.across_goal]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             step = self._step_to(self.goal, obstacles)
