@@ -273,6 +273,12 @@ def test_a_corner_no_echo_shows_both_walls_reaching_leaves_the_room_unresolved_a
     assert why.count("(") == p._unresolved().count("(")
     heard_at((0.0, 0.0), (0.4, 0.0))
     assert why.count("(") == p._unresolved().count("(")
+    p.pose = np.array([0.4, 0.0, 0.0])  # the planner steps across rather than walking to a corner
+    step = p._corner_to_reach()
+    assert step is not None and abs(float(np.linalg.norm(step - p.pose[:2])) - 0.4) < 1e-9
+    assert min(abs(float(step[0] - 0.4)), abs(float(step[1]))) >= 0.06  # across both walls of every corner
+    again = p._corner_to_reach()  # once: next, in front of a corner
+    assert again is None or float(np.linalg.norm(again - p.pose[:2])) > 1.0
     heard_at((0.0, 0.0), (0.4, 0.0), (0.3, 0.3))
     assert p._unresolved() == ""
 
