@@ -11,9 +11,9 @@ from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.walls import Wall, approx_equal
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
-from roomhear_svc.planning.base import Heard, clearance
+from roomhear_svc.planning.base import Finish, Heard, Move, clearance
 from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track, corner_key
-from roomhear_svc.planning.paper import PaperPlanner
+from roomhear_svc.planning.paper import CORNER_STOPS, PaperPlanner
 
 L_ROOM = {"corners": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]]}
 
@@ -400,8 +400,18 @@ def test_the_paper_planner_says_success_only_when_the_echoes_show_every_corner_u
     corner shown reached by both its walls; ``closure = "paper"`` is the rule as the paper wrote it."""
     assert paper_box(near_corners=True)._closed(paper_box(True).map.polygon).success
     open_box = paper_box(near_corners=False)
+    for _ in range(CORNER_STOPS):  # a random move and a stop more, to hear the corners from elsewhere
+        assert isinstance(open_box._closed(open_box.map.polygon), Move)
     done = open_box._closed(open_box.map.polygon)
+    assert isinstance(done, Finish)
     assert not done.success and done.reason.startswith("room not closed: corners at ")
+    seen = paper_box(near_corners=False)
+    assert isinstance(seen._closed(seen.map.polygon), Move)
+    seen.places = [np.zeros(2), np.array([0.3, 0.3])]  # the stop after: each corner's echo heard again, across
+    seen.images = [2 * seen.map.polygon.corners - q for q in seen.places]
+    seen.loud = [np.zeros((0, 2))] * 2
+    shown = seen._closed(seen.map.polygon)
+    assert isinstance(shown, Finish) and shown.success
     assert done.reason.count("(") >= 4 and "4 walls confirmed" in done.reason
     as_written = paper_box(near_corners=False, closure="paper")
     assert as_written._closed(as_written.map.polygon).success

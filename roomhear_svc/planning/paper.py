@@ -19,8 +19,10 @@
 - Not the paper's: by default (``closure = "evidence"``) the closed polygon is a
   success only if the echoes heard show each corner reached by both its walls,
   and no wall is heard beyond it as a wall is confirmed (a T's stem, through its
-  bar's wall); else the mission ends ``success: false`` naming what is open (an
-  L room closes as its bounding rectangle under Theorem 1). ``closure = "paper"`` keeps the
+  bar's wall); a corner not yet shown gets ``CORNER_STOPS`` stops more, each
+  after a random move (a corner's echo shows it only from two places apart
+  across its walls), then the mission ends ``success: false`` naming what is
+  open (an L room closes as its bounding rectangle under Theorem 1). ``closure = "paper"`` keeps the
   rule as written, for the reproduction.
 """
 
@@ -63,6 +65,8 @@ from roomhear_svc.planning.corners import (
     walls_beyond,
 )
 
+CORNER_STOPS = 3  # random moves after Theorem 1 closed the room, for corners the echoes do not show yet
+
 
 class PaperPlanner:
     name = "paper"
@@ -85,6 +89,7 @@ class PaperPlanner:
         self.places: list[np.ndarray] = []  # where each stop's images were heard from ...
         self.images: list[np.ndarray] = []  # ... and its images (start frame), for the corners' own echoes
         self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
+        self.corner_stops = 0  # stops since Theorem 1 closed the room with corners not shown
 
     # --- protocol ---------------------------------------------------------------------
     def start(self) -> Action:
@@ -112,6 +117,8 @@ class PaperPlanner:
         else:
             self.tries_here += 1
         cands = self._candidates(obs)
+        if self.corner_stops and self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
+            return self._closed(self.map.polygon)
         if not self.chain:
             return self._begin(cands)
         reported = cands[0] if cands else None
@@ -147,11 +154,13 @@ class PaperPlanner:
     def _finish(self, ok: bool, why: str) -> Finish:
         return Finish(ok, why)
 
-    def _closed(self, poly: Polygon) -> Finish:
+    def _closed(self, poly: Polygon) -> Action:
         """Theorem 1 closed the polygon. The paper calls that a success; in a room that is not convex it
         may be the bounding box of an L, so by default the evidence must also show every corner reached
         by both its walls (``corners_unreached``), and no wall be heard beyond it as a wall is confirmed
-        (``walls_beyond``), or the mission ends unresolved, naming what is open."""
+        (``walls_beyond``), or the mission ends unresolved, naming what is open: for corners alone, after
+        ``CORNER_STOPS`` stops more (from a random move each: a corner heard from one place, or from
+        places along one wall, is shown from a second place across it)."""
         closed = "room closed: every wall meets two others (Theorem 1)"
         if self.cfg.closure == "paper":
             return self._finish(True, closed)
@@ -159,6 +168,9 @@ class PaperPlanner:
         beyond = walls_beyond(poly, self.heard, self.places, self.loud)
         if not open_corners and not beyond:
             return self._finish(True, closed + ", every corner heard reached by both its walls")
+        if open_corners and not beyond and self.corner_stops < CORNER_STOPS:
+            self.corner_stops += 1
+            return self._random_move()
         why = "; ".join(r for r in (unreached_reason(open_corners) if open_corners else "", beyond_reason(beyond)) if r)
         n = len(self.map.confirmed)
         return self._finish(False, not_closed_reason(why, poly, self.heard, self.places, self.images, n))
