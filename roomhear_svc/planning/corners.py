@@ -20,7 +20,8 @@ A chamfer is ruled out when
   a stop in front of them.
 
 What is left is the set of chamfers still possible; the planner goes to where
-it would hear them.
+it would hear them. That a corner's walls reach it at all asks more of its
+echo: heard from two places apart across both walls (``corner_echo_shown``).
 """
 
 from __future__ import annotations
