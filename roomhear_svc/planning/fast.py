@@ -793,8 +793,10 @@ class FastPlanner:
         due = []
         for c in unreached:
             key = corner_key(c)
+            if key in self.across_done:
+                continue
             k = int(np.argmin(np.linalg.norm(poly.corners - c, axis=1)))
-            heard = corner_echo_places(poly, k, self.places, self.images) if key not in self.across_done else []
+            heard = corner_echo_places(poly, k, self.places, self.images)
             if heard:
                 due.append((key, k, heard))
         if not due:
