@@ -327,6 +327,7 @@ class FastPlanner:
         self._count_miss()
         if len(self.map.confirmed) > before:
             self.since_progress = 0
+        self._resume_transits()
         self.goal = None
         if self.tight:
             self.tight_places.append(self.pose[:2].copy())
@@ -350,9 +351,13 @@ class FastPlanner:
                     return Finish(False, not_closed_reason(unresolved, *args))
             self.goal = corner
         elif self.map.polygon is not None:
-            self.goal = self._follow_candidate()
+            self.goal = self._corner_ahead()
+            if self.goal is None:
+                self.goal = self._follow_candidate()
         elif self.plan:
             self.goal = self._explore()
+        else:
+            self.goal = self._corner_ahead()
         if self.goal is None and self.map.polygon is None and self.since_progress >= STUCK_STOPS:
             self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
@@ -365,6 +370,13 @@ class FastPlanner:
             self.since_progress, self.goal = 0, self._explore()
         self.extension = self._next_extension(walls)
         return self._next_move(walls)
+
+    def _resume_transits(self) -> None:
+        """Transits again once every contact is explained by a wall of the map: what stopped the robot was a
+        wall not yet heard (``_back_off``), and the map has it now. The walls are heard from every corner the
+        robot listens at, so one contact must not make it listen at every step for the rest of the mission."""
+        if not self.transits and self.map.polygon is not None and not self._odd_contacts(self.map.polygon):
+            self.transits = True
 
     def _closed(self) -> Finish:
         """The success, saying which closure it rests on and what it set aside."""
@@ -606,7 +618,16 @@ class FastPlanner:
         self.map.confirmed = [ConfirmedWall(w, list(t.views)) for t, w in confirmed]
         self.map.polygon = poly
 
-    def _corner_to_check(self) -> np.ndarray | None:
+    def _corner_ahead(self) -> np.ndarray | None:
+        """While walls heard are not yet confirmed (none is, or some the confirmed polygon leaves open): listen
+        next where the polygon of every wall heard so far has a corner to check (``_corner_to_check``), not
+        in its middle nor back where a candidate was heard. A corner's check is a stop beside two walls,
+        which hears them and most others again: confirmation and checks are done by the same stops."""
+        heard = [t.wall for t in self.tracks if not t.stray]
+        poly = room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
+        return None if poly is None else self._corner_to_check(poly)
+
+    def _corner_to_check(self, poly: Polygon | None = None) -> np.ndarray | None:
         """Where to listen next for a short wall at a corner; None when every corner is shown real.
 
         The robot keeps going to a corner's listening point until it gets there (or stops
@@ -615,7 +636,7 @@ class FastPlanner:
         reflecting near the corner: they get one try more, from in front of the corner, unless
         a stop already listened there.
         """
-        poly = self.map.polygon
+        poly = self.map.polygon if poly is None else poly
         assert poly is not None
         left = self._chamfers_left(poly)
         here = self.pose[:2]
