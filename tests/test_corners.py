@@ -273,3 +273,65 @@ def test_a_way_that_ran_into_something_is_not_tried_again_from_there_in_a_convex
             again = pl._next_move([])
             assert isinstance(again, Move)
             assert again.dx_m / math.hypot(again.dx_m, again.dy_m) < 0.5  # not within 60 degrees of +x
+
+
+PENTAGON = np.array([[0.0, 0.0], [6.0, 0.0], [7.5, 3.5], [3.0, 6.0], [-1.0, 3.0]])  # counter-clockwise, obtuse
+
+
+def pentagon_walls() -> list[Wall]:
+    from roomhear_svc.estimation.walls import canonical
+
+    walls = []
+    for a, b in zip(PENTAGON, np.roll(PENTAGON, -1, axis=0), strict=True):
+        t = (b - a) / np.linalg.norm(b - a)
+        n = np.array([t[1], -t[0]])  # outward
+        walls.append(canonical(n, float(n @ a)))
+    return walls
+
+
+def test_before_its_walls_are_confirmed_the_robot_goes_to_check_a_corner_of_the_polygon_it_heard():
+    """One stop has heard a pentagon's five walls (none confirmed: three places confirm a wall). Its obtuse
+    corners each need a stop beside them to be shown free of a short wall, and those stops hear the walls
+    again: the planner goes to the nearest corner's listening point now, not to the middle of the room."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.planning.base import clearance
+    from roomhear_svc.planning.fast import FastPlanner, Track
+
+    cfg = MissionConfig(seed=0, planner="fast")
+    p = FastPlanner(cfg)
+    here = np.array([4.5, 1.5])
+    p.pose = np.array([*here, 0.0])
+    p.tracks = [Track([(1, w)], [here.copy()], [0.0]) for w in pentagon_walls()]
+    p.places, p.images, p.visited = [here.copy()], [np.zeros((0, 2))], [here.copy()]
+    p._confirm()
+    assert p.map.polygon is None  # heard from one place only
+    goal = p._corner_ahead()
+    assert goal is not None
+    nearest = PENTAGON[int(np.argmin(np.linalg.norm(PENTAGON - here, axis=1)))]  # (6, 0): the true corner
+    assert np.linalg.norm(goal - nearest) < np.linalg.norm(PENTAGON.mean(axis=0) - nearest) / 2
+    assert all(-float(w.signed_distance(goal)[0]) >= clearance(cfg) - 1e-9 for w in pentagon_walls())
+    assert p.corner_goal is not None and np.array_equal(p.corner_goal[1], goal)  # driven to, not stepped towards
+    p._chamfers_left = lambda _poly: []  # type: ignore[method-assign]  # every corner shown: as before
+    assert p._corner_ahead() is None
+
+
+def test_transits_resume_once_every_contact_lies_on_a_wall_of_the_map():
+    """A transit ran into a wall the polygon of walls heard once lacked: the robot listened at every step
+    since. Once the map has a wall where the robot touched, it transits again; a contact in the middle of
+    the mapped room (something the map does not have) keeps it listening at every step."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.planning.fast import FastPlanner, Track
+
+    def planner(contact: list[float]) -> FastPlanner:
+        p = FastPlanner(MissionConfig(seed=0, planner="fast"))
+        places = [np.array(q) for q in ((2.0, 2.0), (2.6, 2.0), (2.0, 2.6))]
+        p.tracks = [Track([(s, w) for s in (1, 2, 3)], places, [0.0, 0.6, 1.2]) for w in pentagon_walls()]
+        p._confirm()
+        assert p.map.polygon is not None and len(p.map.polygon.walls) == 5
+        p.contacts, p.transits = [np.array(contact)], False
+        p._resume_transits()
+        return p
+
+    on_a_wall = 0.5 * (PENTAGON[1] + PENTAGON[2]) + 0.2 * np.array([-3.5, 1.5]) / math.hypot(3.5, 1.5)
+    assert planner(on_a_wall.tolist()).transits
+    assert not planner([3.0, 2.5]).transits
