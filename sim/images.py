@@ -57,14 +57,21 @@ def _hit(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np
 
 
 def _occluded(room: Room, p: np.ndarray, q: np.ndarray, skip: tuple[int, ...]) -> np.ndarray:
-    """True where the open segment p->q crosses a wall other than those in ``skip``."""
-    blocked = np.zeros(p.shape[0], dtype=bool)
-    for w in range(room.n_walls):
-        if w in skip:
-            continue
-        ok, _ = _hit(p, q, room.walls[w, 0], room.walls[w, 1])
-        blocked |= ok
-    return blocked
+    """True where the open segment p->q crosses a wall other than those in ``skip``: ``_hit``'s test,
+    every wall at once (a non-convex room's renders spend most of their time here)."""
+    keep = [w for w in range(room.n_walls) if w not in skip]
+    if not keep:
+        return np.zeros(p.shape[0], dtype=bool)
+    a, b = room.walls[keep, 0], room.walls[keep, 1]  # (W, 2)
+    r = (q - p)[:, None, :]  # (M, 1, 2)
+    s = (b - a)[None, :, :]  # (1, W, 2)
+    with np.errstate(all="ignore"):
+        denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+        ap = a[None, :, :] - p[:, None, :]
+        t = (ap[..., 0] * s[..., 1] - ap[..., 1] * s[..., 0]) / denom
+        u = (ap[..., 0] * r[..., 1] - ap[..., 1] * r[..., 0]) / denom
+        ok = (np.abs(denom) > 1e-15) & (t > 1e-9) & (t < 1 - 1e-9) & (u >= -1e-12) & (u <= 1 + 1e-12)
+    return np.asarray(ok.any(axis=1))
 
 
 def _visible(room: Room, chain: list[np.ndarray], walls: tuple[int, ...], mics: np.ndarray) -> np.ndarray:

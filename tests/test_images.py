@@ -54,3 +54,23 @@ def test_mirror_is_an_involution():
     a, b, p = rng.normal(size=(3, 2))
     assert np.allclose(mirror(mirror(p, a, b), a, b), p)
     assert np.dot(mirror(p, a, b) - p, b - a) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_occlusion_tests_every_wall_at_once_as_one_segment_test_each():
+    """``_occluded`` tests all walls in one array operation; it must say what ``_hit`` wall by wall says,
+    for segments that cross walls, end on them, run along them and stay inside."""
+    from sim.images import _hit, _occluded
+
+    room = Room(np.array([[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]], dtype=float))
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1, 7, size=(400, 2))
+    q = rng.uniform(-1, 7, size=(400, 2))
+    q[:50] = p[:50] + [1.0, 0.0]  # some along the walls' directions
+    p[50:80, 1] = 3.0  # on the reflex wall's line
+    for skip in ((), (2,), (2, 3)):
+        loop = np.zeros(len(p), dtype=bool)
+        for w in range(room.n_walls):
+            if w not in skip:
+                loop |= _hit(p, q, room.walls[w, 0], room.walls[w, 1])[0]
+        assert np.array_equal(_occluded(room, p, q, skip), loop)
+        assert 0 < loop.sum() < len(p)
