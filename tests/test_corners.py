@@ -311,6 +311,9 @@ def test_before_its_walls_are_confirmed_the_robot_goes_to_check_a_corner_of_the_
     assert np.linalg.norm(goal - nearest) < np.linalg.norm(PENTAGON.mean(axis=0) - nearest) / 2
     assert all(-float(w.signed_distance(goal)[0]) >= clearance(cfg) - 1e-9 for w in pentagon_walls())
     assert p.corner_goal is not None and np.array_equal(p.corner_goal[1], goal)  # driven to, not stepped towards
+    p.plan = True  # on a floor plan the lines' convex polygon is not the room: not there
+    assert p._corner_ahead() is None
+    p.plan = False
     p._chamfers_left = lambda _poly: []  # type: ignore[method-assign]  # every corner shown: as before
     assert p._corner_ahead() is None
 

@@ -619,10 +619,13 @@ class FastPlanner:
         self.map.polygon = poly
 
     def _corner_ahead(self) -> np.ndarray | None:
-        """While walls heard are not yet confirmed (none is, or some the confirmed polygon leaves open): listen
-        next where the polygon of every wall heard so far has a corner to check (``_corner_to_check``), not
-        in its middle nor back where a candidate was heard. A corner's check is a stop beside two walls,
-        which hears them and most others again: confirmation and checks are done by the same stops."""
+        """While walls heard are not yet confirmed (none is, or some the confirmed polygon leaves open) and the
+        room is mapped as convex: listen next where the polygon of every wall heard so far has a corner to
+        check (``_corner_to_check``), not in its middle nor back where a candidate was heard. A corner's
+        check is a stop beside two walls, which hears them and most others again: confirmation and checks
+        are done by the same stops."""
+        if self.plan:  # a floor plan's walls' lines cut the room: their convex polygon is not it
+            return None
         heard = [t.wall for t in self.tracks if not t.stray]
         poly = room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
         return None if poly is None else self._corner_to_check(poly)
