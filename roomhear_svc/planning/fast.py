@@ -1002,7 +1002,7 @@ class FastPlanner:
         """A transit step ended in contact: something the map lacks stands there. Back the way the robot
         came (free: it just drove it), to where the thing's echo comes back clear of the direct sound
         (a wall at the arms' reach reflects into the direct path of the nearest microphone), listen
-        there, and listen after every step from now on."""
+        there, and listen after every step until the map explains the contact (``_resume_transits``)."""
         assert self.transit is not None
         d = self.transit[0] - self.pose[:2]
         d /= max(float(np.linalg.norm(d)), 1e-9)
@@ -1013,13 +1013,13 @@ class FastPlanner:
         """The next step to listening point ``goal``, or None once there (or blocked: the robot listens where
         it is).
 
-        A listening point is chosen in a closed polygon, every wall confirmed: the way there crosses
-        the room the walls bound, and a stop on it would only hear them again. So the robot drives
+        A listening point is chosen in the polygon of the walls heard: the way there crosses the room
+        they bound, and a stop on it would only hear them again. So the robot drives
         there in steps (each one a base move, its contact sensed) and listens on arrival, or sooner
         where the odometry's spec lets it drift by more than ``TRANSIT_DRIFT_M`` since the last stop
         (half of what relocalisation matches a wall across: past it, views of one wall disagree and
-        are confirmed as two). Unless a step ran into something: the polygon then closed without a
-        wall, and the robot backs off, listens, and listens after every step since.
+        are confirmed as two). Unless a step ran into something: the polygon then lacks a wall, and
+        the robot backs off, listens, and listens after every step until the map has it.
         """
         d = goal - self.pose[:2]
         dist = float(np.linalg.norm(d))
