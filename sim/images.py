@@ -40,37 +40,36 @@ def mirror(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return points - 2.0 * ((points - a) @ n)[..., None] * n
 
 
+def _crossing(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where segments p->q cross segments a->b, broadcast over their leading axes: (ok, t), ok where the
+    crossing lies strictly inside both, t its place along p->q."""
+    r = q - p
+    s = b - a
+    with np.errstate(all="ignore"):
+        denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+        ap = a - p
+        t = (ap[..., 0] * s[..., 1] - ap[..., 1] * s[..., 0]) / denom
+        u = (ap[..., 0] * r[..., 1] - ap[..., 1] * r[..., 0]) / denom
+        ok = (np.abs(denom) > 1e-15) & (t > 1e-9) & (t < 1 - 1e-9) & (u >= -1e-12) & (u <= 1 + 1e-12)
+    return ok, t
+
+
 def _hit(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Intersection of segments p->q (rows) with segment a->b.
 
     Returns (ok, point): ok where the crossing lies strictly inside both segments.
     """
-    r = q - p
-    s = b - a
-    with np.errstate(all="ignore"):
-        denom = r[:, 0] * s[1] - r[:, 1] * s[0]
-        ap = a - p
-        t = (ap[:, 0] * s[1] - ap[:, 1] * s[0]) / denom
-        u = (ap[:, 0] * r[:, 1] - ap[:, 1] * r[:, 0]) / denom
-        ok = (np.abs(denom) > 1e-15) & (t > 1e-9) & (t < 1 - 1e-9) & (u >= -1e-12) & (u <= 1 + 1e-12)
-        return ok, p + np.where(ok, t, 0.0)[:, None] * r
+    ok, t = _crossing(p, q, a, b)
+    return ok, p + np.where(ok, t, 0.0)[:, None] * (q - p)
 
 
 def _occluded(room: Room, p: np.ndarray, q: np.ndarray, skip: tuple[int, ...]) -> np.ndarray:
-    """True where the open segment p->q crosses a wall other than those in ``skip``: ``_hit``'s test,
-    every wall at once (a non-convex room's renders spend most of their time here)."""
+    """True where the open segment p->q crosses a wall other than those in ``skip``: every wall at once
+    (a non-convex room's renders spend most of their time here)."""
     keep = [w for w in range(room.n_walls) if w not in skip]
     if not keep:
         return np.zeros(p.shape[0], dtype=bool)
-    a, b = room.walls[keep, 0], room.walls[keep, 1]  # (W, 2)
-    r = (q - p)[:, None, :]  # (M, 1, 2)
-    s = (b - a)[None, :, :]  # (1, W, 2)
-    with np.errstate(all="ignore"):
-        denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
-        ap = a[None, :, :] - p[:, None, :]
-        t = (ap[..., 0] * s[..., 1] - ap[..., 1] * s[..., 0]) / denom
-        u = (ap[..., 0] * r[..., 1] - ap[..., 1] * r[..., 0]) / denom
-        ok = (np.abs(denom) > 1e-15) & (t > 1e-9) & (t < 1 - 1e-9) & (u >= -1e-12) & (u <= 1 + 1e-12)
+    ok, _ = _crossing(p[:, None, :], q[:, None, :], room.walls[keep, 0][None], room.walls[keep, 1][None])
     return np.asarray(ok.any(axis=1))
 
 
