@@ -35,8 +35,7 @@ class ImageSource:
 
 def mirror(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Mirror points across the line through a and b."""
-    d = (b - a) / np.linalg.norm(b - a)
-    n = np.array([-d[1], d[0]])
+    n = _mirror_normal(a, b)
     return points - 2.0 * ((points - a) @ n)[..., None] * n
 
 
@@ -54,43 +53,39 @@ def _crossing(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> tup
     return ok, t
 
 
-def _hit(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Intersection of segments p->q (rows) with segment a->b.
-
-    Returns (ok, point): ok where the crossing lies strictly inside both segments.
-    """
-    ok, t = _crossing(p, q, a, b)
-    return ok, p + np.where(ok, t, 0.0)[:, None] * (q - p)
-
-
-def _occluded(room: Room, p: np.ndarray, q: np.ndarray, skip: tuple[int, ...]) -> np.ndarray:
-    """True where the open segment p->q crosses a wall other than those in ``skip``: every wall at once
-    (a non-convex room's renders spend most of their time here)."""
-    keep = [w for w in range(room.n_walls) if w not in skip]
-    if not keep:
-        return np.zeros(p.shape[0], dtype=bool)
-    ok, _ = _crossing(p[:, None, :], q[:, None, :], room.walls[keep, 0][None], room.walls[keep, 1][None])
-    return np.asarray(ok.any(axis=1))
+def _occluded(room: Room, p: np.ndarray, q: np.ndarray, skip: np.ndarray) -> np.ndarray:
+    """True where the open segment p->q crosses a wall not masked by ``skip``, every wall at once (a
+    non-convex room's renders spend most of their time here). ``p``, ``q``: [..., 2]; ``skip``: [..., walls]
+    bool, broadcast against ``p``'s leading axes."""
+    ok, _ = _crossing(p[..., None, :], q[..., None, :], room.walls[:, 0], room.walls[:, 1])
+    return np.asarray((ok & ~skip).any(axis=-1))
 
 
-def _visible(room: Room, chain: list[np.ndarray], walls: tuple[int, ...], mics: np.ndarray) -> np.ndarray:
-    """Trace each microphone's path back through the walls of an image to the source."""
-    n = mics.shape[0]
-    vis = np.ones(n, dtype=bool)
-    point = mics.copy()
-    prev_wall: tuple[int, ...] = ()
-    for k in range(len(walls), 0, -1):
-        w = walls[k - 1]
-        target = np.broadcast_to(chain[k], point.shape)
-        ok, hit = _hit(point, target, room.walls[w, 0], room.walls[w, 1])
+def _visible(room: Room, chains: np.ndarray, walls: np.ndarray, mics: np.ndarray) -> np.ndarray:
+    """Trace each microphone's path back through the walls of each image to the source: ``chains``
+    [images, order + 1, 2] (the source, then each image in turn), ``walls`` [images, order]; returns
+    [images, microphones]. One order's images at once: a render in a many-walled room makes hundreds."""
+    n, k = walls.shape
+    convex = room.is_convex
+    vis = np.ones((n, mics.shape[0]), dtype=bool)
+    point = np.broadcast_to(mics, (n, *mics.shape))
+    rows = np.arange(n)
+    skip = np.zeros((n, room.n_walls), dtype=bool)
+    for j in range(k, 0, -1):
+        w = walls[:, j - 1]
+        target = np.broadcast_to(chains[:, j][:, None, :], point.shape)
+        ok, t = _crossing(point, target, room.walls[w, 0][:, None, :], room.walls[w, 1][:, None, :])
+        hit = point + np.where(ok, t, 0.0)[..., None] * (target - point)
         vis &= ok
-        if not room.is_convex:
-            vis &= ~_occluded(room, point, hit, skip=(w, *prev_wall))
+        if not convex:
+            skip[rows, w] = True  # this wall, and the one the path left before it
+            vis &= ~_occluded(room, point, hit, skip[:, None, :])
+            skip[:] = False
+            skip[rows, w] = True
         point = hit
-        prev_wall = (w,)
-    if not room.is_convex:
-        src = np.broadcast_to(chain[0], point.shape)
-        vis &= ~_occluded(room, point, src, skip=prev_wall)
+    if not convex:
+        src = np.broadcast_to(chains[:, 0][:, None, :], point.shape)
+        vis &= ~_occluded(room, point, src, skip[:, None, :])
     return vis
 
 
@@ -103,29 +98,35 @@ def image_sources(room: Room, source: np.ndarray, mics: np.ndarray, max_order: i
     source = np.asarray(source, dtype=float)
     mics = np.atleast_2d(np.asarray(mics, dtype=float))
     normals = room.wall_normals()
+    mirrors = np.array([_mirror_normal(a, b) for a, b in room.walls])
     out: list[ImageSource] = []
     direct_vis = np.ones(mics.shape[0], dtype=bool)
     if not room.is_convex:
-        direct_vis = ~_occluded(room, mics, np.broadcast_to(source, mics.shape), skip=())
+        direct_vis = ~_occluded(room, mics, np.broadcast_to(source, mics.shape), np.zeros(room.n_walls, dtype=bool))
     out.append(ImageSource(source.copy(), 0, (), direct_vis))
-    frontier: list[tuple[list[np.ndarray], tuple[int, ...]]] = [([source], ())]
+    chains = source[None, None, :]
+    walls = np.zeros((1, 0), dtype=int)
+    a = room.walls[:, 0]
     for order in range(1, max_order + 1):
-        nxt: list[tuple[list[np.ndarray], tuple[int, ...]]] = []
-        for chain, walls in frontier:
-            parent = chain[-1]
-            for w in range(room.n_walls):
-                if walls and walls[-1] == w:
-                    continue
-                a, b = room.walls[w]
-                if float((parent - a) @ normals[w]) <= 1e-12:
-                    continue  # parent behind this wall: no real reflection
-                img = mirror(parent, a, b)
-                new_chain = [*chain, img]
-                new_walls = (*walls, w)
-                nxt.append((new_chain, new_walls))
-                out.append(ImageSource(img, order, new_walls, _visible(room, new_chain, new_walls, mics)))
-        frontier = nxt
+        parent = chains[:, -1]
+        rel = parent[:, None, :] - a[None]
+        front = rel[..., 0] * normals[:, 0] + rel[..., 1] * normals[:, 1] > 1e-12  # behind a wall: no reflection
+        if order > 1:
+            front[np.arange(len(walls)), walls[:, -1]] = False
+        i, w = np.nonzero(front)
+        off = rel[i, w]
+        img = parent[i] - 2.0 * (off[:, 0] * mirrors[w, 0] + off[:, 1] * mirrors[w, 1])[:, None] * mirrors[w]
+        chains = np.concatenate([chains[i], img[:, None, :]], axis=1)
+        walls = np.concatenate([walls[i], w[:, None]], axis=1)
+        vis = _visible(room, chains, walls, mics)
+        out.extend(ImageSource(img[r].copy(), order, tuple(walls[r].tolist()), vis[r]) for r in range(len(w)))
     return _merge_coincident(out)
+
+
+def _mirror_normal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The unit normal ``mirror`` reflects across, for the line through a and b."""
+    d = (b - a) / np.linalg.norm(b - a)
+    return np.array([-d[1], d[0]])
 
 
 def _merge_coincident(images: list[ImageSource]) -> list[ImageSource]:

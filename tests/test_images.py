@@ -1,3 +1,6 @@
+import itertools
+import operator
+
 import numpy as np
 import pyroomacoustics as pra
 import pytest
@@ -56,21 +59,60 @@ def test_mirror_is_an_involution():
     assert np.dot(mirror(p, a, b) - p, b - a) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_occlusion_tests_every_wall_at_once_as_one_segment_test_each():
-    """``_occluded`` tests all walls in one array operation; it must say what ``_hit`` wall by wall says,
-    for segments that cross walls, end on them, run along them and stay inside."""
-    from sim.images import _hit, _occluded
+def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Where segment p->q crosses segment a->b strictly inside p->q, or None: one pair, plain floats."""
+    r, s = q - p, b - a
+    den = r[0] * s[1] - r[1] * s[0]
+    if abs(den) < 1e-15:
+        return None
+    t = ((a - p)[0] * s[1] - (a - p)[1] * s[0]) / den
+    u = ((a - p)[0] * r[1] - (a - p)[1] * r[0]) / den
+    return p + t * r if 1e-9 < t < 1 - 1e-9 and -1e-12 <= u <= 1 + 1e-12 else None
 
+
+def _image(room: Room, source: np.ndarray, walls: tuple[int, ...]) -> np.ndarray:
+    for w in walls:
+        source = mirror(source, *room.walls[w])
+    return source
+
+
+def _traced(room: Room, source: np.ndarray, walls: tuple[int, ...], mic: np.ndarray) -> bool:
+    """One microphone's path back through ``walls`` to the source, one segment test at a time."""
+    chain = [source]
+    for w in walls:
+        if (chain[-1] - room.walls[w, 0]) @ room.wall_normals()[w] <= 1e-12:
+            return False  # behind the wall: no such reflection
+        chain.append(mirror(chain[-1], *room.walls[w]))
+    point, prev = mic, None
+    for k in range(len(walls), 0, -1):
+        w = walls[k - 1]
+        hit = _crosses(point, chain[k], *room.walls[w])
+        if hit is None:
+            return False
+        others = [v for v in range(room.n_walls) if v not in (w, prev)]
+        if any(_crosses(point, hit, *room.walls[v]) is not None for v in others):
+            return False
+        point, prev = hit, w
+    return not any(_crosses(point, source, *room.walls[v]) is not None for v in range(room.n_walls) if v != prev)
+
+
+def test_visibility_of_every_image_at_once_is_the_path_traced_image_by_image():
+    """``image_sources`` traces all images of an order in array operations; each image's visibility
+    must be what tracing its path segment by segment says, in a room that hides some of them (an image
+    two wall sequences reach, as in a right-angled corner, is heard if either path is clear)."""
     room = Room(np.array([[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]], dtype=float))
     rng = np.random.default_rng(3)
-    p = rng.uniform(-1, 7, size=(400, 2))
-    q = rng.uniform(-1, 7, size=(400, 2))
-    q[:50] = p[:50] + [1.0, 0.0]  # some along the walls' directions
-    p[50:80, 1] = 3.0  # on the reflex wall's line
-    for skip in ((), (2,), (2, 3)):
-        loop = np.zeros(len(p), dtype=bool)
-        for w in range(room.n_walls):
-            if w not in skip:
-                loop |= _hit(p, q, room.walls[w, 0], room.walls[w, 1])[0]
-        assert np.array_equal(_occluded(room, p, q, skip), loop)
-        assert 0 < loop.sum() < len(p)
+    walls = range(room.n_walls)
+    sequences = {
+        k: [s for s in itertools.product(walls, repeat=k) if all(map(operator.ne, s, s[1:]))] for k in (1, 2, 3)
+    }
+    seen = hidden = 0
+    for source in ([1.5, 1.5], [4.5, 1.0], [1.0, 4.0]):
+        src = np.array(source)
+        mics = src + rng.uniform(-0.5, 0.5, size=(4, 2))
+        for im in image_sources(room, src, mics, 3)[1:]:
+            same = [s for s in sequences[im.order] if np.allclose(_image(room, src, s), im.position)]
+            for m, vis in zip(mics, im.visible, strict=True):
+                assert vis == any(_traced(room, src, s, m) for s in same), (source, im.walls)
+                seen, hidden = seen + vis, hidden + (not vis)
+    assert seen > 50 and hidden > 50
