@@ -13,7 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from roomhear_svc.estimation.floorplan import Segment, close_floor_plan, openings, reflex_corners, segments_of
+from roomhear_svc.estimation.floorplan import (
+    Segment,
+    close_floor_plan,
+    echo_paths,
+    openings,
+    reflex_corners,
+    segments_of,
+)
 from roomhear_svc.estimation.walls import Wall, canonical, room_polygon
 
 ROOMS = {
@@ -123,8 +130,9 @@ def test_walls_heard_from_the_room_close_the_true_polygon_reflex_corners_include
     corners = np.asarray(ROOMS[name], dtype=float)
     heard = echoes(corners, places_in(corners))
     lines = true_lines(corners)
-    segments = [s for w in lines for s in segments_of(w, heard)]
-    poly = close_floor_plan(segments, openings(lines, heard))
+    paths = echo_paths(heard)  # built once for every wall, as the planner does
+    segments = [s for w in lines for s in segments_of(w, paths)]
+    poly = close_floor_plan(segments, openings(lines, paths))
     assert poly is not None
     assert len(poly.corners) == len(corners)
     for c in corners:  # every true corner, to the millimetre

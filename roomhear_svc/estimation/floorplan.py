@@ -29,7 +29,6 @@ from roomhear_svc.estimation.walls import (
     HeardEcho,
     Polygon,
     Wall,
-    approx_equal,
     canonical,
     reflection_points,
     to_local,
@@ -121,9 +120,55 @@ def stretches_of(wall: Wall, parts: Sequence[Segment]) -> list[Stretch]:
     return [Stretch(wall, s.at(s.lo_m), s.at(s.hi_m)) for s in parts]
 
 
+@dataclass(frozen=True)
+class EchoPaths:
+    """Echoes heard, as arrays: each echo's wall, its reflection points and the legs of its paths (source
+    to reflection point, reflection point to microphone). Built once for the many walls a planner asks
+    ``segments_of`` and ``openings`` about."""
+
+    angles: np.ndarray  # [echoes] each echo's wall
+    offsets: np.ndarray  # [echoes]
+    points: list[np.ndarray]  # per echo, its finite reflection points [k, 2]
+    sources: list[np.ndarray]  # per echo, its source
+    legs_a: np.ndarray  # [legs, 2]: every source -> point leg, then every microphone -> point leg, echo by echo
+    legs_b: np.ndarray  # [legs, 2]
+    owner: np.ndarray  # [legs] the echo each leg belongs to
+
+
+def echo_paths(heard: Sequence[HeardEcho] | EchoPaths) -> EchoPaths:
+    """``heard``'s paths (``EchoPaths``); ``heard`` itself if it is one already."""
+    if isinstance(heard, EchoPaths):
+        return heard
+    points, sources, legs_a, legs_b, owner = [], [], [], [], []
+    for i, h in enumerate(heard):
+        refl = reflection_points(h.image, h.mics, h.source)
+        ok = np.all(np.isfinite(refl), axis=1)
+        pts = refl[ok]
+        points.append(pts)
+        sources.append(np.asarray(h.source, dtype=float))
+        legs_a += [np.broadcast_to(h.source, pts.shape), h.mics[ok]]
+        legs_b += [pts, pts]
+        owner.append(np.full(2 * len(pts), i))
+    return EchoPaths(
+        np.array([h.wall.angle_rad for h in heard], dtype=float),
+        np.array([h.wall.offset_m for h in heard], dtype=float),
+        points,
+        sources,
+        np.concatenate(legs_a).reshape(-1, 2) if legs_a else np.zeros((0, 2)),
+        np.concatenate(legs_b).reshape(-1, 2) if legs_b else np.zeros((0, 2)),
+        np.concatenate(owner) if owner else np.zeros(0, dtype=int),
+    )
+
+
+def _matching(paths: EchoPaths, wall: Wall, angle_tol_rad: float, offset_tol_m: float) -> np.ndarray:
+    """Which echoes are of ``wall`` (``approx_equal``, every echo at once)."""
+    turn = np.abs((paths.angles - wall.angle_rad + math.pi) % (2 * math.pi) - math.pi)
+    return (turn <= angle_tol_rad) & (np.abs(paths.offsets - wall.offset_m) <= offset_tol_m)
+
+
 def segments_of(
     wall: Wall,
-    heard: Sequence[HeardEcho],
+    heard: Sequence[HeardEcho] | EchoPaths,
     angle_tol_rad: float = math.radians(2.0),
     offset_tol_m: float = 0.05,
     gap_m: float = GAP_M,
@@ -136,20 +181,16 @@ def segments_of(
     path crosses because it is outside the room); ``close_floor_plan`` may join two parts across
     a gap again, never across a crossing. Empty if no echo matches (a wall known from its line only).
     """
-    pts, sources = [], []
-    for h in heard:
-        if approx_equal(h.wall, wall, angle_tol_rad, offset_tol_m):
-            p = reflection_points(h.image, h.mics, h.source)
-            ok = np.all(np.isfinite(p), axis=1)
-            pts.append(p[ok])
-            sources.append(np.repeat(h.source[None], int(ok.sum()), axis=0))
-    if not pts or not np.concatenate(pts).size:
+    paths = echo_paths(heard)
+    mine = np.flatnonzero(_matching(paths, wall, angle_tol_rad, offset_tol_m))
+    if not sum(len(paths.points[i]) for i in mine):
         return []
     line = Segment(wall.normal, wall.offset_m, 0.0, 0.0)
-    t = np.concatenate(pts) @ line.direction
+    t = np.concatenate([paths.points[i] for i in mine]) @ line.direction
     order = np.argsort(t)
-    t, src = t[order], np.concatenate(sources)[order]
-    crossed = openings([wall], heard, angle_tol_rad, offset_tol_m) @ line.direction
+    src = np.concatenate([np.repeat(paths.sources[i][None], len(paths.points[i]), axis=0) for i in mine])
+    t, src = t[order], src[order]
+    crossed = openings([wall], paths, angle_tol_rad, offset_tol_m) @ line.direction
     out = []
     start = 0
     for k in range(1, len(t) + 1):
@@ -165,24 +206,24 @@ def segments_of(
 
 def openings(
     walls: Sequence[Wall],
-    heard: Sequence[HeardEcho],
+    heard: Sequence[HeardEcho] | EchoPaths,
     angle_tol_rad: float = math.radians(2.0),
     offset_tol_m: float = 0.05,
 ) -> np.ndarray:
     """Points (rows) where the paths of the echoes heard cross the lines of ``walls``, each echo's own
     wall aside: sound went through there, so no wall of the room stands on that spot."""
-    out = []
+    paths = echo_paths(heard)
+    a, b = paths.legs_a, paths.legs_b
+    out = [np.zeros((0, 2))]
     for w in walls:
-        for h in heard:
-            if approx_equal(h.wall, w, angle_tol_rad, offset_tol_m):
-                continue
-            refl = reflection_points(h.image, h.mics, h.source)
-            ok = np.all(np.isfinite(refl), axis=1)
-            for a, b in [(h.source, r) for r in refl[ok]] + list(zip(h.mics[ok], refl[ok], strict=True)):
-                da, db = float(a @ w.normal) - w.offset_m, float(b @ w.normal) - w.offset_m
-                if da * db < 0:
-                    out.append(a + (b - a) * (da / (da - db)))
-    return np.asarray(out, dtype=float).reshape(-1, 2)
+        n = w.normal
+        other = ~_matching(paths, w, angle_tol_rad, offset_tol_m)[paths.owner]
+        da = a[:, 0] * n[0] + a[:, 1] * n[1] - w.offset_m
+        db = b[:, 0] * n[0] + b[:, 1] * n[1] - w.offset_m
+        cross = other & (da * db < 0)
+        f = (da[cross] / (da[cross] - db[cross]))[:, None]
+        out.append(a[cross] + (b[cross] - a[cross]) * f)
+    return np.concatenate(out)
 
 
 def meet(a: Segment, b: Segment) -> np.ndarray | None:

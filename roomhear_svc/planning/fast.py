@@ -37,6 +37,7 @@ from roomhear_svc.estimation.floorplan import (
     Segment,
     Stretch,
     close_floor_plan,
+    echo_paths,
     free_ends,
     openings,
     reflex_corners,
@@ -606,7 +607,7 @@ class FastPlanner:
         confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
         walls = [w for _, w in confirmed]
         if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room, none is dropped
-            mine = confirmed_echoes(walls, self.map.examined, self._tols())
+            mine = echo_paths(confirmed_echoes(walls, self.map.examined, self._tols()))
             self.through = openings(walls, mine, *self._tols())
             self.parts = [segments_of(w, mine, *self._tols()) for w in walls]
             poly = close_floor_plan([seg for p in self.parts for seg in p], self.through)
