@@ -417,3 +417,19 @@ def test_the_paper_planner_says_success_only_when_the_echoes_show_every_corner_u
     assert as_written._closed(as_written.map.polygon).success
     with pytest.raises(ValueError, match="closure: 'paper' is planner paper's rule"):
         MissionConfig(planner="fast", closure="paper")
+
+
+def test_on_a_floor_plan_a_wall_heard_from_beyond_its_start_frame_side_bounds_moves_from_the_robots_side():
+    """A wall's line faces the start frame's origin; on a floor plan the robot may stand beyond it (in the
+    part of an S-shaped room the start is not in) and hear it there. Moving away from that wall is free
+    (it stopped a mission dead, every way blocked); moving towards it stops short by the clearance."""
+    p = FastPlanner(MissionConfig(planner="fast"))
+    p.plan = True
+    wall = Wall(0.0, 1.0)  # the line x = 1, its normal +x: the origin's side is x < 1
+    p.pose = np.array([2.0, 0.0, 0.0])  # beyond it, where the echo came from the wall at x = 1
+    c = p._clearance()
+    assert p._reach(np.array([1.0, 0.0]), [wall]) == pytest.approx(p.cfg.step_m)
+    assert p._reach(np.array([-1.0, 0.0]), [wall]) == pytest.approx(min(p.cfg.step_m, 1.0 - c))
+    p.pose = np.array([0.0, 0.0, 0.0])  # on the origin's side, as before
+    assert p._reach(np.array([1.0, 0.0]), [wall]) == pytest.approx(min(p.cfg.step_m, 1.0 - c))
+    assert p._reach(np.array([-1.0, 0.0]), [wall]) == pytest.approx(p.cfg.step_m)

@@ -1096,12 +1096,17 @@ class FastPlanner:
 
     def _reach(self, u: np.ndarray, obstacles: list[Wall]) -> float:
         """How far along ``u`` the robot may go: on a floor plan, a confirmed wall bounds it where it stands
-        only (this stop's candidates, as lines)."""
+        only; this stop's candidates, as lines, each from the side it was heard from (the robot's: a start
+        frame's wall faces its origin, and on a floor plan the robot may stand beyond that wall's line)."""
         if not self.plan:
             return reach(self.pose, u, obstacles, self.cfg, self._clearance())
         known = self.map.walls()
-        lines = [w for w in obstacles if not any(w is k for k in known)]
         here = self.pose[:2]
+        lines = [
+            w if float(w.signed_distance(here)[0]) <= 0 else Wall(w.angle_rad + math.pi, -w.offset_m)
+            for w in obstacles
+            if not any(w is k for k in known)
+        ]
         c = self._clearance()
         run = clear_run(here, u, [st for sts in self.stands for st in sts], c, self.cfg.step_m)
         return min(run, reach(self.pose, u, lines, self.cfg, c))
