@@ -64,8 +64,9 @@ def _parse_xy(text: str | None, name: str) -> list[float] | None:
 
 
 CLOSURE_HELP = (
-    "when a closed polygon is a success: evidence (default: every corner shown reached by both its walls) or "
-    "paper (planner paper only: Theorem 1 alone, the paper's rule as written; unsafe in a room that is not convex)"
+    "when a closed polygon is a success: evidence (default: every corner shown reached by both its walls), walls "
+    "(planner fast: that, and every wall heard along its edge, no stretch over 1 m unheard) or paper (planner "
+    "paper only: Theorem 1 alone, the paper's rule as written; unsafe in a room that is not convex)"
 )
 
 
@@ -576,7 +577,7 @@ def add_sim_commands(sub: Any) -> None:
     add_world_options(mi)
     mi.add_argument("--planner", default="paper", help="planner name (default paper)")
     mi.add_argument("--max-stops", type=int, default=200, help="step budget (default 200)")
-    mi.add_argument("--closure", choices=("evidence", "paper"), default="evidence", help=CLOSURE_HELP)
+    mi.add_argument("--closure", choices=("evidence", "walls", "paper"), default="evidence", help=CLOSURE_HELP)
     mi.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     mi.add_argument("--plot", help="write a picture of the map (PNG)")
     mi.add_argument("--connect", help="run through the services at this Zenoh endpoint (see roomhear up)")
@@ -659,7 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="directory for summary.json, trials.jsonl, errors.png, steps.png")
     ev.add_argument("--fidelity", choices=["rir", "sweep"], default="rir")
     ev.add_argument(
-        "--closure", choices=("evidence", "paper"), default="evidence", help=CLOSURE_HELP + "; planner fast: evidence"
+        "--closure",
+        choices=("evidence", "walls", "paper"),
+        default="evidence",
+        help=CLOSURE_HELP + "; each planner takes the rules it has, evidence otherwise",
     )
     ev.add_argument("--resume", action="store_true", help="keep the finished trials of an interrupted run")
     ev.add_argument("--fs", type=float, default=96_000.0, help="sample rate, Hz: 96000 (the paper's) or 48000")

@@ -65,11 +65,13 @@ class MissionConfig(BaseModel):
     measure_c: bool | None = Field(
         None, description="estimate the speed of sound from the direct paths (default: only for planner fast)"
     )
-    closure: Literal["evidence", "paper"] = Field(
+    closure: Literal["evidence", "paper", "walls"] = Field(
         "evidence",
         description="when a closed polygon is a success: 'evidence', every corner shown reached by both its walls "
-        "(every planner); 'paper', Theorem 1 alone, as the paper wrote it (planner paper only; unsafe in a "
-        "room that is not convex: an L closes as its bounding rectangle)",
+        "(every planner); 'walls', that and every wall heard along its edge, no stretch over 1 m unheard "
+        "(planner fast: a wall's middle may hold an opening no stop heard through); 'paper', Theorem 1 alone, "
+        "as the paper wrote it (planner paper only; unsafe in a room that is not convex: an L closes as its "
+        "bounding rectangle)",
     )
 
     min_level_db: float = Field(
@@ -117,7 +119,12 @@ class MissionConfig(BaseModel):
         if self.closure == "paper" and self.planner != "paper":
             raise ValueError(
                 f"closure: 'paper' is planner paper's rule as the paper wrote it; planner {self.planner} "
-                "has only 'evidence'"
+                "has 'evidence' or 'walls'"
+            )
+        if self.closure == "walls" and self.planner != "fast":
+            raise ValueError(
+                f"closure: 'walls' (every wall heard along its edge) is planner fast's; planner {self.planner} "
+                "has 'evidence' or 'paper'"
             )
         return self
 

@@ -57,6 +57,9 @@ MIC_HEIGHT_3D_M = (0.3, 1.2)
 FS = 96_000
 
 
+CLOSURES = {"paper": ("evidence", "paper"), "fast": ("evidence", "walls")}  # MissionConfig.closure, per planner
+
+
 def trial_seed(seed: int, scenario: str, index: int) -> int:
     ss = np.random.SeedSequence([seed & 0xFFFFFFFF, SCENARIOS.index(scenario), index])
     return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
@@ -215,8 +218,8 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str, closure: str
         f"--planner {planner}",
         f"--fidelity {a['fidelity']}",
     ]
-    if planner == "paper" and closure == "paper":
-        parts.append("--closure paper")
+    if closure != "evidence" and closure in CLOSURES[planner]:
+        parts.append(f"--closure {closure}")
     if "mic_height_m" in w:
         parts.append(f"--mic-height {w['mic_height_m']}")
     if "fs_hz" in w:
@@ -239,7 +242,7 @@ def run_trial(
     scenario: str, planner: str, index: int, seed: int, fidelity: str, fs: float = FS, closure: str = "evidence"
 ) -> dict[str, Any]:
     """One trial, in whatever process runs it; an exception is a failed trial with its reason, not a lost run.
-    ``closure`` applies to planner paper (``MissionConfig.closure``); planner fast has only the evidence."""
+    ``closure`` (``MissionConfig.closure``) applies where the planner has it (``CLOSURES``), else the evidence."""
     try:
         return _run_trial(scenario, planner, index, seed, fidelity, fs, closure)
     except Exception as exc:  # noqa: BLE001  (recorded, and visible in the summary)
@@ -273,7 +276,7 @@ def _run_trial(
     spec["audio"]["fidelity"] = fidelity
     rig = sim_rig(spec["world"], spec["audio"])
     t = time.process_time()
-    how = closure if planner == "paper" else "evidence"
+    how = closure if closure in CLOSURES[planner] else "evidence"
     cfg = MissionConfig(seed=seed, planner=planner, closure=how, **world_spec(spec["world"]))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     err = res.get("errors", {})

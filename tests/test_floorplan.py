@@ -12,6 +12,7 @@ from roomhear_svc.estimation.walls import Wall, approx_equal
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Finish, Heard, Move, clearance
+from roomhear_svc.planning.corners import unheard_stretches
 from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track, corner_key
 from roomhear_svc.planning.paper import CORNER_STOPS, PaperPlanner
 
@@ -433,3 +434,70 @@ def test_on_a_floor_plan_a_wall_heard_from_beyond_its_start_frame_side_bounds_mo
     p.pose = np.array([0.0, 0.0, 0.0])  # on the origin's side, as before
     assert p._reach(np.array([1.0, 0.0]), [wall]) == pytest.approx(min(p.cfg.step_m, 1.0 - c))
     assert p._reach(np.array([-1.0, 0.0]), [wall]) == pytest.approx(p.cfg.step_m)
+
+
+def test_a_walls_unheard_stretches_are_where_no_echo_reflected_first_order_or_through_the_maps_images():
+    """A box's edges, heard from one place: each edge is unheard but for the first-order reflection points
+    (the feet of the echoes' paths). Echoes from places along the bottom wall leave it and the top one
+    heard; a stop's cluster at the box's third-order image (left, bottom, right walls) is heard reflecting
+    where its path meets each of them (ground truth: the path unfolded by hand)."""
+    p = closed_box(near_corners=False)
+    poly = p.map.polygon
+    heard = [echo(w, np.zeros(2)) for w in BOX]
+
+    def on_edge(stretches: list, point: np.ndarray) -> list[tuple[float, float, float]]:
+        """The stretches on the edge through ``point``, with ``point``'s place along that edge."""
+        out = []
+        for k, t0, t1 in stretches:
+            a, b = poly.corners[k], poly.corners[(k + 1) % 4]
+            u = (b - a) / np.linalg.norm(b - a)
+            v = point - a
+            if abs(float(u[0] * v[1] - u[1] * v[0])) < 1e-6:
+                out.append((float(v @ u), t0, t1))
+        return out
+
+    def unheard_at(stretches: list, point: np.ndarray) -> bool:
+        return any(t0 + 1e-6 < t < t1 - 1e-6 for t, t0, t1 in on_edge(stretches, point))
+
+    def heard_end_at(stretches: list, point: np.ndarray) -> bool:
+        return any(min(abs(t - t0), abs(t - t1)) < 1e-6 for t, t0, t1 in on_edge(stretches, point))
+
+    alone = unheard_stretches(poly, heard, [], [], 1.0)
+    assert len(alone) == 8  # each edge unheard on both sides of its foot from the origin
+    for x in (-2.0, 2.0):
+        assert unheard_at(alone, np.array([x, -2.0])) and unheard_at(alone, np.array([x, 2.0]))
+    assert not unheard_at(alone, np.array([0.0, -2.0]))
+    along = heard + [echo(w, np.array([x, 0.0])) for w in BOX for x in np.arange(-2.5, 2.6, 1.0)]
+    walked = unheard_stretches(poly, along, [], [], 1.0)
+    assert all(abs(float(poly.walls[k].normal[1])) < 0.5 for k, _, _ in walked)  # only the side walls left
+    place = np.array([1.0, 0.5])
+    image = np.array([13.0, -4.5])  # across x = -3, then y = -2, then x = 3
+    assert unheard_at(alone, np.array([-1.0, -2.0]))
+    through = unheard_stretches(poly, heard, [place], [image[None]], 1.0)
+    for bounce in (np.array([3.0, 0.5 - 5 / 6]), np.array([-1.0, -2.0]), np.array([-3.0, -2.0 - (0.5 - 20 / 6 + 2.0)])):
+        assert unheard_at(alone, bounce) and heard_end_at(through, bounce) and not unheard_at(through, bounce)
+
+
+def test_closure_walls_maps_a_side_room_off_a_walls_middle_and_a_rectangle_every_wall_heard_along_its_edge():
+    """A floorplan trial whose start sees a rectangle (the side room's opening in a wall's middle heard
+    from nowhere it stood) and a 6 x 5 m room: with closure 'walls' every wall is listened to along its
+    edge, and both maps are the true rooms (the simulator's corners, to 1 cm)."""
+    from roomhear_svc.config import world_spec
+    from roomhear_svc.montecarlo import scenario_trial, trial_seed
+
+    side_room = scenario_trial("floorplan", trial_seed(1, "floorplan", 127))["world"]
+    box = {"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}, "seed": 3, "engine": "fast"}
+    for world in (side_room, box):
+        rig = sim_rig(world, {"fidelity": "rir"})
+        cfg = MissionConfig(seed=world["seed"], planner="fast", closure="walls", **world_spec(world))
+        res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+        assert res["success"] and "every wall heard along its edge" in res["reason"], res["reason"]
+        assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["shape_correct"]
+        assert res["errors"]["max_corner_error_m"] < 0.01
+
+
+def test_closure_walls_is_planner_fasts_and_paper_is_planner_papers():
+    with pytest.raises(ValueError, match="closure: 'walls'.*planner paper"):
+        MissionConfig(planner="paper", closure="walls")
+    with pytest.raises(ValueError, match="closure: 'paper'.*planner fast"):
+        MissionConfig(planner="fast", closure="paper")

@@ -235,6 +235,101 @@ def wall_reflections(poly: Polygon, heard: Sequence[HeardEcho]) -> list[np.ndarr
     return out
 
 
+def _chains(poly: Polygon, p: np.ndarray, order: int) -> list[tuple[np.ndarray, tuple[int, ...]]]:
+    """``polygon_images`` with the edges each image reflects on, in turn."""
+    out: list[tuple[np.ndarray, tuple[int, ...]]] = []
+    layer: list[tuple[np.ndarray, tuple[int, ...]]] = [(np.asarray(p, dtype=float), ())]
+    for _ in range(order):
+        layer = [
+            (q - 2 * float(w.signed_distance(q)[0]) * w.normal, (*ks, i))
+            for q, ks in layer
+            for i, w in enumerate(poly.walls)
+            if not ks or ks[-1] != i
+        ]
+        out += layer
+    return out
+
+
+def _bounces(poly: Polygon, p: np.ndarray, image: np.ndarray, edges: tuple[int, ...]) -> list[tuple[int, float]]:
+    """Where the path from ``p`` to its image through ``edges`` and back to ``p`` reflects: (edge, metres from
+    its first corner) for each; empty if a reflection falls off its edge (no such path in the map)."""
+    n = len(poly.walls)
+    images = [np.asarray(p, dtype=float)]
+    for i in edges[:-1]:
+        w = poly.walls[i]
+        images.append(images[-1] - 2 * float(w.signed_distance(images[-1])[0]) * w.normal)
+    images.append(np.asarray(image, dtype=float))
+    r, out = np.asarray(p, dtype=float), []
+    for j in range(len(edges), 0, -1):
+        k = edges[j - 1]
+        w, target = poly.walls[k], images[j]
+        dr, dt = float(w.signed_distance(r)[0]), float(w.signed_distance(target)[0])
+        if dr * dt >= 0:
+            return []
+        r = r + (target - r) * (dr / (dr - dt))
+        a, b = poly.corners[k], poly.corners[(k + 1) % n]
+        t = float((r - a) @ (b - a)) / float(poly.sides[k])
+        if not 0.0 <= t <= float(poly.sides[k]):
+            return []
+        out.append((k, t))
+    return out
+
+
+def unheard_stretches(
+    poly: Polygon,
+    heard: Sequence[HeardEcho],
+    places: Sequence[np.ndarray],
+    images: Sequence[np.ndarray],
+    gap_m: float,
+) -> list[tuple[int, float, float]]:
+    """The stretches of ``poly``'s edges longer than ``gap_m`` where no echo was heard reflecting, as (edge,
+    from, to) in metres from the edge's first corner. Sound reflects only where a wall stands: where it was
+    not heard reflecting, the wall may have an opening (a side room off a wall's middle: from anywhere but
+    in front of it, nothing says it is there). Heard reflecting: a first-order echo of the edge's wall, or
+    a stop's cluster at one of the map's images to the third order (within ``THROUGH_IMAGE_M``), where the
+    path of that image from the stop meets the edge."""
+    n = len(poly.walls)
+    along: list[list[float]] = [[] for _ in range(n)]
+    for k, pts in enumerate(wall_reflections(poly, heard)):
+        if len(pts):
+            a, b = poly.corners[k], poly.corners[(k + 1) % n]
+            along[k] += ((pts - a) @ ((b - a) / float(poly.sides[k]))).tolist()
+    for p, imgs in zip(places, images, strict=True):
+        chains = _chains(poly, p, THROUGH_ORDER)
+        if not len(imgs) or not chains:
+            continue
+        pos = np.array([q for q, _ in chains])
+        d = np.linalg.norm(pos[:, None, :] - np.asarray(imgs)[None], axis=2)
+        for j in np.flatnonzero(np.min(d, axis=1) <= THROUGH_IMAGE_M):
+            for k, at in _bounces(poly, p, pos[j], chains[j][1]):
+                along[k].append(at)
+    out = []
+    for k in range(n):
+        side = float(poly.sides[k])
+        t = np.asarray(along[k])
+        ts = np.sort(np.r_[0.0, t[(t >= 0) & (t <= side)], side])
+        for t0, t1 in zip(ts[:-1], ts[1:], strict=True):
+            if t1 - t0 > gap_m:
+                out.append((k, float(t0), float(t1)))
+    return out
+
+
+def unheard_reason(poly: Polygon, stretches: Sequence[tuple[int, float, float]], gap_m: float) -> str:
+    """What ``unheard_stretches`` leaves open, as a mission's reason names it (start frame)."""
+    n = len(poly.walls)
+    where = []
+    for k, t0, t1 in stretches[:3]:
+        a, b = poly.corners[k], poly.corners[(k + 1) % n]
+        u = (b - a) / float(poly.sides[k])
+        p, q = a + t0 * u, a + t1 * u
+        where.append(f"({p[0]:.2f}, {p[1]:.2f})-({q[0]:.2f}, {q[1]:.2f})")
+    more = f" and {len(stretches) - 3} more" if len(stretches) > 3 else ""
+    return (
+        f"walls not heard along {', '.join(where)}{more} m (start frame), over {gap_m:g} m each: an opening may"
+        " be there"
+    )
+
+
 def wall_reach(poly: Polygon, heard: Sequence[HeardEcho]) -> np.ndarray:
     """Per corner k of ``poly``: how near it its wall before (``walls[k-1]``) and its wall after
     (``walls[k]``) were heard reflecting, the nearest first-order reflection point of an echo of

@@ -25,6 +25,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Collection
 from dataclasses import dataclass, field
@@ -83,6 +84,8 @@ from roomhear_svc.planning.corners import (
     listening_point,
     not_closed_reason,
     possible_chamfers,
+    unheard_reason,
+    unheard_stretches,
     unreached_reason,
     wall_reach,
     walls_beyond,
@@ -106,6 +109,8 @@ REACH_TRIES = 2  # stops spent listening in front of a corner for its walls befo
 ACROSS_STEP_M, ACROSS_WAYS = 0.4, 16  # a step to hear a corner's echo again across its walls, the ways tried
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
+WALL_GAP_M = 1.0  # closure 'walls': the longest stretch of a wall's edge a success may leave unheard
+GAP_TRIES = 2  # stops spent listening in front of an unheard stretch before it is left open (and said)
 BEYOND_LINE_M = 0.1  # a stop this far outside a wall's line: the line does not bound the room
 END_BACK_M = 0.35  # in front of a free end, this far back along its part: a wall turning there is heard clear
 TIGHT_STEP_M = 0.22  # along a wall heard from a tight place: just over what makes views independent
@@ -136,6 +141,13 @@ Goal = tuple[tuple[int, int], np.ndarray, float]  # a corner's key, where to lis
 def corner_key(p: np.ndarray) -> tuple[int, int]:
     """A corner, to 5 cm: the same corner from one polygon to the next."""
     return round(float(p[0]) * 20), round(float(p[1]) * 20)
+
+
+def _left(poly: Polygon, k: int) -> np.ndarray:
+    """The unit normal into the room of ``poly``'s edge k (counter-clockwise: the room on its left)."""
+    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+    d = (b - a) / float(np.linalg.norm(b - a))
+    return np.array([-d[1], d[0]])
 
 
 def approaching(goal: Goal, todo: Collection[tuple[int, int]], here: np.ndarray) -> Goal | None:
@@ -229,6 +241,8 @@ class FastPlanner:
         self.contacts: list[np.ndarray] = []  # where a move stopped at contact (map frame)
         self.reach_tries: dict[tuple[int, int], int] = {}
         self.reach_goal: Goal | None = None
+        self.gap_tries: dict[tuple[int, int], int] = {}  # closure 'walls': stops spent on each unheard stretch
+        self.gap_goal: Goal | None = None
         self.across_goal: np.ndarray | None = None  # a step across a corner's walls, to hear its echo again
         self.across_done: set[tuple[int, int]] = set()  # ... the corners it was taken for
         self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
@@ -338,6 +352,8 @@ class FastPlanner:
             if corner is None:
                 corner = self._corner_to_reach()
             if corner is None:
+                corner = self._gap_to_hear()
+            if corner is None:
                 unresolved = self._unresolved()
                 if unresolved and not self.plan and self._not_convex():
                     self._to_floor_plan()
@@ -394,6 +410,8 @@ class FastPlanner:
             if self.plan
             else "every wall meets two others (Theorem 1)"
         )
+        if self.cfg.closure == "walls":
+            how += f", every wall heard along its edge (no stretch over {WALL_GAP_M:g} m unheard)"
         return Finish(True, f"room closed: {how}, nothing heard inside it" + note)
 
     def _not_convex(self) -> bool:
@@ -402,7 +420,12 @@ class FastPlanner:
         so no convex room the polygon maps is mapped any other way."""
         poly = self.map.polygon
         assert poly is not None
-        return bool(self._odd_contacts(poly)) or bool(heard_through(poly, self.map.examined, self.places, self.images))
+        listened = [g for g in self._unheard(poly) if self.gap_tries.get(self._gap_key(poly, g), 0) >= GAP_TRIES]
+        return (
+            bool(self._odd_contacts(poly))
+            or bool(listened)
+            or bool(heard_through(poly, self.map.examined, self.places, self.images))
+        )
 
     def _stood_beyond_a_wall(self) -> bool:
         """A stop stood more than ``BEYOND_LINE_M`` outside a confirmed wall's line: the walls' half-planes do
@@ -710,6 +733,9 @@ class FastPlanner:
         open_corners = self._corners_unreached(poly)
         if open_corners:
             why.append(unreached_reason(open_corners))
+        gaps = self._unheard(poly)
+        if gaps:
+            why.append(unheard_reason(poly, gaps, WALL_GAP_M))
         n = len(poly.walls)
         for i in range(n):
             a, b = poly.walls[i], poly.walls[(i + 1) % n]
@@ -844,6 +870,79 @@ class FastPlanner:
 
     def _corners_unreached(self, poly: Polygon) -> list[np.ndarray]:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
+
+    def _unheard(self, poly: Polygon) -> list[tuple[int, float, float]]:
+        """Closure 'walls': the stretches of the map's edges no echo was heard reflecting from, over
+        ``WALL_GAP_M``; none otherwise."""
+        if self.cfg.closure != "walls":
+            return []
+        return unheard_stretches(poly, self.map.examined, self.places, self.images, WALL_GAP_M)
+
+    @staticmethod
+    def _gap_middle(poly: Polygon, gap: tuple[int, float, float]) -> np.ndarray:
+        k, t0, t1 = gap
+        a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+        return a + (t0 + t1) / 2 * (b - a) / float(poly.sides[k])
+
+    def _gap_key(self, poly: Polygon, gap: tuple[int, float, float]) -> tuple[int, int]:
+        return corner_key(self._gap_middle(poly, gap))
+
+    def _gap_to_hear(self) -> np.ndarray | None:
+        """Closure 'walls': where to listen next for a stretch of a wall's edge not heard reflecting: in front
+        of its middle, the clearance and half a metre in, where the wall's first-order echo comes back from
+        that stretch if the wall stands there. ``GAP_TRIES`` arrivals per stretch; one left unheard after
+        them is an opening, or left open (and said). The nearest first."""
+        poly = self.map.polygon
+        assert poly is not None
+        here = self.pose[:2]
+        todo = {}
+        for gap in self._unheard(poly):
+            key = self._gap_key(poly, gap)
+            if self.gap_tries.get(key, 0) < GAP_TRIES:
+                todo[key] = gap
+        if self.gap_goal is not None:
+            nearer = approaching(self.gap_goal, todo, here)
+            if nearer is not None:
+                self.gap_goal = nearer
+                return nearer[1]
+            key = self.gap_goal[0]
+            self.gap_tries[key] = self.gap_tries.get(key, 0) + 1  # arrived, or no nearer: a try
+            if self.gap_tries[key] >= GAP_TRIES:
+                todo.pop(key, None)
+        if not todo:
+            self.gap_goal = None
+            return None
+        key, point = self._gap_point(poly, todo)
+        self.gap_goal = (key, point, float(np.linalg.norm(point - here)))
+        return point
+
+    def _gap_point(
+        self, poly: Polygon, todo: dict[tuple[int, int], tuple[int, float, float]]
+    ) -> tuple[tuple[int, int], np.ndarray]:
+        """A place in front of the middle of as many unheard stretches as it can be (a rectangle's stop
+        hears all four walls: it can stand in front of a stretch of two of them at once), the nearest of
+        those: in front of each stretch's middle, the clearance and half a metre in, and where two such
+        normals of edges that are not parallel cross, kept the clearance inside the map."""
+        c = clearance(self.cfg)
+        rays = {key: (self._gap_middle(poly, g), _left(poly, g[0])) for key, g in todo.items()}
+        places = [(key, m + (c + 0.5) * u) for key, (m, u) in rays.items()]
+        for (k1, (m1, u1)), (_, (m2, u2)) in itertools.combinations(rays.items(), 2):
+            det = float(u1[0] * -u2[1] + u2[0] * u1[1])
+            if abs(det) > 0.5:  # not parallel: m1 + s u1 = m2 + r u2
+                s_, _r = np.linalg.solve(np.array([[u1[0], -u2[0]], [u1[1], -u2[1]]]), m2 - m1)
+                places.append((k1, m1 + s_ * u1))
+        here = self.pose[:2]
+
+        def served(p: np.ndarray) -> int:
+            n = 0
+            for k, t0, t1 in todo.values():
+                a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+                t = float((p - a) @ (b - a)) / float(poly.sides[k])
+                n += t0 + 0.25 < t < t1 - 0.25
+            return n
+
+        ok = [(key, p) for key, p in places if inside_clear(poly, p, c + 0.1)] or places[: len(rays)]
+        return max(ok, key=lambda kp: (served(kp[1]), -float(np.linalg.norm(kp[1] - here))))
 
     def _confirm_beyond(self) -> np.ndarray | None:
         """A wall heard lately, not yet from three places, where the plan is open: listen to it again
@@ -1126,7 +1225,8 @@ class FastPlanner:
         else:
             goal = here + self.rng.normal(size=2)
         a0 = self.rng.uniform(0, 2 * math.pi)
-        listening: list[np.ndarray | None] = [g[1] for g in (self.corner_goal, self.reach_goal) if g is not None]
+        goals = (self.corner_goal, self.reach_goal, self.gap_goal)
+        listening: list[np.ndarray | None] = [g[1] for g in goals if g is not None]
         listening += [self.opening_goal, self.across_goal]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             step = self._step_to(self.goal, obstacles)
