@@ -158,6 +158,23 @@ def approaching(goal: Goal, todo: Collection[tuple[int, int]], here: np.ndarray)
     return (key, point, dist) if key in todo and dist > ARRIVED_M and dist < before - 0.05 else None
 
 
+def next_try(
+    goal: Goal | None, tries: dict[tuple[int, int], int], todo: dict, here: np.ndarray, limit: int
+) -> Goal | None:
+    """The goal kept while the robot gets nearer to it (``approaching``); else, if there was one, a try
+    counted on its key, the key taken out of ``todo`` once it has ``limit`` of them, and None."""
+    if goal is None:
+        return None
+    nearer = approaching(goal, todo, here)
+    if nearer is not None:
+        return nearer
+    key = goal[0]
+    tries[key] = tries.get(key, 0) + 1  # arrived, or no nearer: a try
+    if tries[key] >= limit:
+        todo.pop(key, None)
+    return None
+
+
 class Match(NamedTuple):
     """A wall of this stop (robot frame) matched to a tracked wall: what relocalisation aligns on."""
 
@@ -814,15 +831,10 @@ class FastPlanner:
             key = corner_key(c)
             if self.reach_tries.get(key, 0) < REACH_TRIES:
                 todo[key] = c
-        if self.reach_goal is not None:
-            nearer = approaching(self.reach_goal, todo, here)
-            if nearer is not None:
-                self.reach_goal = nearer
-                return nearer[1]
-            key = self.reach_goal[0]
-            self.reach_tries[key] = self.reach_tries.get(key, 0) + 1  # arrived, or no nearer: a try
-            if self.reach_tries[key] >= REACH_TRIES:
-                todo.pop(key, None)
+        kept = next_try(self.reach_goal, self.reach_tries, todo, here, REACH_TRIES)
+        if kept is not None:
+            self.reach_goal = kept
+            return kept[1]
         if not todo:
             self.reach_goal = None
             return None
@@ -900,15 +912,10 @@ class FastPlanner:
             key = self._gap_key(poly, gap)
             if self.gap_tries.get(key, 0) < GAP_TRIES:
                 todo[key] = gap
-        if self.gap_goal is not None:
-            nearer = approaching(self.gap_goal, todo, here)
-            if nearer is not None:
-                self.gap_goal = nearer
-                return nearer[1]
-            key = self.gap_goal[0]
-            self.gap_tries[key] = self.gap_tries.get(key, 0) + 1  # arrived, or no nearer: a try
-            if self.gap_tries[key] >= GAP_TRIES:
-                todo.pop(key, None)
+        kept = next_try(self.gap_goal, self.gap_tries, todo, here, GAP_TRIES)
+        if kept is not None:
+            self.gap_goal = kept
+            return kept[1]
         if not todo:
             self.gap_goal = None
             return None
