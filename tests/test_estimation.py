@@ -1,5 +1,3 @@
-import dataclasses
-import itertools
 import math
 
 import numpy as np
@@ -8,14 +6,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from roomhear_svc.estimation.clusters import cluster
-from roomhear_svc.estimation.floorplan import Stretch
 from roomhear_svc.estimation.images import common_images, solve_triple
 from roomhear_svc.estimation.stop import StopAnalysis, StopParams, analyse, configuration, first_order_candidates
 from roomhear_svc.estimation.walls import (
     Wall,
     approx_equal,
     canonical,
-    chain_images,
     reflective_point_ok,
     room_polygon,
     to_local,
@@ -172,46 +168,3 @@ def test_a_wall_heard_again_is_kept_though_the_map_has_it_a_centimetre_nearer(ro
     assert sorted(cl.support for cl, _ in again) == sorted(cl.support for cl, _ in fresh)
     for cl, _ in again:
         assert min(np.linalg.norm(cl.position - f.position) for f, _ in fresh) < 1e-9
-
-
-def test_chain_images_hold_every_higher_order_image_of_a_convex_room():
-    """Orders 2 and 3 of the simulator's images (ground truth) are among the chains of the walls' lines."""
-    corners = np.array([[-2.0, -1.5], [3.5, -1.0], [4.0, 3.0], [-1.0, 4.0], [-2.5, 1.0]])
-    room = Room(corners=corners)
-    walls = true_walls(corners)
-    got = chain_images(walls)
-    truth = [im.position for im in image_sources(room, np.zeros(2), np.zeros((1, 2)), 3) if im.order >= 2]
-    assert len(truth) > 20
-    for p in truth:
-        assert np.min(np.linalg.norm(got - p, axis=1)) < 1e-9
-    assert len(got) == 5 * 4 + 5 * 4 * 4  # no line twice in a row (that would be the source again)
-
-
-@pytest.mark.parametrize("seed", [0, 2])
-def test_on_a_floor_plan_a_higher_order_echo_heard_off_a_walls_stretch_is_no_candidate(room65, seed):
-    """Two facing walls known as lines, where they stand known only far along them (a floor plan's heard
-    parts), their own echoes not heard at this stop: the echoes bouncing between them pass the
-    reflective-point test, their paths crossing the lines where no wall is known. The known walls'
-    chains explain them; what is reported is the two other walls' first-order images (simulator truth)."""
-    prm = StopParams()
-    world, stop = one_stop(room65, seed, prm)
-    c, s = math.cos(world.pose[2]), math.sin(world.pose[2])
-    first = [(im.position - world.pose[:2]) @ np.array([[c, -s], [s, c]]) for im in world.image_sources(1)[1:]]
-    fresh = first_order_candidates(stop, prm)
-    assert len(fresh) == 4
-    for pair in itertools.combinations(range(4), 2):
-        known = [fresh[k][1] for k in pair]
-        if abs(float(known[0].normal @ known[1].normal)) < 0.99:
-            continue
-        own = [fresh[k][0].position for k in pair]
-        unheard = dataclasses.replace(
-            stop, clusters=[cl for cl in stop.clusters if min(np.linalg.norm(cl.position - o) for o in own) > 1e-9]
-        )
-        along = [np.array([-w.normal[1], w.normal[0]]) for w in known]
-        where = [[Stretch(w, w.point + 2.0 * d, w.point + 2.2 * d)] for w, d in zip(known, along, strict=True)]
-        got = first_order_candidates(unheard, prm, known, where)
-        others = [fresh[k][0].position for k in range(4) if k not in pair]
-        assert len(got) == 2
-        for cl, _ in got:
-            assert min(np.linalg.norm(cl.position - f) for f in first) < 1e-3
-            assert min(np.linalg.norm(cl.position - o) for o in others) < 1e-9

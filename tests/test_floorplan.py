@@ -501,3 +501,19 @@ def test_closure_walls_is_planner_fasts_and_paper_is_planner_papers():
         MissionConfig(planner="paper", closure="walls")
     with pytest.raises(ValueError, match="closure: 'paper'.*planner fast"):
         MissionConfig(planner="fast", closure="paper")
+
+
+def test_a_wall_an_echo_chain_put_past_a_floor_plan_is_left_out_where_the_plan_closes_without_it():
+    """Floorplan trial 1: from beside a side room's opening, an echo across the room's two end walls reads
+    as a wall 8.12 m past its bottom, heard from three places and confirmed; no plan closed with it (the
+    mission ended "no progress" after 117 stops). It is where the bottom and the top mirror an echo
+    (``chained_walls``): the plan closes without it, on the simulator's corners to 1 cm."""
+    from roomhear_svc.config import world_spec
+    from roomhear_svc.montecarlo import scenario_trial, trial_seed
+
+    world = scenario_trial("floorplan", trial_seed(1, "floorplan", 1))["world"]
+    rig = sim_rig(world, {"fidelity": "rir"})
+    cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    assert res["success"] and "heard as segments" in res["reason"], res["reason"]
+    assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01

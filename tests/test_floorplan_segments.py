@@ -15,6 +15,7 @@ import pytest
 
 from roomhear_svc.estimation.floorplan import (
     Segment,
+    chained_walls,
     close_floor_plan,
     echo_paths,
     openings,
@@ -303,3 +304,18 @@ def test_sound_through_a_wall_holds_the_plan_open_but_a_crossing_where_two_lines
     segments = [s for w in lines for s in segments_of(w, heard)]
     assert close_floor_plan(segments, np.array([[0.0, 3.0]])) is not None
     assert close_floor_plan(segments, np.array([[0.0, 2.0]])) is None
+
+
+def test_a_line_where_three_parallel_walls_mirror_an_echo_is_named_a_chain():
+    """Reflections across parallel lines at a, b, c make the reflection across a - b + c: an echo that
+    bounced so is heard as a first-order echo of that line. A line past a room's bottom by its depth
+    (bottom, top, bottom: 2 * 0 - 8.12) is one, and the top, its mirror across the bottom, is one with
+    it; so is every line of a symmetric U's four (0 - 1.7 + 4.3 = 6 and so on); the walls of a room
+    without such a coincidence are none."""
+    bar = [Wall(-math.pi / 2, 0.0), Wall(math.pi / 2, 8.12), Wall(0.0, 5.37), Wall(math.pi, 0.0)]
+    past = Wall(-math.pi / 2, 8.12)  # the line y = -8.12
+    assert chained_walls(bar) == []
+    assert chained_walls([*bar, past]) == [1, 4]
+    u = [Wall(math.pi, 0.0), Wall(0.0, 1.7), Wall(math.pi, -4.3), Wall(0.0, 6.0), Wall(-math.pi / 2, 0.0)]
+    assert chained_walls(u) == [0, 1, 2, 3]
+    assert chained_walls([Wall(math.pi, 0.0), Wall(0.0, 1.7), Wall(math.pi, -4.1), Wall(0.0, 6.0)]) == []

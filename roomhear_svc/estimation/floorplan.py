@@ -226,6 +226,34 @@ def openings(
     return np.concatenate(out)
 
 
+CHAIN_TOL_M = 0.03  # a wall's line this near where an odd chain of three parallel walls mirrors is that chain's
+
+
+def chained_walls(walls: Sequence[Wall], tol_m: float = CHAIN_TOL_M) -> list[int]:
+    """The walls whose line is where three others parallel to it mirror an echo: reflections across lines
+    at a, b and c (b neither a nor c) make the reflection across a - b + c, so an echo that bounced across
+    them is heard as a first-order echo of that line, from everywhere it reaches. On a floor plan such a
+    line can be confirmed past the room: a far wall heard again across the two walls facing each other,
+    its path crossing the near one's line where that wall was not heard. It may be a real wall too (in a
+    symmetric U each of the four parallel lines is the chain of the other three)."""
+    out = []
+    for k, w in enumerate(walls):
+        along = [
+            float(np.sign(v.normal @ w.normal)) * v.offset_m
+            for j, v in enumerate(walls)
+            if j != k and abs(float(v.normal @ w.normal)) > math.cos(math.radians(2.0))
+        ]
+        if any(
+            abs(a - b + c - w.offset_m) < tol_m
+            for i, a in enumerate(along)
+            for j, b in enumerate(along)
+            for m, c in enumerate(along)
+            if i != j and j != m
+        ):
+            out.append(k)
+    return out
+
+
 def meet(a: Segment, b: Segment) -> np.ndarray | None:
     """Where the two walls' lines cross; None when they turn by less than ``MIN_TURN_DEG``."""
     m = np.array([a.normal, b.normal])

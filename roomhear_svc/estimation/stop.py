@@ -24,7 +24,6 @@ from roomhear_svc.estimation.toa import pick
 from roomhear_svc.estimation.walls import (
     Wall,
     approx_equal,
-    chain_images,
     reflection_points,
     reflective_point_ok,
     wall_from_image,
@@ -198,7 +197,6 @@ def analyse(configs: list[ConfigCandidates], prm: StopParams) -> StopAnalysis:
 
 
 SELF_ANGLE_RAD, SELF_OFFSET_M = math.radians(2.0), 0.05  # a candidate this near a known wall is that wall
-CHAIN_M = 0.03  # a candidate this near a higher-order image of the known walls is that echo
 
 
 def first_order_candidates(
@@ -212,21 +210,15 @@ def first_order_candidates(
     sound), which put them "beyond" it and threw the echo away (in noisy rooms, half the time).
     ``where`` (robot frame, one list per known wall, ``estimation.floorplan.stretches``): where each
     known wall stands on its line, on a floor plan; an echo whose paths cross a known wall's line
-    elsewhere is not held against it (an L's other arm, heard past the reflex corner). Where it is not
-    known whether a wall stands, a higher-order echo of the known walls can pass that test (a rectangle's
-    wall heard again across the two walls facing each other, its path leaving the wall's heard part): on
-    a floor plan a candidate where the known walls' lines put such an image (``chain_images``) is that echo.
+    elsewhere is not held against it (an L's other arm, heard past the reflex corner).
     """
     walls = list(known or [])
     stands = dict(zip(map(id, walls), where, strict=True)) if where is not None else {}
-    chains = chain_images(walls) if stands else np.zeros((0, 2))
     out: list[tuple[Cluster, Wall]] = []
     origin = np.zeros(2)
     for c in stop.strong(prm):
         w = wall_from_image(c.position, origin, spread=c.spread_m / 2, support=c.support)
         others = [k for k in walls if not approx_equal(k, w, SELF_ANGLE_RAD, SELF_OFFSET_M)]
-        if len(others) == len(walls) and np.any(np.linalg.norm(chains - c.position[:2], axis=1) < CHAIN_M):
-            continue
         if stands:
             pts = reflection_points(c.position, stop.mics_of(c), origin)
             others = [

@@ -112,24 +112,6 @@ def reflection_points(image: np.ndarray, mics: np.ndarray, source: np.ndarray) -
     return image + t[:, None] * d
 
 
-def chain_images(walls: list[Wall], min_order: int = 2, max_order: int = 3) -> np.ndarray:
-    """The images of a source at the origin through chains of ``walls``' lines (no line twice in a row), of
-    orders ``min_order`` to ``max_order``: where a higher-order echo of known walls is heard. Rows (x, y)."""
-    if not walls:
-        return np.zeros((0, 2))
-    normals = np.array([w.normal for w in walls])
-    offsets = np.array([w.offset_m for w in walls])
-    pts, last = np.zeros((1, 2)), np.array([-1])
-    out = []
-    for order in range(1, max_order + 1):
-        i, k = np.nonzero(last[:, None] != np.arange(len(walls))[None])
-        d = np.einsum("ij,ij->i", pts[i], normals[k]) - offsets[k]  # signed distance beyond each line
-        pts, last = pts[i] - 2.0 * d[:, None] * normals[k], k
-        if order >= min_order:
-            out.append(pts)
-    return np.concatenate(out) if out else np.zeros((0, 2))
-
-
 class HeardEcho(Protocol):
     """A first-order echo as the planners keep it (``planning.base.Heard``), in the start frame."""
 

@@ -37,6 +37,7 @@ from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.floorplan import (
     Segment,
     Stretch,
+    chained_walls,
     close_floor_plan,
     echo_paths,
     free_ends,
@@ -646,18 +647,33 @@ class FastPlanner:
         """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
         confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
         walls = [w for _, w in confirmed]
-        if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room, none is dropped
-            mine = echo_paths(confirmed_echoes(walls, self.map.examined, self._tols()))
-            self.through = openings(walls, mine, *self._tols())
-            self.parts = [segments_of(w, mine, *self._tols()) for w in walls]
-            poly = close_floor_plan([seg for p in self.parts for seg in p], self.through)
-            self.stands = [stretches_of(w, p) for w, p in zip(walls, self.parts, strict=True)]
+        if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room
+            poly = self._floor_plan(walls)
+            if poly is None:  # one a chain of echoes may have put past the room: without it, farthest first
+                places = np.asarray(self.places).reshape(-1, 2)
+                away = [float(np.mean(np.abs(w.signed_distance(places)))) if len(places) else 0.0 for w in walls]
+                for k in sorted(chained_walls(walls), key=lambda k: -away[k]):
+                    poly = self._floor_plan(walls[:k] + walls[k + 1 :])
+                    if poly is not None:
+                        confirmed = confirmed[:k] + confirmed[k + 1 :]
+                        break
+                else:
+                    self._floor_plan(walls)
         else:
             poly = room_polygon(walls, drop_redundant=True)
             if poly is not None:  # keep the walls that bound the room
                 confirmed = [(t, w) for t, w in confirmed if any(w is e for e in poly.walls)]
         self.map.confirmed = [ConfirmedWall(w, list(t.views)) for t, w in confirmed]
         self.map.polygon = poly
+
+    def _floor_plan(self, walls: list[Wall]) -> Polygon | None:
+        """The floor plan ``walls`` close, from their own echoes, keeping where they were heard and where sound
+        went through them (``parts``, ``stands``, ``through``)."""
+        mine = echo_paths(confirmed_echoes(walls, self.map.examined, self._tols()))
+        self.through = openings(walls, mine, *self._tols())
+        self.parts = [segments_of(w, mine, *self._tols()) for w in walls]
+        self.stands = [stretches_of(w, p) for w, p in zip(walls, self.parts, strict=True)]
+        return close_floor_plan([seg for p in self.parts for seg in p], self.through)
 
     def _corner_ahead(self) -> np.ndarray | None:
         """While walls heard are not yet confirmed (none is, or some the confirmed polygon leaves open) and the
