@@ -919,7 +919,7 @@ class FastPlanner:
         """Closure 'walls': where to listen next for a stretch of a wall's edge not heard reflecting: in front
         of its middle, the clearance and half a metre in, where the wall's first-order echo comes back from
         that stretch if the wall stands there. ``GAP_TRIES`` arrivals per stretch; one left unheard after
-        them is an opening, or left open (and said). The nearest first."""
+        them is an opening, or left open (and said). Where to stand: ``_gap_point``."""
         poly = self.map.polygon
         assert poly is not None
         here = self.pose[:2]
@@ -942,10 +942,11 @@ class FastPlanner:
     def _gap_point(
         self, poly: Polygon, todo: dict[tuple[int, int], tuple[int, float, float]]
     ) -> tuple[tuple[int, int], np.ndarray]:
-        """A place in front of the middle of as many unheard stretches as it can be (a rectangle's stop
-        hears all four walls: it can stand in front of a stretch of two of them at once), the nearest of
-        those: in front of each stretch's middle, the clearance and half a metre in, and where two such
-        normals of edges that are not parallel cross, kept the clearance inside the map."""
+        """A place in front of as many unheard stretches as it can be (a rectangle's stop hears all four walls:
+        it can stand in front of a stretch of two of them at once), the nearest of those, keyed by the first
+        stretch it was made for. The places tried: in front of each stretch's middle, the clearance and half
+        a metre in, and where two such normals of edges that are not parallel cross, if it keeps the
+        clearance inside the map."""
         c = clearance(self.cfg)
         rays = {key: (self._gap_middle(poly, g), _left(poly, g[0])) for key, g in todo.items()}
         places = [(key, m + (c + 0.5) * u) for key, (m, u) in rays.items()]
