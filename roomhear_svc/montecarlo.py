@@ -57,7 +57,7 @@ MIC_HEIGHT_3D_M = (0.3, 1.2)
 FS = 96_000
 
 
-CLOSURES = {"paper": ("evidence", "paper"), "fast": ("evidence", "walls")}  # MissionConfig.closure, per planner
+CLOSURES = {"paper": ("evidence", "paper"), "fast": ("evidence", "walls")}  # MissionConfig.closure; others: evidence
 
 
 def trial_seed(seed: int, scenario: str, index: int) -> int:
@@ -218,7 +218,7 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str, closure: str
         f"--planner {planner}",
         f"--fidelity {a['fidelity']}",
     ]
-    if closure != "evidence" and closure in CLOSURES[planner]:
+    if closure != "evidence" and closure in CLOSURES.get(planner, ()):
         parts.append(f"--closure {closure}")
     if "mic_height_m" in w:
         parts.append(f"--mic-height {w['mic_height_m']}")
@@ -276,7 +276,7 @@ def _run_trial(
     spec["audio"]["fidelity"] = fidelity
     rig = sim_rig(spec["world"], spec["audio"])
     t = time.process_time()
-    how = closure if closure in CLOSURES[planner] else "evidence"
+    how = closure if closure in CLOSURES.get(planner, ()) else "evidence"
     cfg = MissionConfig(seed=seed, planner=planner, closure=how, **world_spec(spec["world"]))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     err = res.get("errors", {})

@@ -230,8 +230,8 @@ CHAIN_TOL_M = 0.03  # a wall's line this near where an odd chain of three parall
 
 
 def chained_walls(walls: Sequence[Wall], tol_m: float = CHAIN_TOL_M) -> list[int]:
-    """The walls whose line is where three others parallel to it mirror an echo: reflections across lines
-    at a, b and c (b neither a nor c) make the reflection across a - b + c, so an echo that bounced across
+    """The walls whose line is where others parallel to it mirror an echo: reflections across lines at a, b
+    and c (b neither a nor c; a may be c) make the reflection across a - b + c, so an echo that bounced across
     them is heard as a first-order echo of that line, from everywhere it reaches. On a floor plan such a
     line can be confirmed past the room: a far wall heard again across the two walls facing each other,
     its path crossing the near one's line where that wall was not heard. It may be a real wall too (in a
