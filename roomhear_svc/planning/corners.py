@@ -236,7 +236,7 @@ def wall_reflections(poly: Polygon, heard: Sequence[HeardEcho]) -> list[np.ndarr
 
 
 def _chains(poly: Polygon, p: np.ndarray, order: int) -> list[tuple[np.ndarray, tuple[int, ...]]]:
-    """``polygon_images`` with the edges each image reflects on, in turn."""
+    """The images of ``polygon_images``, each with the edges it reflects on, in turn."""
     out: list[tuple[np.ndarray, tuple[int, ...]]] = []
     layer: list[tuple[np.ndarray, tuple[int, ...]]] = [(np.asarray(p, dtype=float), ())]
     for _ in range(order):
@@ -407,16 +407,7 @@ THROUGH_ORDER, THROUGH_IMAGE_M = 3, 0.05  # an image within this of the polygon'
 
 def polygon_images(poly: Polygon, p: np.ndarray, order: int) -> np.ndarray:
     """The image sources of ``p`` in ``poly``'s wall lines up to ``order`` (no visibility test: a superset)."""
-    out, layer = [], [(np.asarray(p, dtype=float), -1)]
-    for _ in range(order):
-        nxt = []
-        for q, last in layer:
-            for i, w in enumerate(poly.walls):
-                if i != last:
-                    nxt.append((q - 2 * float(w.signed_distance(q)[0]) * w.normal, i))
-        out += [q for q, _ in nxt]
-        layer = nxt
-    return np.asarray(out).reshape(-1, 2)
+    return np.asarray([q for q, _ in _chains(poly, p, order)]).reshape(-1, 2)
 
 
 def heard_through(
