@@ -21,13 +21,7 @@ from roomhear_svc.estimation.clusters import Cluster, cluster
 from roomhear_svc.estimation.floorplan import Stretch
 from roomhear_svc.estimation.images import VERTICAL_XY_M, Candidates, TrilaterationParams, common_images
 from roomhear_svc.estimation.toa import pick
-from roomhear_svc.estimation.walls import (
-    Wall,
-    approx_equal,
-    reflection_points,
-    reflective_point_ok,
-    wall_from_image,
-)
+from roomhear_svc.estimation.walls import Wall, approx_equal, reflection_points, reflective_point_ok, wall_from_image
 
 
 @dataclass(frozen=True)
