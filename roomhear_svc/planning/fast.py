@@ -261,6 +261,7 @@ class FastPlanner:
         self.reach_goal: Goal | None = None
         self.gap_tries: dict[tuple[int, int], int] = {}  # closure 'walls': stops spent on each unheard stretch
         self.gap_goal: Goal | None = None
+        self.unheard_memo: tuple[Polygon, tuple[int, int], list[tuple[int, float, float]]] | None = None
         self.across_goal: np.ndarray | None = None  # a step across a corner's walls, to hear its echo again
         self.across_done: set[tuple[int, int]] = set()  # ... the corners it was taken for
         self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
@@ -904,7 +905,11 @@ class FastPlanner:
         ``WALL_GAP_M``; none otherwise."""
         if self.cfg.closure != "walls":
             return []
-        return unheard_stretches(poly, self.map.examined, self.places, self.images, WALL_GAP_M)
+        memo = self.unheard_memo  # a stop asks up to three times (where to go, why not closed, not convex?)
+        if memo is None or memo[0] is not poly or memo[1] != (len(self.map.examined), len(self.places)):
+            found = unheard_stretches(poly, self.map.examined, self.places, self.images, WALL_GAP_M)
+            memo = self.unheard_memo = (poly, (len(self.map.examined), len(self.places)), found)
+        return memo[2]
 
     @staticmethod
     def _gap_middle(poly: Polygon, gap: tuple[int, float, float]) -> np.ndarray:
