@@ -160,3 +160,27 @@ def test_a_move_asked_to_face_its_way_ends_facing_it_and_turns_once():
         assert log.counters.rig_time_s == pytest.approx(
             2 * cfg.rig_time.base(0.4, 0.0) + cfg.rig_time.base(0.0, turns) - cfg.rig_time.base(0.0, 0.0)
         )
+
+
+def test_a_batch_is_taken_at_the_crosses_it_asks_for_turning_the_turret_least():
+    """The four arms repeat every 90 degrees: a batch may be taken at equivalent orientations, in either
+    order, so it starts near where the turret stopped. The microphones must land where the batch asked."""
+    from itertools import pairwise
+
+    from roomhear_svc.contracts.messages import ArmsState
+    from roomhear_svc.planning.fast import BATCH_DEG, turret_path
+
+    def places(deg: float) -> set[tuple[float, float]]:
+        mics = ArmsState(rotation_rad=np.radians(deg), extensions_m=[0.5] * 4).mic_positions()
+        return {(round(x, 9) + 0.0, round(y, 9) + 0.0) for x, y in mics}
+
+    for at in (0.0, 60.0, 73.0, 149.0, -200.0, 265.0):
+        for offset in (0.0, 15.0, 44.0, 89.0):
+            asked = [d + offset for d in BATCH_DEG]
+            path = turret_path(asked, at)
+            assert sorted(map(sorted, map(places, path))) == sorted(map(sorted, map(places, asked)))
+            assert max(abs(a) for a in path) <= 270.0  # inside the arms' contract, with room to spare
+            travel = abs(path[0] - at) + sum(abs(b - a) for a, b in pairwise(path))
+            assert travel <= abs(asked[0] - at) + 60.0 + 1e-9  # never more than the asked order
+            if abs(at) <= 180.0:  # not against the span: some equivalent batch has an end within 30 degrees
+                assert travel <= 30.0 + 60.0 + 1e-9

@@ -103,6 +103,8 @@ from roomhear_svc.planning.floorplan import (
 )
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
+CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this puts microphones where others were
+TURRET_SPAN_DEG = 270.0  # orientations are asked within this of zero, well inside the arms' contract
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
@@ -176,6 +178,23 @@ def next_try(
     return None
 
 
+def turret_path(angles_deg: list[float], at_deg: float) -> list[float]:
+    """``angles_deg`` in the order, and each at the equivalent angle, that turns the turret least from
+    ``at_deg``: the cross repeats every 90 degrees, so a batch may start wherever the last one ended."""
+    asc = sorted(angles_deg)
+    best: tuple[float, list[float]] | None = None
+    for order in (asc, asc[::-1]):
+        for k in range(-4, 5):
+            path = [a + k * CROSS_PERIOD_DEG for a in order]
+            if max(abs(a) for a in path) > TURRET_SPAN_DEG:
+                continue
+            cost = abs(path[0] - at_deg) + sum(abs(b - a) for a, b in itertools.pairwise(path))
+            if best is None or cost < best[0] - 1e-9:
+                best = (cost, path)
+    assert best is not None  # k = 0 keeps angles in [0, 180) inside the span
+    return best[1]
+
+
 class Match(NamedTuple):
     """A wall of this stop (robot frame) matched to a tracked wall: what relocalisation aligns on."""
 
@@ -242,6 +261,7 @@ class FastPlanner:
         self.stop_no = 0
         self.new_stop = True
         self.batches = 0
+        self.turret_deg = 0.0  # the last orientation asked for: where the next batch starts from
         self.configs: list[ConfigCandidates] = []
         self.last: list[np.ndarray] = []
         self.tracks: list[Track] = []
@@ -292,7 +312,9 @@ class FastPlanner:
 
     def _scan(self) -> Scan:
         offset = (self.batches * 15.0) % 90.0 if self.batches < 2 else (self.batches * 7.0) % 90.0
-        return Scan(self.extension, tuple(math.radians(d + offset) for d in BATCH_DEG))
+        path = turret_path([d + offset for d in BATCH_DEG], self.turret_deg)
+        self.turret_deg = path[-1]
+        return Scan(self.extension, tuple(math.radians(d) for d in path))
 
     def start(self) -> Action:
         return self._scan()
