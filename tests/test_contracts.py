@@ -329,7 +329,9 @@ def lifecycle_subject(kind: str, name: str) -> Iterator[tuple[object, object]]:
         axes = SimulatedODrives(nodes, channel, time_scale=50.0)
         try:
             b = registry.create(kind, name, {"channel": channel})
-            yield b, lambda: [(ax.state, round(ax.sample(axes.now())[0], 6)) for ax in axes.axes.values()]
+            # where the axes are, not their states: an estop's or a deactivation's idle request lands on
+            # the simulated drives a moment after the call returns (test_safety.py and the next test check them)
+            yield b, lambda: [round(ax.sample(axes.now())[0], 6) for ax in axes.axes.values()]
             b.close()
         finally:
             axes.close()
