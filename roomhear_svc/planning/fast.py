@@ -107,6 +107,7 @@ CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this 
 TURRET_SPAN_DEG = 270.0  # orientations are asked within this of zero, well inside the arms' contract
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
+WHOLE_LINE_M = 100.0  # a stretch this long is a wall known from its line only (``stretches_of``), heard nowhere
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
 ACROSS_STEP_M, ACROSS_WAYS = 0.4, 16  # a step to hear a corner's echo again across its walls, the ways tried
@@ -432,9 +433,16 @@ class FastPlanner:
     def _resume_transits(self) -> None:
         """Transits again once every contact is explained by a wall of the map: what stopped the robot was a
         wall not yet heard (``_back_off``), and the map has it now. The walls are heard from every corner the
-        robot listens at, so one contact must not make it listen at every step for the rest of the mission."""
-        if not self.transits and self.map.polygon is not None and not self._odd_contacts(self.map.polygon):
-            self.transits = True
+        robot listens at, so one contact must not make it listen at every step for the rest of the mission.
+        On a floor plan not closed yet, a contact is explained by a wall heard reflecting within reach of it."""
+        if self.transits:
+            return
+        if self.map.polygon is not None:
+            self.transits = not self._odd_contacts(self.map.polygon)
+        elif self.plan:
+            reach_m = clearance(self.cfg) + CONTACT_SLACK_M
+            heard = [st for sts in self.stands for st in sts if float(np.linalg.norm(st.b - st.a)) < WHOLE_LINE_M]
+            self.transits = bool(heard) and all(min(st.distance(c) for st in heard) <= reach_m for c in self.contacts)
 
     def _closed(self) -> Finish:
         """The success, saying which closure it rests on and what it set aside."""
