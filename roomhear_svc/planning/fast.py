@@ -422,11 +422,11 @@ class FastPlanner:
         if self.stop_no >= self.cfg.max_stops:
             budget = f"step budget: {self.cfg.max_stops} stops without closing the room"
             return Finish(False, f"{budget}; {self._left_open()}")
-        if self.since_progress >= self.cfg.no_progress_stops:
-            if self.plan or not self._stood_beyond_a_wall():
-                return Finish(False, f"no progress: no new wall in {self.since_progress} stops; {self._left_open()}")
+        if not self.plan and self.since_progress >= STUCK_STOPS and self._stood_beyond_a_wall():
             self._to_floor_plan()  # the lines' convex room cannot hold where the robot stood: segments
             self.since_progress, self.goal = 0, self._explore()
+        if self.since_progress >= self.cfg.no_progress_stops:
+            return Finish(False, f"no progress: no new wall in {self.since_progress} stops; {self._left_open()}")
         self.extension = self._next_extension(walls)
         return self._next_move(walls)
 
@@ -479,7 +479,8 @@ class FastPlanner:
     def _stood_beyond_a_wall(self) -> bool:
         """A stop stood more than ``BEYOND_LINE_M`` outside a confirmed wall's line: the walls' half-planes do
         not hold the room (an L's reflex wall, confirmed from its other arm, whose line cuts the room), so
-        no convex polygon of them will close it. Asked only where the mission would end "no progress"."""
+        no convex polygon of them will close it. Asked once ``STUCK_STOPS`` stops have brought no new wall: a
+        robot beyond such a line is often cornered by it, every way out crossing it (its moves come out zero)."""
         return any(float(np.max(w.signed_distance(np.asarray(self.places)))) > BEYOND_LINE_M for w in self.map.walls())
 
     def _to_floor_plan(self) -> None:
