@@ -517,3 +517,45 @@ def test_a_wall_an_echo_chain_put_past_a_floor_plan_is_left_out_where_the_plan_c
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     assert res["success"] and "heard as segments" in res["reason"], res["reason"]
     assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01
+
+
+def test_on_a_floor_plan_not_closed_transits_resume_once_a_heard_wall_explains_every_contact():
+    """After a contact the robot listens at every step until the map explains it. On a floor plan that has
+    not closed, a wall heard reflecting within the robot's reach of the contact explains it; a wall known
+    from its line only, or heard only farther along its line, does not."""
+    from roomhear_svc.estimation.floorplan import Stretch, stretches_of
+
+    p = FastPlanner(MissionConfig(planner="fast"))
+    p.plan, p.transits = True, False
+    assert p.map.polygon is None
+    wall = Wall(0.0, 3.0)  # the line x = 3
+    touched = np.array([3.0 - clearance(p.cfg), 0.0])  # stopped by it, as the footprint reaches it
+    p.contacts = [touched]
+    for stands, resumes in (
+        ([Stretch(wall, np.array([3.0, 2.0]), np.array([3.0, 4.0]))], False),  # heard 2 m along from there
+        (stretches_of(wall, []), False),  # its line only
+        ([Stretch(wall, np.array([3.0, -0.5]), np.array([3.0, 1.0]))], True),  # heard where the robot touched it
+    ):
+        p.transits, p.stands = False, [stands]
+        p._resume_transits()
+        assert p.transits is resumes
+    p.transits, p.contacts = False, [touched, np.array([0.0, 1.0])]  # and a contact 3 m from it
+    p._resume_transits()
+    assert not p.transits
+
+
+@pytest.mark.slow
+def test_a_robot_cornered_beyond_a_walls_line_maps_the_room_as_its_floor_plan():
+    """Floorplan trial 177: the robot crossed into an arm of the room beyond the line of a wall it had
+    confirmed (the bottom of a notch) and stood cornered there, every way out crossing that line, until
+    its no-progress limit. Standing beyond a confirmed line is evidence against the convex room: the
+    floor plan closes, on the simulator's corners to 1 cm."""
+    from roomhear_svc.config import world_spec
+    from roomhear_svc.montecarlo import scenario_trial, trial_seed
+
+    world = scenario_trial("floorplan", trial_seed(1, "floorplan", 177))["world"]
+    rig = sim_rig(world, {"fidelity": "rir"})
+    cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    assert res["success"] and "heard as segments" in res["reason"], res["reason"]
+    assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01
