@@ -319,3 +319,24 @@ def test_a_line_where_three_parallel_walls_mirror_an_echo_is_named_a_chain():
     u = [Wall(math.pi, 0.0), Wall(0.0, 1.7), Wall(math.pi, -4.3), Wall(0.0, 6.0), Wall(-math.pi / 2, 0.0)]
     assert chained_walls(u) == [0, 1, 2, 3]
     assert chained_walls([Wall(math.pi, 0.0), Wall(0.0, 1.7), Wall(math.pi, -4.1), Wall(0.0, 6.0)]) == []
+
+
+@pytest.mark.parametrize("name", ["L", "T", "U"])
+def test_a_reflex_corners_listening_points_stand_in_the_room_in_front_of_each_of_its_walls(name):
+    """The room lies outside a reflex corner's angle: one place in front of each wall, beside the corner,
+    inside the true room, the clearance from every edge, nearest to the wall it listens to."""
+    from roomhear_svc.planning.floorplan import reflex_listening_points
+
+    corners = np.asarray(ROOMS[name], dtype=float)
+    lines = true_lines(corners)
+    paths = echo_paths(echoes(corners, places_in(corners)))
+    poly = close_floor_plan([s for w in lines for s in segments_of(w, paths)], openings(lines, paths))
+    assert poly is not None and reflex_corners(poly)
+    n, clear = len(poly.corners), 0.65
+    edges = [(poly.corners[i], poly.corners[(i + 1) % n]) for i in range(n)]
+    for k in reflex_corners(poly):
+        for p, edge in zip(reflex_listening_points(poly, k, clear), ((k - 1) % n, k), strict=True):
+            assert inside(corners, p)
+            away = [_point_segment(p, a, b) for a, b in edges]
+            assert min(away) >= clear - 1e-9 and int(np.argmin(away)) == edge
+            assert away[edge] == pytest.approx(clear + 0.05)

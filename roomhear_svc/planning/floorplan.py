@@ -76,12 +76,10 @@ def reflex_listening_points(poly: Polygon, k: int, clearance_m: float) -> list[n
     n = len(poly.corners)
     c = poly.corners[k]
     out = []
-    for other in (poly.corners[k - 1], poly.corners[(k + 1) % n]):
+    for other, side in ((poly.corners[k - 1], -1.0), (poly.corners[(k + 1) % n], 1.0)):
         along = other - c
         along /= max(float(np.linalg.norm(along)), 1e-9)
-        inward = np.array([-along[1], along[0]])  # the room's side of the edge from c towards other
-        if other is poly.corners[k - 1]:
-            inward = -inward
+        inward = side * np.array([-along[1], along[0]])  # the room's side: on the left going counter-clockwise
         out.append(c + (clearance_m + 0.3) * along + (clearance_m + 0.05) * inward)
     return out
 
