@@ -559,3 +559,20 @@ def test_a_robot_cornered_beyond_a_walls_line_maps_the_room_as_its_floor_plan():
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
     assert res["success"] and "heard as segments" in res["reason"], res["reason"]
     assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01
+
+
+def test_a_listening_point_just_past_the_clearance_from_a_wall_behind_it_has_a_way_round():
+    """Listening points stand the clearance and 5 cm from the wall they listen to (a reflex corner's, in
+    front of each wall). A grid cell's half-width must not shut such a point off: the way goes round the
+    wall between, its every leg driven straight clear of the walls."""
+    from roomhear_svc.estimation.floorplan import Stretch
+    from roomhear_svc.planning.floorplan import clear_run, route
+
+    c = clearance(MissionConfig(planner="fast"))
+    wall = Stretch(Wall(0.0, 0.0), np.array([0.0, -1.0]), np.array([0.0, 1.0]))  # x = 0, from y = -1 to 1
+    here, been = np.array([-1.5, 0.0]), np.array([[-1.5, 0.0], [-1.5, 2.0], [1.5, 2.0]])
+    for gap in (0.04, 0.05, 0.2):
+        q = route(here, np.array([c + gap, 0.0]), [wall], c, been)
+        assert q is not None and q[1] > 1.0 + c  # first round the wall's end
+        u = (q - here) / np.linalg.norm(q - here)
+        assert clear_run(here, u, [wall], c, float(np.linalg.norm(q - here))) >= np.linalg.norm(q - here) - 1e-6

@@ -131,9 +131,7 @@ def route(
         across = gx * w.normal[0] + gy * w.normal[1] - w.offset_m
         free &= ~((np.abs(across) < keep) & (along > -keep) & (along < length + keep))
     start, end = (_cell(p, lo, (nx, ny)) for p in (here, goal))
-    free[start] = True
-    if not free[end]:
-        return None
+    free[start] = free[end] = True  # chosen clear of the walls: a cell's half-width must not shut them
     way = _shortest_way(free, start, end)
     if way is None:
         return None
