@@ -576,3 +576,20 @@ def test_a_listening_point_just_past_the_clearance_from_a_wall_behind_it_has_a_w
         assert q is not None and q[1] > 1.0 + c  # first round the wall's end
         u = (q - here) / np.linalg.norm(q - here)
         assert clear_run(here, u, [wall], c, float(np.linalg.norm(q - here))) >= np.linalg.norm(q - here) - 1e-6
+
+
+@pytest.mark.slow
+def test_a_real_wall_where_three_parallel_walls_mirror_is_kept_where_the_plan_without_it_holds_its_echoes():
+    """Floorplan trial 11: walls at x = 0, 2.95 and 9.34 (room frame) put their chain image at 6.39, and
+    the real wall at 6.37 is there. Left out (the plan closed without it, the notch it bounds cut off)
+    it was heard from 33 places inside that plan: such a plan is wrong, the wall stays, and the floor
+    plan closes on the simulator's corners to 1 cm."""
+    from roomhear_svc.config import world_spec
+    from roomhear_svc.montecarlo import scenario_trial, trial_seed
+
+    world = scenario_trial("floorplan", trial_seed(1, "floorplan", 11))["world"]
+    rig = sim_rig(world, {"fidelity": "rir"})
+    cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    assert res["success"] and "heard as segments" in res["reason"], res["reason"]
+    assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01

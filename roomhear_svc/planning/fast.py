@@ -107,6 +107,7 @@ CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this 
 TURRET_SPAN_DEG = 270.0  # orientations are asked within this of zero, well inside the arms' contract
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
+CHAIN_INSIDE_M = 0.1  # a wall at a chain image heard this far inside the plan without it is no chain's
 WHOLE_LINE_M = 100.0  # a stretch this long is a wall known from its line only (``stretches_of``), heard nowhere
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
@@ -684,13 +685,16 @@ class FastPlanner:
             if poly is None:  # one a chain of echoes may have put past the room: without it, farthest first
                 places = np.asarray(self.places).reshape(-1, 2)
                 away = [float(np.mean(np.abs(w.signed_distance(places)))) if len(places) else 0.0 for w in walls]
+                heard = self.parts
                 for k in sorted(chained_walls(walls), key=lambda k: -away[k]):
                     poly = self._floor_plan(walls[:k] + walls[k + 1 :])
-                    if poly is not None:
+                    if poly is not None and not any(  # a wall heard inside that plan says the plan is wrong
+                        inside_clear(poly, seg.at((seg.lo_m + seg.hi_m) / 2), CHAIN_INSIDE_M) for seg in heard[k]
+                    ):
                         confirmed = confirmed[:k] + confirmed[k + 1 :]
                         break
                 else:
-                    self._floor_plan(walls)
+                    poly = self._floor_plan(walls)
         else:
             poly = room_polygon(walls, drop_redundant=True)
             if poly is not None:  # keep the walls that bound the room
