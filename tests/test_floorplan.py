@@ -579,15 +579,18 @@ def test_a_listening_point_just_past_the_clearance_from_a_wall_behind_it_has_a_w
 
 
 @pytest.mark.slow
-def test_a_real_wall_where_three_parallel_walls_mirror_is_kept_where_the_plan_without_it_holds_its_echoes():
+@pytest.mark.parametrize("trial", [11, 31])
+def test_walls_at_chain_images_are_left_out_only_where_the_plan_without_them_holds_none_of_their_echoes(trial):
     """Floorplan trial 11: walls at x = 0, 2.95 and 9.34 (room frame) put their chain image at 6.39, and
     the real wall at 6.37 is there. Left out (the plan closed without it, the notch it bounds cut off)
-    it was heard from 33 places inside that plan: such a plan is wrong, the wall stays, and the floor
-    plan closes on the simulator's corners to 1 cm."""
+    it was heard from 33 places inside that plan: such a plan is wrong, and the wall stays. Trial 31:
+    echoes between the bottom and the top confirmed two walls, at the chain images past either end;
+    neither alone left out closes the plan, both at once do. Each floor plan closes on the simulator's
+    corners to 1 cm."""
     from roomhear_svc.config import world_spec
     from roomhear_svc.montecarlo import scenario_trial, trial_seed
 
-    world = scenario_trial("floorplan", trial_seed(1, "floorplan", 11))["world"]
+    world = scenario_trial("floorplan", trial_seed(1, "floorplan", trial))["world"]
     rig = sim_rig(world, {"fidelity": "rir"})
     cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())

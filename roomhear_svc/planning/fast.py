@@ -107,6 +107,7 @@ CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this 
 TURRET_SPAN_DEG = 270.0  # orientations are asked within this of zero, well inside the arms' contract
 MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
+MAX_CHAINED = 2  # chain images left out of a floor plan at once (the bottom's and the top's, past a room's ends)
 CHAIN_INSIDE_M = 0.1  # a wall at a chain image heard this far inside the plan without it is no chain's
 WHOLE_LINE_M = 100.0  # a stretch this long is a wall known from its line only (``stretches_of``), heard nowhere
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
@@ -682,16 +683,21 @@ class FastPlanner:
         walls = [w for _, w in confirmed]
         if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room
             poly = self._floor_plan(walls)
-            if poly is None:  # one a chain of echoes may have put past the room: without it, farthest first
+            if poly is None:  # walls a chain of echoes may have put past the room: without them, farthest first
                 places = np.asarray(self.places).reshape(-1, 2)
                 away = [float(np.mean(np.abs(w.signed_distance(places)))) if len(places) else 0.0 for w in walls]
                 heard = self.parts
-                for k in sorted(chained_walls(walls), key=lambda k: -away[k]):
-                    poly = self._floor_plan(walls[:k] + walls[k + 1 :])
+                chained = sorted(chained_walls(walls), key=lambda k: -away[k])
+                for out in itertools.chain.from_iterable(
+                    itertools.combinations(chained, n) for n in range(1, min(len(chained), MAX_CHAINED) + 1)
+                ):
+                    poly = self._floor_plan([w for k, w in enumerate(walls) if k not in out])
                     if poly is not None and not any(  # a wall heard inside that plan says the plan is wrong
-                        inside_clear(poly, seg.at((seg.lo_m + seg.hi_m) / 2), CHAIN_INSIDE_M) for seg in heard[k]
+                        inside_clear(poly, seg.at((seg.lo_m + seg.hi_m) / 2), CHAIN_INSIDE_M)
+                        for k in out
+                        for seg in heard[k]
                     ):
-                        confirmed = confirmed[:k] + confirmed[k + 1 :]
+                        confirmed = [c for k, c in enumerate(confirmed) if k not in out]
                         break
                 else:
                     poly = self._floor_plan(walls)
