@@ -109,7 +109,6 @@ MIN_WALL_M = 1.0  # the shortest wall a corner is checked for
 CORNER_TRIES = 3  # stops spent on one corner before its check is given up (and said so)
 MAX_CHAINED = 2  # chain images left out of a floor plan at once (the bottom's and the top's, past a room's ends)
 CHAIN_INSIDE_M = 0.1  # a wall at a chain image heard this far inside the plan without it is no chain's
-WHOLE_LINE_M = 100.0  # a stretch this long is a wall known from its line only (``stretches_of``), heard nowhere
 CONTACT_SLACK_M = 0.1  # a contact this much beyond the robot's clearance from every wall is something unmapped
 REACH_TRIES = 2  # stops spent listening in front of a corner for its walls before it is left open
 ACROSS_STEP_M, ACROSS_WAYS = 0.4, 16  # a step to hear a corner's echo again across its walls, the ways tried
@@ -437,14 +436,8 @@ class FastPlanner:
         wall not yet heard (``_back_off``), and the map has it now. The walls are heard from every corner the
         robot listens at, so one contact must not make it listen at every step for the rest of the mission.
         On a floor plan not closed yet, a contact is explained by a wall heard reflecting within reach of it."""
-        if self.transits:
-            return
-        if self.map.polygon is not None:
+        if not self.transits and (self.map.polygon is not None or self.plan):
             self.transits = not self._odd_contacts(self.map.polygon)
-        elif self.plan:
-            reach_m = clearance(self.cfg) + CONTACT_SLACK_M
-            heard = [st for sts in self.stands for st in sts if float(np.linalg.norm(st.b - st.a)) < WHOLE_LINE_M]
-            self.transits = bool(heard) and all(min(st.distance(c) for st in heard) <= reach_m for c in self.contacts)
 
     def _closed(self) -> Finish:
         """The success, saying which closure it rests on and what it set aside."""
@@ -829,11 +822,15 @@ class FastPlanner:
                 why.append(beyond)
         return "; ".join(why)
 
-    def _odd_contacts(self, poly: Polygon) -> set[tuple[float, float]]:
-        """Contacts no wall of ``poly`` explains: something unmapped stands there."""
+    def _odd_contacts(self, poly: Polygon | None) -> set[tuple[float, float]]:
+        """Contacts no wall of ``poly`` explains: something unmapped stands there. On a floor plan not closed
+        (``poly`` None), the walls are where they were heard reflecting."""
         reach_m = clearance(self.cfg) + CONTACT_SLACK_M
+        heard = [st for sts, parts in zip(self.stands, self.parts, strict=True) if parts for st in sts]
 
         def away(c: np.ndarray) -> float:
+            if poly is None:
+                return min((st.distance(c) for st in heard), default=math.inf)
             if self.plan:  # a floor plan's walls are its edges: their lines go on through the room
                 return edge_distance(poly, c)
             return min(abs(float(w.signed_distance(c)[0])) for w in poly.walls)
