@@ -503,15 +503,13 @@ def test_closure_walls_is_planner_fasts_and_paper_is_planner_papers():
         MissionConfig(planner="fast", closure="paper")
 
 
-def test_a_wall_an_echo_chain_put_past_a_floor_plan_is_left_out_where_the_plan_closes_without_it():
-    """Floorplan trial 1: from beside a side room's opening, an echo across the room's two end walls reads
-    as a wall 8.12 m past its bottom, heard from three places and confirmed; no plan closed with it (the
-    mission ended "no progress" after 117 stops). It is where the bottom and the top mirror an echo
-    (``chained_walls``): the plan closes without it, on the simulator's corners to 1 cm."""
+def assert_floorplan_trial_maps_as_segments(trial: int) -> None:
+    """``roomhear eval``'s floorplan trial (seed 1), planner fast: a success on the floor plan of segments,
+    every corner of the simulator's room there to 1 cm."""
     from roomhear_svc.config import world_spec
     from roomhear_svc.montecarlo import scenario_trial, trial_seed
 
-    world = scenario_trial("floorplan", trial_seed(1, "floorplan", 1))["world"]
+    world = scenario_trial("floorplan", trial_seed(1, "floorplan", trial))["world"]
     rig = sim_rig(world, {"fidelity": "rir"})
     cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
@@ -519,24 +517,32 @@ def test_a_wall_an_echo_chain_put_past_a_floor_plan_is_left_out_where_the_plan_c
     assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01
 
 
+def test_a_wall_an_echo_chain_put_past_a_floor_plan_is_left_out_where_the_plan_closes_without_it():
+    """Floorplan trial 1: from beside a side room's opening, an echo across the room's two end walls reads
+    as a wall 8.12 m past its bottom, heard from three places and confirmed; no plan closed with it (the
+    mission ended "no progress" after 117 stops). It is where the bottom and the top mirror an echo
+    (``chained_walls``): the plan closes without it, on the simulator's corners to 1 cm."""
+    assert_floorplan_trial_maps_as_segments(1)
+
+
 def test_on_a_floor_plan_not_closed_transits_resume_once_a_heard_wall_explains_every_contact():
     """After a contact the robot listens at every step until the map explains it. On a floor plan that has
     not closed, a wall heard reflecting within the robot's reach of the contact explains it; a wall known
     from its line only, or heard only farther along its line, does not."""
-    from roomhear_svc.estimation.floorplan import Stretch, stretches_of
+    from roomhear_svc.estimation.floorplan import Segment, stretches_of
 
     p = FastPlanner(MissionConfig(planner="fast"))
     p.plan, p.transits = True, False
     assert p.map.polygon is None
-    wall = Wall(0.0, 3.0)  # the line x = 3
+    wall = Wall(0.0, 3.0)  # the line x = 3; its segments run along +y
     touched = np.array([3.0 - clearance(p.cfg), 0.0])  # stopped by it, as the footprint reaches it
     p.contacts = [touched]
-    for stands, resumes in (
-        ([Stretch(wall, np.array([3.0, 2.0]), np.array([3.0, 4.0]))], False),  # heard 2 m along from there
-        (stretches_of(wall, []), False),  # its line only
-        ([Stretch(wall, np.array([3.0, -0.5]), np.array([3.0, 1.0]))], True),  # heard where the robot touched it
+    for parts, resumes in (
+        ([Segment(wall.normal, 3.0, 2.0, 4.0)], False),  # heard 2 m along from there
+        ([], False),  # its line only
+        ([Segment(wall.normal, 3.0, -0.5, 1.0)], True),  # heard where the robot touched it
     ):
-        p.transits, p.stands = False, [stands]
+        p.transits, p.parts, p.stands = False, [parts], [stretches_of(wall, parts)]
         p._resume_transits()
         assert p.transits is resumes
     p.transits, p.contacts = False, [touched, np.array([0.0, 1.0])]  # and a contact 3 m from it
@@ -550,15 +556,7 @@ def test_a_robot_cornered_beyond_a_walls_line_maps_the_room_as_its_floor_plan():
     confirmed (the bottom of a notch) and stood cornered there, every way out crossing that line, until
     its no-progress limit. Standing beyond a confirmed line is evidence against the convex room: the
     floor plan closes, on the simulator's corners to 1 cm."""
-    from roomhear_svc.config import world_spec
-    from roomhear_svc.montecarlo import scenario_trial, trial_seed
-
-    world = scenario_trial("floorplan", trial_seed(1, "floorplan", 177))["world"]
-    rig = sim_rig(world, {"fidelity": "rir"})
-    cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
-    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
-    assert res["success"] and "heard as segments" in res["reason"], res["reason"]
-    assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01
+    assert_floorplan_trial_maps_as_segments(177)
 
 
 def test_a_listening_point_just_past_the_clearance_from_a_wall_behind_it_has_a_way_round():
@@ -587,12 +585,4 @@ def test_walls_at_chain_images_are_left_out_only_where_the_plan_without_them_hol
     echoes between the bottom and the top confirmed two walls, at the chain images past either end;
     neither alone left out closes the plan, both at once do. Each floor plan closes on the simulator's
     corners to 1 cm."""
-    from roomhear_svc.config import world_spec
-    from roomhear_svc.montecarlo import scenario_trial, trial_seed
-
-    world = scenario_trial("floorplan", trial_seed(1, "floorplan", trial))["world"]
-    rig = sim_rig(world, {"fidelity": "rir"})
-    cfg = MissionConfig(seed=world["seed"], planner="fast", **world_spec(world))
-    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
-    assert res["success"] and "heard as segments" in res["reason"], res["reason"]
-    assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["max_corner_error_m"] < 0.01
+    assert_floorplan_trial_maps_as_segments(trial)
