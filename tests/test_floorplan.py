@@ -12,7 +12,7 @@ from roomhear_svc.estimation.walls import Wall, approx_equal
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Finish, Heard, Move, clearance
-from roomhear_svc.planning.corners import unheard_stretches
+from roomhear_svc.planning.corners import chain_bounces, sure_bounces, unheard_stretches
 from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track, corner_key
 from roomhear_svc.planning.paper import CORNER_STOPS, PaperPlanner
 
@@ -29,10 +29,10 @@ def echo(w: Wall, source: np.ndarray) -> Heard:
     return Heard(1, image, source, source + MICS, w, 9)
 
 
-def closed_box(near_corners: bool = True) -> FastPlanner:
+def closed_box(near_corners: bool = True, closure: str = "evidence") -> FastPlanner:
     """A fast planner holding the box, every wall heard from three places, and (``near_corners``)
     each wall's echo heard from beside both its ends as well, as a stop near each corner hears them."""
-    p = FastPlanner(MissionConfig(planner="fast"))
+    p = FastPlanner(MissionConfig(planner="fast", closure=closure))
     places = [np.array([x, y]) for x, y in ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5))]
     p.tracks = [Track([(s, w) for s in (1, 2, 3)], places, [0.0, 0.5, 1.0]) for w in BOX]
     p._confirm()
@@ -440,7 +440,10 @@ def test_a_walls_unheard_stretches_are_where_no_echo_reflected_first_order_or_th
     """A box's edges, heard from one place: each edge is unheard but for the first-order reflection points
     (the feet of the echoes' paths). Echoes from places along the bottom wall leave it and the top one
     heard; a stop's cluster at the box's third-order image (left, bottom, right walls) is heard reflecting
-    where its path meets each of them (ground truth: the path unfolded by hand)."""
+    where its path meets each of them (ground truth: the path unfolded by hand) when the microphones sit
+    at the loudspeaker; with arms of 0.5 m their paths reflect over 0.4 m from those points, which then
+    show no point of the walls (an opening there would leave the image heard by the microphones whose
+    paths reflect beside it)."""
     p = closed_box(near_corners=False)
     poly = p.map.polygon
     heard = [echo(w, np.zeros(2)) for w in BOX]
@@ -462,20 +465,42 @@ def test_a_walls_unheard_stretches_are_where_no_echo_reflected_first_order_or_th
     def heard_end_at(stretches: list, point: np.ndarray) -> bool:
         return any(min(abs(t - t0), abs(t - t1)) < 1e-6 for t, t0, t1 in on_edge(stretches, point))
 
-    alone = unheard_stretches(poly, heard, [], [], 1.0)
+    alone = unheard_stretches(poly, heard, [], [], 1.0, 0.5)
     assert len(alone) == 8  # each edge unheard on both sides of its foot from the origin
     for x in (-2.0, 2.0):
         assert unheard_at(alone, np.array([x, -2.0])) and unheard_at(alone, np.array([x, 2.0]))
     assert not unheard_at(alone, np.array([0.0, -2.0]))
     along = heard + [echo(w, np.array([x, 0.0])) for w in BOX for x in np.arange(-2.5, 2.6, 1.0)]
-    walked = unheard_stretches(poly, along, [], [], 1.0)
+    walked = unheard_stretches(poly, along, [], [], 1.0, 0.5)
     assert all(abs(float(poly.walls[k].normal[1])) < 0.5 for k, _, _ in walked)  # only the side walls left
     place = np.array([1.0, 0.5])
     image = np.array([13.0, -4.5])  # across x = -3, then y = -2, then x = 3
     assert unheard_at(alone, np.array([-1.0, -2.0]))
-    through = unheard_stretches(poly, heard, [place], [image[None]], 1.0)
+    through = unheard_stretches(poly, heard, [place], [image[None]], 1.0, 0.0)
+    armed = unheard_stretches(poly, heard, [place], [image[None]], 1.0, 0.5)
     for bounce in (np.array([3.0, 0.5 - 5 / 6]), np.array([-1.0, -2.0]), np.array([-3.0, -2.0 - (0.5 - 20 / 6 + 2.0)])):
         assert unheard_at(alone, bounce) and heard_end_at(through, bounce) and not unheard_at(through, bounce)
+        assert unheard_at(armed, bounce)
+    assert sorted(armed) == sorted(alone)
+
+
+def test_a_path_shows_a_wall_where_the_paths_to_microphones_round_the_stop_reflect_near_it():
+    """``sure_bounces`` against paths unfolded by hand in the 6 x 4 m box, from (1, 0.5): a first-order
+    path reflects at the foot of the perpendicular, and for a microphone 0.5 m away half that aside (it
+    shows the wall); the third-order path across x = -3, y = -2 and x = 3 reflects at y = 0.5 - 5/6 on the
+    right wall, and for a microphone 0.5 m above the loudspeaker 5/6 of that higher (its line to the image
+    falls 5.5 m in 12, not 5): it shows no point of the walls with arms of 0.5 m, and each of its three with
+    the microphones at the loudspeaker."""
+    poly = closed_box(near_corners=False).map.polygon
+    p = np.array([[1.0, 0.5]])
+    at, ok = chain_bounces(poly, p, (2, 3, 0), p + [0.0, 0.5])
+    assert ok[0] and at[0, 0] == pytest.approx(2.0 + 0.5 - 5 / 6 + 0.5 * 5 / 6)  # the right wall runs up from y = -2
+    for edges, shown in (((1,), True), ((2, 3, 0), False)):
+        at, ok = sure_bounces(poly, p, edges, 0.5)
+        assert bool(ok[0]) is shown
+        assert bool(sure_bounces(poly, p, edges, 0.0)[1][0])
+    at, _ = sure_bounces(poly, p, (1,), 0.5)
+    assert at[0, 0] == pytest.approx(3.0 - 1.0)  # the top wall runs from x = 3 to x = -3: the foot at x = 1
 
 
 def test_closure_walls_maps_a_side_room_off_a_walls_middle_and_a_rectangle_every_wall_heard_along_its_edge():

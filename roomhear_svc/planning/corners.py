@@ -252,27 +252,53 @@ def _chains(poly: Polygon, p: np.ndarray, order: int) -> list[tuple[np.ndarray, 
 
 def _bounces(poly: Polygon, p: np.ndarray, image: np.ndarray, edges: tuple[int, ...]) -> list[tuple[int, float]]:
     """Where the path from ``p`` to its image through ``edges`` and back to ``p`` reflects: (edge, metres from
-    its first corner) for each; empty if a reflection falls off its edge (no such path in the map)."""
-    n = len(poly.walls)
-    images = [np.asarray(p, dtype=float)]
-    for i in edges[:-1]:
+    its first corner) for each, last edge first; empty if a reflection falls off its edge (no such path in
+    the map). ``image`` is ``p``'s through ``edges`` (``_chains``); the path is traced from ``p``."""
+    at, ok = chain_bounces(poly, np.asarray(p, dtype=float)[None], edges)
+    return list(zip(reversed(edges), at[0].tolist(), strict=True)) if ok[0] else []
+
+
+def chain_bounces(
+    poly: Polygon, ps: np.ndarray, edges: tuple[int, ...], ends: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each point of ``ps`` (m x 2), where the path from it through ``edges`` to ``ends`` (m x 2; the
+    point itself by default) reflects, last edge first: metres from each edge's first corner
+    (m x len(edges)), and whether every reflection falls on its edge (m,): such a path exists in the map."""
+    n, m = len(poly.walls), len(ps)
+    images = [ps]
+    for i in edges:
         w = poly.walls[i]
-        images.append(images[-1] - 2 * float(w.signed_distance(images[-1])[0]) * w.normal)
-    images.append(np.asarray(image, dtype=float))
-    r, out = np.asarray(p, dtype=float), []
+        images.append(images[-1] - 2 * w.signed_distance(images[-1])[:, None] * w.normal)
+    r = ps if ends is None else ends
+    at = np.zeros((m, len(edges)))
+    ok = np.ones(m, dtype=bool)
     for j in range(len(edges), 0, -1):
         k = edges[j - 1]
         w, target = poly.walls[k], images[j]
-        dr, dt = float(w.signed_distance(r)[0]), float(w.signed_distance(target)[0])
-        if dr * dt >= 0:
-            return []
-        r = r + (target - r) * (dr / (dr - dt))
+        dr, dt = w.signed_distance(r), w.signed_distance(target)
+        ok &= dr * dt < 0
+        r = r + (target - r) * np.where(ok, dr / np.where(ok, dr - dt, 1.0), 0.0)[:, None]
         a, b = poly.corners[k], poly.corners[(k + 1) % n]
-        t = float((r - a) @ (b - a)) / float(poly.sides[k])
-        if not 0.0 <= t <= float(poly.sides[k]):
-            return []
-        out.append((k, t))
-    return out
+        t = (r - a) @ ((b - a) / float(poly.sides[k]))
+        ok &= (t >= 0.0) & (t <= float(poly.sides[k]))
+        at[:, len(edges) - j] = t
+    return at, ok
+
+
+def sure_bounces(
+    poly: Polygon, ps: np.ndarray, edges: tuple[int, ...], reach_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``chain_bounces`` from each point back to itself, where hearing the image shows the wall standing there:
+    the paths to microphones anywhere within ``reach_m`` of the point exist too and reflect within
+    ``reach_m / 2`` of those points (as a first-order echo's do). A wall's opening there would leave the
+    image heard still by the microphones whose paths reflect beside it, so an image whose paths spread
+    farther, or fall off an edge for some of them, shows no point of the wall."""
+    at, ok = chain_bounces(poly, ps, edges)
+    for a in np.arange(RECEIVER_WAYS) * (2 * math.pi / RECEIVER_WAYS):
+        ends = ps + reach_m * np.array([math.cos(a), math.sin(a)])
+        at_m, ok_m = chain_bounces(poly, ps, edges, ends)
+        ok &= ok_m & np.all(np.abs(at_m - at) <= reach_m / 2 + 1e-9, axis=1)
+    return at, ok
 
 
 def unheard_stretches(
@@ -281,13 +307,15 @@ def unheard_stretches(
     places: Sequence[np.ndarray],
     images: Sequence[np.ndarray],
     gap_m: float,
+    reach_m: float,
 ) -> list[tuple[int, float, float]]:
     """The stretches of ``poly``'s edges longer than ``gap_m`` where no echo was heard reflecting, as (edge,
     from, to) in metres from the edge's first corner. Sound reflects only where a wall stands: where it was
     not heard reflecting, the wall may have an opening (a side room off a wall's middle: from anywhere but
     in front of it, nothing says it is there). Heard reflecting: a first-order echo of the edge's wall, or
     a stop's cluster at one of the map's images to the third order (within ``THROUGH_IMAGE_M``), where the
-    path of that image from the stop meets the edge."""
+    path of that image from the stop meets the edge, where the paths to microphones within ``reach_m`` of
+    the stop meet it near there too (``sure_bounces``)."""
     n = len(poly.walls)
     along: list[list[float]] = [[] for _ in range(n)]
     for k, pts in enumerate(wall_reflections(poly, heard)):
@@ -301,8 +329,11 @@ def unheard_stretches(
         pos = np.array([q for q, _ in chains])
         d = np.linalg.norm(pos[:, None, :] - np.asarray(imgs)[None], axis=2)
         for j in np.flatnonzero(np.min(d, axis=1) <= THROUGH_IMAGE_M):
-            for k, at in _bounces(poly, p, pos[j], chains[j][1]):
-                along[k].append(at)
+            edges = chains[j][1]
+            at, ok = sure_bounces(poly, np.asarray(p, dtype=float)[None], edges, reach_m)
+            if ok[0]:
+                for k, t in zip(reversed(edges), at[0].tolist(), strict=True):
+                    along[k].append(t)
     out = []
     for k in range(n):
         side = float(poly.sides[k])
@@ -402,6 +433,7 @@ def unreached_reason(corners: Sequence[np.ndarray]) -> str:
 
 THROUGH_CLEAR_M = 0.5  # a path crossing a wall's line this far from where that wall reflected: sound went through
 THROUGH_END_M = 0.3  # ... and at least this far from the polygon's corners (a corner's own echo passes there)
+RECEIVER_WAYS = 8  # microphone places round a stop that ``sure_bounces`` traces paths to
 THROUGH_ORDER, THROUGH_IMAGE_M = 3, 0.05  # an image within this of the polygon's own (to this order) is theirs
 
 

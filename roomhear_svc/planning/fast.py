@@ -945,7 +945,9 @@ class FastPlanner:
             return []
         memo = self.unheard_memo  # a stop asks up to three times (where to go, why not closed, not convex?)
         if memo is None or memo[0] is not poly or memo[1] != (len(self.map.examined), len(self.places)):
-            found = unheard_stretches(poly, self.map.examined, self.places, self.images, WALL_GAP_M)
+            found = unheard_stretches(
+                poly, self.map.examined, self.places, self.images, WALL_GAP_M, max(self.cfg.extensions_m)
+            )
             memo = self.unheard_memo = (poly, (len(self.map.examined), len(self.places)), found)
         return memo[2]
 
