@@ -14,6 +14,7 @@ from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Finish, Heard, Move, clearance
 from roomhear_svc.planning.corners import chain_bounces, sure_bounces, unheard_stretches
 from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track, corner_key
+from roomhear_svc.planning.floorplan import inside_clear
 from roomhear_svc.planning.paper import CORNER_STOPS, PaperPlanner
 
 L_ROOM = {"corners": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]]}
@@ -611,3 +612,26 @@ def test_walls_at_chain_images_are_left_out_only_where_the_plan_without_them_hol
     neither alone left out closes the plan, both at once do. Each floor plan closes on the simulator's
     corners to 1 cm."""
     assert_floorplan_trial_maps_as_segments(trial)
+
+
+def test_closure_walls_listens_where_one_stops_first_order_echoes_close_the_unheard_stretches():
+    """The box under closure 'walls', its walls heard along their edges but for 1.7 m of the bottom wall
+    (x from 0.65 to 2.35) and 1.2 m of the left one (y from -1.35 to -0.15), the robot in the top right
+    corner: the planner goes where one stop serves both, and the first-order echoes heard there (the
+    box's mirror images, ``echo``) leave no stretch unheard."""
+    p = closed_box(near_corners=False, closure="walls")
+    poly = p.map.polygon
+    right, top, left, bottom = BOX
+    steps = np.arange(-3.0, 3.01, 0.5)
+    p.map.examined = [echo(right, np.array([0.0, y])) for y in steps[2:-2]]
+    p.map.examined += [echo(top, np.array([x, 0.0])) for x in steps]
+    p.map.examined += [echo(bottom, np.array([x, 0.0])) for x in steps if x <= 0.5 or x >= 2.5]
+    p.map.examined += [echo(left, np.array([0.0, y])) for y in steps[2:-2] if y <= -1.5 or y >= 0.0]
+    gaps = p._unheard(poly)
+    assert len(gaps) == 2 and sorted(round(t1 - t0, 2) for _, t0, t1 in gaps) == [1.2, 1.7]
+    p.pose = np.array([2.5, 1.5, 0.0])
+    point = p._gap_to_hear()
+    assert point is not None and inside_clear(poly, point, clearance(p.cfg))
+    assert 0.65 < point[0] < 2.35 and -1.35 < point[1] < -0.15
+    p.map.examined += [echo(w, point) for w in BOX]
+    assert p._unheard(poly) == []

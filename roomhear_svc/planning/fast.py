@@ -76,6 +76,7 @@ from roomhear_svc.planning.base import (
 from roomhear_svc.planning.corners import (
     Chamfers,
     beyond_reason,
+    chain_bounces,
     corner_echo_places,
     corners_unreached,
     echo_crosses,
@@ -116,6 +117,8 @@ SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wa
 ARRIVED_M = 0.1  # a goal this near is reached
 WALL_GAP_M = 1.0  # closure 'walls': the longest stretch of a wall's edge a success may leave unheard
 GAP_TRIES = 2  # stops spent listening in front of an unheard stretch before it is left open (and said)
+GAP_GRID_M = 0.25  # the grid of places weighed for hearing unheard stretches (on the convex polygon)
+AHEAD_STOPS = 3  # ... and the stops, from the start, that go there before the walls are confirmed
 BEYOND_LINE_M = 0.1  # a stop this far outside a wall's line: the line does not bound the room
 END_BACK_M = 0.35  # in front of a free end, this far back along its part: a wall turning there is heard clear
 TIGHT_STEP_M = 0.22  # along a wall heard from a tight place: just over what makes views independent
@@ -286,6 +289,7 @@ class FastPlanner:
         self.unheard_memo: tuple[Polygon, tuple[int, int], list[tuple[int, float, float]]] | None = None
         self.across_goal: np.ndarray | None = None  # a step across a corner's walls, to hear its echo again
         self.across_done: set[tuple[int, int]] = set()  # ... the corners it was taken for
+        self.ahead_goal: np.ndarray | None = None  # closure 'walls', walls not yet confirmed: where to hear them
         self.transit: tuple[np.ndarray, list[Wall]] | None = None  # a listening point driven to, its obstacles
         self.transits = True  # until one ran into something: the map then lacks a wall, listen at every step
         self.backing = False  # the move under way backs off from a contact made in transit
@@ -386,7 +390,7 @@ class FastPlanner:
         if len(self.map.confirmed) > before:
             self.since_progress = 0
         self._resume_transits()
-        self.goal = None
+        self.goal = self.ahead_goal = None
         if self.tight:
             self.tight_places.append(self.pose[:2].copy())
         self.tight = False
@@ -418,6 +422,8 @@ class FastPlanner:
             self.goal = self._explore()
         else:
             self.goal = self._corner_ahead()
+            if self.goal is None:
+                self.goal = self.ahead_goal = self._gap_ahead()
         if self.goal is None and self.map.polygon is None and self.since_progress >= STUCK_STOPS:
             self.goal = self._follow_young()
         if self.stop_no >= self.cfg.max_stops:
@@ -722,6 +728,26 @@ class FastPlanner:
         poly = room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
         return None if poly is None else self._corner_to_check(poly)
 
+    def _gap_ahead(self) -> np.ndarray | None:
+        """Closure 'walls', while the walls heard are not yet confirmed and no corner of their polygon is to be
+        checked: the next stop where that polygon predicts the most of its unheard stretches heard
+        (``_gap_point_predicted``), not a step towards its middle. The stops that confirm a convex room's
+        walls are then spread over it, and hear more of their edges than three stops half a metre apart;
+        after them, steps again (in a room that is not convex, stops far apart hear different walls and
+        confirm none)."""
+        if self.cfg.closure != "walls" or self.stop_no >= AHEAD_STOPS:
+            return None
+        heard = [t.wall for t in self.tracks if not t.stray]
+        poly = room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
+        if poly is None:
+            return None
+        found = unheard_stretches(
+            poly, self.map.examined, self.places, self.images, WALL_GAP_M, max(self.cfg.extensions_m)
+        )
+        todo = {self._gap_key(poly, g): g for g in found}
+        best = self._gap_point_predicted(poly, todo, clearance(self.cfg) + 0.1) if todo else None
+        return None if best is None else best[1]
+
     def _corner_to_check(self, poly: Polygon | None = None) -> np.ndarray | None:
         """Where to listen next for a short wall at a corner; None when every corner is shown real.
 
@@ -1011,7 +1037,51 @@ class FastPlanner:
             return n
 
         ok = [(key, p) for key, p in places if inside_clear(poly, p, c + 0.1)] or places[: len(rays)]
+        if not self.plan:
+            best = self._gap_point_predicted(poly, todo, c + 0.1)
+            if best is not None:
+                return best
         return max(ok, key=lambda kp: (served(kp[1]), -float(np.linalg.norm(kp[1] - here))))
+
+    def _gap_point_predicted(
+        self, poly: Polygon, todo: dict[tuple[int, int], tuple[int, float, float]], keep_m: float
+    ) -> tuple[tuple[int, int], np.ndarray] | None:
+        """On the convex polygon: the place, on a grid over it ``keep_m`` clear of its edges, from which the
+        map predicts the most of the unheard stretches heard, in reflection points still needed (a stretch
+        of ``g`` metres needs ``ceil(g / WALL_GAP_M) - 1``), the nearest of those; keyed by the first stretch
+        it serves. Predicted: each wall's first-order echo, reflecting for each microphone up to half the
+        arms' reach either side of the foot of the perpendicular (the higher orders' paths to microphones
+        round the stop spread too far to show a wall's point: ``sure_bounces``). None if no place is
+        predicted to serve one."""
+        lo, hi = poly.corners.min(axis=0), poly.corners.max(axis=0)
+        xs = np.arange(lo[0] + keep_m, hi[0] - keep_m + 1e-9, GAP_GRID_M)
+        ys = np.arange(lo[1] + keep_m, hi[1] - keep_m + 1e-9, GAP_GRID_M)
+        grid = np.array([q for q in itertools.product(xs, ys) if inside_clear(poly, np.array(q), keep_m)])
+        if not len(grid):
+            return None
+
+        def needed(g: np.ndarray) -> np.ndarray:
+            return np.maximum(0, np.ceil(g / WALL_GAP_M - 1e-9) - 1)
+
+        reach_m = max(self.cfg.extensions_m)
+        bounces = []
+        for k in range(len(poly.walls)):
+            at, ok = chain_bounces(poly, grid, (k,))
+            bounces += [(k, at[:, 0] + f * reach_m, ok) for f in (-0.5, -0.25, 0.0, 0.25, 0.5)]
+        gain = np.zeros(len(grid))
+        first = np.full(len(grid), -1)
+        for n_key, (k, t0, t1) in enumerate(todo.values()):
+            ts = [np.where(ok & (at > t0) & (at < t1), at, t0) for kk, at, ok in bounces if kk == k]
+            cuts = np.sort(np.column_stack([np.full(len(grid), t0), *ts, np.full(len(grid), t1)]), axis=1)
+            g = needed(np.array([t1 - t0]))[0] - needed(np.diff(cuts, axis=1)).sum(axis=1)
+            gain += np.maximum(g, 0)
+            first = np.where((g > 0) & (first < 0), n_key, first)
+        dist = np.linalg.norm(grid - self.pose[:2], axis=1)
+        order = np.lexsort((dist, -gain))
+        best = int(order[0])
+        if gain[best] <= 0:
+            return None
+        return list(todo)[int(first[best])], grid[best]
 
     def _confirm_beyond(self) -> np.ndarray | None:
         """A wall heard lately, not yet from three places, where the plan is open: listen to it again
@@ -1296,7 +1366,7 @@ class FastPlanner:
         a0 = self.rng.uniform(0, 2 * math.pi)
         goals = (self.corner_goal, self.reach_goal, self.gap_goal)
         listening: list[np.ndarray | None] = [g[1] for g in goals if g is not None]
-        listening += [self.opening_goal, self.across_goal]
+        listening += [self.opening_goal, self.across_goal, self.ahead_goal]
         if self.goal is not None and any(self.goal is p for p in listening):  # a listening point: there, not past
             step = self._step_to(self.goal, obstacles)
             self.transit = (self.goal, obstacles) if step is not None and self.transits else None
