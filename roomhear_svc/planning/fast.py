@@ -1013,12 +1013,17 @@ class FastPlanner:
     def _gap_point(
         self, poly: Polygon, todo: dict[tuple[int, int], tuple[int, float, float]]
     ) -> tuple[tuple[int, int], np.ndarray]:
-        """A place in front of as many unheard stretches as it can be (a rectangle's stop hears all four walls:
-        it can stand in front of a stretch of two of them at once), the nearest of those, keyed by the first
-        stretch it was made for. The places tried: in front of each stretch's middle, the clearance and half
-        a metre in, and where two such normals of edges that are not parallel cross, if it keeps the
-        clearance inside the map."""
+        """On the convex polygon, ``_gap_point_predicted``'s place. On a floor plan (or where no place is
+        predicted to serve): a place in front of as many unheard stretches as it can be (a rectangle's stop
+        hears all four walls: it can stand in front of a stretch of two of them at once), the nearest of
+        those, keyed by the first stretch it was made for. The places tried: in front of each stretch's
+        middle, the clearance and half a metre in, and where two such normals of edges that are not parallel
+        cross, if it keeps the clearance inside the map."""
         c = clearance(self.cfg)
+        if not self.plan:
+            best = self._gap_point_predicted(poly, todo, c + 0.1)
+            if best is not None:
+                return best
         rays = {key: (self._gap_middle(poly, g), _left(poly, g[0])) for key, g in todo.items()}
         places = [(key, m + (c + 0.5) * u) for key, (m, u) in rays.items()]
         for (k1, (m1, u1)), (_, (m2, u2)) in itertools.combinations(rays.items(), 2):
@@ -1037,10 +1042,6 @@ class FastPlanner:
             return n
 
         ok = [(key, p) for key, p in places if inside_clear(poly, p, c + 0.1)] or places[: len(rays)]
-        if not self.plan:
-            best = self._gap_point_predicted(poly, todo, c + 0.1)
-            if best is not None:
-                return best
         return max(ok, key=lambda kp: (served(kp[1]), -float(np.linalg.norm(kp[1] - here))))
 
     def _gap_point_predicted(
@@ -1064,7 +1065,7 @@ class FastPlanner:
             return np.maximum(0, np.ceil(g / WALL_GAP_M - 1e-9) - 1)
 
         reach_m = max(self.cfg.extensions_m)
-        bounces = []
+        bounces: list[tuple[int, np.ndarray, np.ndarray]] = []
         for k in range(len(poly.walls)):
             at, ok = chain_bounces(poly, grid, (k,))
             bounces += [(k, at[:, 0] + f * reach_m, ok) for f in (-0.5, -0.25, 0.0, 0.25, 0.5)]
