@@ -504,6 +504,7 @@ def test_a_path_shows_a_wall_where_the_paths_to_microphones_round_the_stop_refle
     assert at[0, 0] == pytest.approx(3.0 - 1.0)  # the top wall runs from x = 3 to x = -3: the foot at x = 1
 
 
+@pytest.mark.slow
 def test_closure_walls_maps_a_side_room_off_a_walls_middle_and_a_rectangle_every_wall_heard_along_its_edge():
     """A floorplan trial whose start sees a rectangle (the side room's opening in a wall's middle heard
     from nowhere it stood) and a 6 x 5 m room: with closure 'walls' every wall is listened to along its
