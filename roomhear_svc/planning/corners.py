@@ -250,14 +250,6 @@ def _chains(poly: Polygon, p: np.ndarray, order: int) -> list[tuple[np.ndarray, 
     return out
 
 
-def _bounces(poly: Polygon, p: np.ndarray, image: np.ndarray, edges: tuple[int, ...]) -> list[tuple[int, float]]:
-    """Where the path from ``p`` to its image through ``edges`` and back to ``p`` reflects: (edge, metres from
-    its first corner) for each, last edge first; empty if a reflection falls off its edge (no such path in
-    the map). ``image`` is ``p``'s through ``edges`` (``_chains``); the path is traced from ``p``."""
-    at, ok = chain_bounces(poly, np.asarray(p, dtype=float)[None], edges)
-    return list(zip(reversed(edges), at[0].tolist(), strict=True)) if ok[0] else []
-
-
 def chain_bounces(
     poly: Polygon, ps: np.ndarray, edges: tuple[int, ...], ends: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:

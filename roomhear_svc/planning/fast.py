@@ -724,9 +724,13 @@ class FastPlanner:
         are done by the same stops."""
         if self.plan:  # a floor plan's walls' lines cut the room: their convex polygon is not it
             return None
-        heard = [t.wall for t in self.tracks if not t.stray]
-        poly = room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
+        poly = self._heard_polygon()
         return None if poly is None else self._corner_to_check(poly)
+
+    def _heard_polygon(self) -> Polygon | None:
+        """The convex polygon of every wall heard so far but the strays, confirmed or not."""
+        heard = [t.wall for t in self.tracks if not t.stray]
+        return room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
 
     def _gap_ahead(self) -> np.ndarray | None:
         """Closure 'walls', while the walls heard are not yet confirmed and no corner of their polygon is to be
@@ -737,14 +741,10 @@ class FastPlanner:
         confirm none)."""
         if self.cfg.closure != "walls" or self.stop_no >= AHEAD_STOPS:
             return None
-        heard = [t.wall for t in self.tracks if not t.stray]
-        poly = room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
+        poly = self._heard_polygon()
         if poly is None:
             return None
-        found = unheard_stretches(
-            poly, self.map.examined, self.places, self.images, WALL_GAP_M, max(self.cfg.extensions_m)
-        )
-        todo = {self._gap_key(poly, g): g for g in found}
+        todo = {self._gap_key(poly, g): g for g in self._unheard(poly)}
         best = self._gap_point_predicted(poly, todo, clearance(self.cfg) + 0.1) if todo else None
         return None if best is None else best[1]
 
@@ -965,8 +965,8 @@ class FastPlanner:
         return corners_unreached(poly, self.map.examined, self.places, self.images)
 
     def _unheard(self, poly: Polygon) -> list[tuple[int, float, float]]:
-        """Closure 'walls': the stretches of the map's edges no echo was heard reflecting from, over
-        ``WALL_GAP_M``; none otherwise."""
+        """Closure 'walls': the stretches of ``poly``'s edges (the map's, or the walls heard before they are
+        confirmed) no echo was heard reflecting from, over ``WALL_GAP_M``; none otherwise."""
         if self.cfg.closure != "walls":
             return []
         memo = self.unheard_memo  # a stop asks up to three times (where to go, why not closed, not convex?)
