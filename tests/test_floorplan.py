@@ -512,7 +512,7 @@ def test_closure_walls_maps_a_side_room_off_a_walls_middle_and_a_rectangle_every
     from roomhear_svc.config import world_spec
     from roomhear_svc.montecarlo import scenario_trial, trial_seed
 
-    side_room = scenario_trial("floorplan", trial_seed(1, "floorplan", 127))["world"]
+    side_room = scenario_trial("floorplan", trial_seed(1, "floorplan", 128))["world"]
     box = {"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}, "seed": 3, "engine": "fast"}
     for world in (side_room, box):
         rig = sim_rig(world, {"fidelity": "rir"})
