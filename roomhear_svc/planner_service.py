@@ -27,7 +27,6 @@ driver that started unlatched before it latches too.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import threading
 import uuid
@@ -363,8 +362,8 @@ class PlannerService:
 def _mission_id_of(payload: bytes) -> str | None:
     """The ``mission_id`` a read names, if its payload is a JSON object that names one."""
     try:
-        obj = json.loads(payload) if payload else None
-    except (json.JSONDecodeError, UnicodeDecodeError):
+        obj = transport.loads(payload) if payload else None
+    except ValueError:
         return None
     if not isinstance(obj, dict) or obj.get("mission_id") is None:
         return None

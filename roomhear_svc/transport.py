@@ -27,6 +27,7 @@ turns into where a sweep's time goes between the processes.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import queue
 import re
@@ -37,6 +38,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import zenoh
 from pydantic import BaseModel, ValidationError
 from zenoh.shm import GarbageCollect, ShmProvider
@@ -148,6 +150,8 @@ def validation_error(exc: ValidationError) -> bytes:
     msg = first.get("msg", str(exc))
     loc = first.get("loc", ())
     field = (".".join(str(p) for p in loc) or '""') if loc else None  # '""': a key that is the empty string
+    if first.get("type") == "json_invalid":  # the payload as a whole is not JSON: no field inside it to blame
+        field = "payload"
     if field is None and (m := _LEADING_FIELD.match(msg)):
         field = m.group(1)
     return error_payload("invalid_request", msg, field)
@@ -155,14 +159,57 @@ def validation_error(exc: ValidationError) -> bytes:
 
 COMMAND_RULE = "a command acts only on a query for exactly its key (no * or **) with a JSON object as payload"
 
+# What any request may be, checked before anything parses it. Every request of the protocol is a few
+# hundred bytes of flat JSON (a mission's config with a room's polygon is the largest, a few KiB), so
+# these bounds refuse nothing real, and they keep a hostile payload from costing memory or from
+# reaching a parser limit that raises (Python's int of 4300 digits, its recursion limit).
+MAX_REQUEST_BYTES = 256 << 10
+MAX_JSON_DEPTH = 32
+MAX_NUMBER_CHARS = 64
+MAX_QUEUED = 32  # queries waiting for one verb's worker; past it the query is answered ``busy`` at once
+_OPEN, _CLOSE = np.frombuffer(b"[{", np.uint8), np.frombuffer(b"]}", np.uint8)
+_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
+_LONG_NUMBER = re.compile(rb"[-+0-9.eE]{%d,}" % (MAX_NUMBER_CHARS + 1))
+
+
+def payload_problem(payload: bytes) -> str | None:
+    """Why ``payload`` is refused unparsed (too large, nested too deep, a number too long), or None.
+
+    Linear in the payload and never recursive: strings are blanked by one regular expression (a
+    bracket inside a string is not nesting), then the depth is the running sum of brackets.
+    """
+    if len(payload) > MAX_REQUEST_BYTES:
+        return f"payload: {len(payload)} bytes, at most {MAX_REQUEST_BYTES} allowed"
+    if not payload:
+        return None
+    bare = _STRING.sub(b'""', payload)
+    if _LONG_NUMBER.search(bare):
+        return f"payload: a number of more than {MAX_NUMBER_CHARS} characters"
+    b = np.frombuffer(bare, np.uint8)
+    steps = np.isin(b, _OPEN).astype(np.int32) - np.isin(b, _CLOSE).astype(np.int32)
+    if steps.any() and int(np.cumsum(steps).max()) > MAX_JSON_DEPTH:
+        return f"payload: JSON nested more than {MAX_JSON_DEPTH} deep"
+    return None
+
+
+def loads(payload: bytes) -> Any:
+    """JSON of a request, bounded first (``payload_problem``): ValueError for anything unreadable."""
+    why = payload_problem(payload)
+    if why is not None:
+        raise ValueError(why)
+    try:
+        return json.loads(payload)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ValueError(f"payload is not JSON: {exc}") from None
+
 
 def command_refusal(own_key: str, query_key: str, payload: bytes) -> bytes | None:
     """The ``not_a_command`` error for a query a command must not act on, or None: it may act."""
     if query_key != own_key:
         return error_payload("not_a_command", f"{COMMAND_RULE}; this query was for {query_key!r}, not {own_key!r}")
     try:
-        obj = json.loads(payload) if payload else None
-    except (json.JSONDecodeError, UnicodeDecodeError):
+        obj = loads(payload) if payload else None
+    except ValueError:
         obj = None
         what = "not JSON"
     else:
@@ -174,6 +221,9 @@ def command_refusal(own_key: str, query_key: str, payload: bytes) -> bytes | Non
 
 def handle(handler: Handler, payload: bytes) -> tuple[bool, bytes | Answer]:
     """Run a handler the way a service does: ``(True, answer)`` or ``(False, structured error)``."""
+    why = payload_problem(payload)
+    if why is not None:
+        return False, error_payload("invalid_request", why.split(": ", 1)[1], "payload")
     try:
         return True, handler(payload)
     except ValidationError as exc:
@@ -225,24 +275,65 @@ class Service:
         self._stop = threading.Event()
         self._shm: ShmProvider | None = None
         self._shm_failed = False
+        self._token_lock = threading.Lock()
+        self.restarts = 0  # workers replaced after dying (``_worker``)
 
     def serve(self, verb: str, handler: Handler, key_expr: str | None = None, command: bool = False) -> None:
         """Answer ``verb`` with ``handler``, on a worker thread of the verb's own. ``command``: the verb
-        changes something, so it acts only on an exact-key query with a JSON object (``command_refusal``)."""
+        changes something, so it acts only on an exact-key query with a JSON object (``command_refusal``).
+
+        Zenoh's callback refuses at once, without queueing, a payload over ``MAX_REQUEST_BYTES`` and a
+        query that finds ``MAX_QUEUED`` already waiting (``busy``): a flood costs no memory."""
         k = key_expr or key(self.robot, self.name, verb)
         if command:
             handler = _Command(k, handler)
-        inbox: queue.Queue[Any] = queue.Queue()
+        inbox: queue.Queue[Any] = queue.Queue(MAX_QUEUED)
 
         def later(q: Any) -> None:
             trace("in", k)
-            inbox.put(q)
+            size = len(q.payload) if q.payload is not None else 0
+            try:
+                if size > MAX_REQUEST_BYTES:
+                    why = f"{size} bytes, at most {MAX_REQUEST_BYTES}"
+                    q.reply_err(error_payload("invalid_request", why, "payload"))
+                else:
+                    inbox.put_nowait(q)
+            except queue.Full:
+                q.reply_err(error_payload("busy", f"{MAX_QUEUED} queries are already waiting for {k}; try again"))
+            except zenoh.ZError:  # the querier is gone: nobody to tell
+                pass
 
         q = self.session.declare_queryable(k, later)
         self._queryables.append((q, inbox))
-        t = threading.Thread(target=self._loop, args=(inbox, handler), name=f"{self.name}/{verb}", daemon=True)
+        self._start_worker(verb, inbox, handler)
+
+    def _start_worker(self, verb: str, inbox: queue.Queue[Any], handler: Handler) -> None:
+        t = threading.Thread(target=self._worker, args=(verb, inbox, handler), name=f"{self.name}/{verb}", daemon=True)
         t.start()
         self._threads.append(t)
+
+    def _worker(self, verb: str, inbox: queue.Queue[Any], handler: Handler) -> None:
+        """``_loop``, and if it ever ends other than by ``close``, a new worker in its place.
+
+        No handler's exception reaches here (``handle`` makes each an error reply, ``_answer`` the rest),
+        so this is the last line: a ``BaseException`` a backend raised, a bug of ours. While the worker is
+        replaced the service's liveliness token is withdrawn, so a watcher sees the service go and return
+        (``restarts`` counts it) instead of a service that looks alive and answers nothing."""
+        try:
+            self._loop(inbox, handler)
+        except BaseException as exc:  # noqa: BLE001 - the worker must outlive anything a query brings
+            if self._stop.is_set():
+                return
+            logging.getLogger(f"roomhear.{self.name}").error("worker %s died (%r): restarting it", verb, exc)
+            with self._token_lock:
+                self.restarts += 1
+                had_token = self._token is not None
+                if had_token:
+                    self._token.undeclare()
+                    self._token = None
+            self._start_worker(verb, inbox, handler)
+            if had_token:
+                self.alive()
 
     def _loop(self, inbox: queue.Queue[Any], handler: Handler) -> None:
         while True:
@@ -255,18 +346,26 @@ class Service:
         with query:
             k = query.key_expr
             trace("start", k)
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            ok, out = handle(handler, payload) if not isinstance(handler, _Command) else handler.answer(str(k), payload)
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                ok, out = (
+                    handle(handler, payload) if not isinstance(handler, _Command) else handler.answer(str(k), payload)
+                )
+            except Exception as exc:  # handle() catches a handler's; this is one of the guard's own
+                ok, out = False, error_payload("fault", f"{type(exc).__name__}: {exc}")
             trace("end", k)
-            if not ok:
-                assert isinstance(out, bytes)
-                query.reply_err(out)
-            elif isinstance(out, Answer) and out.data is not None:
-                query.reply(query.key_expr, self._shared(out.data), attachment=out.payload)
-            elif isinstance(out, Answer):
-                query.reply(query.key_expr, out.payload)
-            else:
-                query.reply(query.key_expr, out)
+            try:
+                if not ok:
+                    assert isinstance(out, bytes)
+                    query.reply_err(out)
+                elif isinstance(out, Answer) and out.data is not None:
+                    query.reply(query.key_expr, self._shared(out.data), attachment=out.payload)
+                elif isinstance(out, Answer):
+                    query.reply(query.key_expr, out.payload)
+                else:
+                    query.reply(query.key_expr, out)
+            except zenoh.ZError as exc:  # the querier gave up (a timeout): the next query is served as usual
+                logging.getLogger(f"roomhear.{self.name}").info("reply to %s not sent: %s", k, exc)
 
     def _shared(self, data: bytes) -> Any:
         """``data`` in a shared-memory buffer (the bytes themselves when small, or when the pool is
@@ -287,7 +386,8 @@ class Service:
         return buf
 
     def alive(self) -> None:
-        self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
+        with self._token_lock:
+            self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
 
     def publisher(self, verb: str) -> Any:
         return self.session.declare_publisher(key(self.robot, self.name, verb))
@@ -297,10 +397,12 @@ class Service:
         for q, inbox in self._queryables:
             q.undeclare()
             inbox.put(None)
-        for t in self._threads:
+        for t in list(self._threads):
             t.join(5.0)
-        if self._token is not None:
-            self._token.undeclare()
+        with self._token_lock:
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
 
 
 def wait_alive(s: Any, robot: str, names: list[str], timeout_s: float) -> list[str]:

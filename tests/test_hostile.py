@@ -1,0 +1,138 @@
+"""No payload disables a service: hostile queries get an error reply and the next command works.
+
+A JSON integer of 5000 digits (Python's int refuses more than 4300) and an array nested 100 000
+deep (the recursion limit) used to escape the command guard and kill the verb's worker: every later
+command on it then timed out while liveliness still said the service was fine.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+
+from roomhear_svc import transport
+from roomhear_svc.contracts.messages import Empty
+from tests.services import free_port
+
+pytestmark = pytest.mark.services
+
+POISON = {
+    "5000 digits": b'{"dx_m": ' + b"9" * 5000 + b"}",
+    "nested 100 000 deep": b"[" * 100_000 + b"]" * 100_000,
+    "objects nested 100 000 deep": b'{"a":' * 100_000 + b"1" + b"}" * 100_000,
+    "a bare 5000-digit number": b"9" * 5000,
+    "an unterminated string": b'{"a": "' + b"x" * 10_000,
+    "one byte over the bound": b'{"a": "' + b"x" * transport.MAX_REQUEST_BYTES + b'"}',
+}
+
+
+@pytest.fixture
+def net():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        transport.session(transport.config("router", listen=[ep])),
+        transport.session(transport.config("client", [ep])) as server,
+        transport.session(transport.config("client", [ep])) as client,
+    ):
+        yield server, client
+
+
+def error_of(client, key: str, payload: bytes) -> transport.RemoteError:
+    with pytest.raises(transport.RemoteError) as err:
+        transport.call(client, key, payload, 5.0)
+    return err.value
+
+
+def test_poison_payloads_get_an_error_and_every_command_and_read_still_answers(net):
+    server, client = net
+    moved: list[float] = []
+    svc = transport.Service(server, "rh1", "base")
+    svc.serve("move", lambda p: moved.append(json.loads(p)["dx_m"]) or b"{}", command=True)
+
+    def pose(p: bytes) -> bytes:
+        if p:
+            Empty.model_validate_json(p)  # as every driver's read does
+        return b'{"x": 0}'
+
+    svc.serve("pose", pose)
+    svc.alive()
+    try:
+        for name, p in POISON.items():
+            for verb in ("move", "pose"):
+                e = error_of(client, f"roomhear/rh1/base/{verb}", p)
+                assert e.code in ("invalid_request", "not_a_command"), (name, verb, e)
+                assert "payload" in str(e), (name, verb, e)
+        assert moved == []  # nothing acted on any of them
+        assert transport.call(client, "roomhear/rh1/base/move", b'{"dx_m": 0.1}', 5.0) == b"{}"
+        assert transport.call(client, "roomhear/rh1/base/pose", b"", 5.0) == b'{"x": 0}'
+        assert moved == [0.1]
+        assert svc.restarts == 0  # refused by the guard, not survived by luck
+    finally:
+        svc.close()
+
+
+def test_the_bounds_refuse_only_what_no_request_of_the_protocol_is():
+    ok = json.dumps({"room": {"corners": [[0, 0], [6.123456789012345, 0], [6, 5]]}, "note": "[[[[{{{{" * 100})
+    assert transport.payload_problem(ok.encode()) is None  # brackets inside a string are not nesting
+    assert transport.payload_problem(b'{"a": -1.2345678901234567e-300}') is None
+    assert transport.payload_problem(json.dumps([[[1]]]).encode()) is None
+    deep = b"[" * (transport.MAX_JSON_DEPTH + 1) + b"]" * (transport.MAX_JSON_DEPTH + 1)
+    assert "nested" in (transport.payload_problem(deep) or "")
+    assert "number" in (transport.payload_problem(b"[" + b"1" * 65 + b"]") or "")
+    with pytest.raises(ValueError, match="not JSON"):
+        transport.loads(b'{"a": "')
+
+
+def test_a_worker_that_dies_anyway_is_replaced_and_its_liveliness_says_so(net):
+    server, client = net
+    calls: list[bytes] = []
+
+    def fragile(p: bytes) -> bytes:
+        calls.append(p)
+        if p == b'{"die": true}':
+            raise SystemExit("a backend's bug")  # a BaseException: no handler guard catches it
+        return b"{}"
+
+    seen: list[str] = []
+    client.liveliness().declare_subscriber("roomhear/rh1/alive/*", lambda smp: seen.append(f"{smp.kind}"), history=True)
+    svc = transport.Service(server, "rh1", "arms")
+    svc.serve("set", fragile, command=True)
+    svc.alive()
+    try:
+        with pytest.raises(transport.NoReply):  # the query that killed it gets no answer ...
+            transport.call(client, "roomhear/rh1/arms/set", b'{"die": true}', 1.5)
+        assert transport.call(client, "roomhear/rh1/arms/set", b'{"x": 1}', 5.0) == b"{}"  # ... the next does
+        assert svc.restarts == 1
+        deadline = time.monotonic() + 5
+        while len(seen) < 3 and time.monotonic() < deadline:
+            threading.Event().wait(0.05)
+        assert [k.split(".")[-1] for k in seen] == ["PUT", "DELETE", "PUT"]  # up, gone, back
+    finally:
+        svc.close()
+
+
+def test_a_flood_is_answered_busy_beyond_the_queue_not_held_in_memory(net):
+    server, client = net
+    release = threading.Event()
+    svc = transport.Service(server, "rh1", "audio")
+    svc.serve("measure", lambda p: release.wait(10) and b"{}", command=True)
+    try:
+        replies = [
+            client.get("roomhear/rh1/audio/measure", payload=b"{}", timeout=10.0)
+            for _ in range(transport.MAX_QUEUED + 5)
+        ]
+        time.sleep(0.5)  # every query has reached the callback, most are queued
+        release.set()
+        codes = []
+        for r in replies:
+            for reply in r:
+                codes.append(
+                    "ok" if reply.ok is not None else json.loads(reply.err.payload.to_bytes())["error"]["code"]
+                )
+        assert codes.count("busy") >= 4  # one in the handler, MAX_QUEUED waiting, the rest refused
+        assert codes.count("ok") == len(codes) - codes.count("busy")
+    finally:
+        svc.close()
