@@ -47,9 +47,11 @@ from roomhear_svc.contracts.messages import (
     MeasurementWire,
     MeasureRequest,
     OdometryFrame,
+    Rearm,
     SafetyState,
 )
 from roomhear_svc.contracts.rig import RigConfig, load_rig
+from roomhear_svc.latch import Latch
 
 KINDS = ("base", "arms", "audio")
 READS = {"pose", "get", "frame", "safety"}  # every other verb is a command: exact key, JSON object only
@@ -63,7 +65,8 @@ class Safety:
     ) -> None:
         self.kind, self.robot, self.backend = kind, robot, backend
         self.publish = publish
-        self.tripped = threading.Event()
+        self.latch_state = Latch(keys.verb(robot, kind, "safety"))
+        self.tripped = self.latch_state.tripped
         self._wake = threading.Event()
         self._closed = False
         self.last_halt_s: float | None = None
@@ -74,7 +77,7 @@ class Safety:
     def on_estop(self, _sample: Any = None) -> None:
         """Zenoh callback: only sets flags, the halting happens on the halter thread."""
         self._seen = time.monotonic()
-        self.tripped.set()
+        self.latch_state.trip()
         self._wake.set()
 
     def _halter(self) -> None:
@@ -96,7 +99,11 @@ class Safety:
     def _announce(self, detail: str = "") -> None:
         if self.publish is not None:
             st = SafetyState(
-                estopped=self.tripped.is_set(), halt_s=self.last_halt_s, detail=detail, backend=self.backend.lifecycle
+                estopped=self.tripped.is_set(),
+                halt_s=self.last_halt_s,
+                detail=detail,
+                backend=self.backend.lifecycle,
+                latch=self.latch_state.seq,
             )
             self.publish(st.model_dump_json().encode())
 
@@ -109,7 +116,12 @@ class Safety:
         """The ``safety`` read: whether this driver holds the latch."""
         if p:
             Empty.model_validate_json(p)
-        st = SafetyState(estopped=self.tripped.is_set(), halt_s=self.last_halt_s, backend=self.backend.lifecycle)
+        st = SafetyState(
+            estopped=self.tripped.is_set(),
+            halt_s=self.last_halt_s,
+            backend=self.backend.lifecycle,
+            latch=self.latch_state.seq,
+        )
         return st.model_dump_json().encode()
 
     def check(self) -> None:
@@ -119,17 +131,26 @@ class Safety:
             )
 
     def rearm(self, lock: threading.Lock) -> Callable[[bytes], bytes]:
-        """The ``rearm`` verb: the backend's ``recover`` (faults cleared, armed again), then the latch
-        (after the command in hand ends)."""
+        """The ``rearm`` verb (``Rearm``): the backend's ``recover`` (faults cleared, armed again), then the
+        latch, after the command in hand ends, and only if no emergency stop came after the one it names.
+
+        The number is checked again, with the latch held still, after ``recover``: a stop that arrived
+        while this waited for the lock (a long measurement) or while the backend recovered is never
+        released, and the backend that ``recover`` armed is halted again."""
 
         def run(p: bytes) -> bytes:
-            if p:
-                Empty.model_validate_json(p)
+            req = Rearm.model_validate_json(p)
+            if (refused := self.latch_state.stale(req.latch)) is not None:
+                raise refused
             if not lock.acquire(timeout=30.0):
                 raise transport.RemoteError("busy", "a command is still running; try again")
             try:
+                if (refused := self.latch_state.stale(req.latch)) is not None:
+                    raise refused
                 self.backend.recover()
-                self.tripped.clear()
+                if (refused := self.latch_state.release(req.latch)) is not None:
+                    self.backend.halt()  # recover armed it; the later stop stands
+                    raise refused
             finally:
                 lock.release()
             self._announce()

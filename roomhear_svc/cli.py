@@ -533,10 +533,9 @@ def cmd_map(args: argparse.Namespace) -> int:
 def cmd_estop(args: argparse.Namespace) -> int:
     """Publish on the estop key: every driver halts and stays halted until ``roomhear rearm``."""
     from roomhear_svc import transport
-    from roomhear_svc.contracts import keys
 
     with transport.session(transport.config("client", [args.connect])) as s:
-        s.put(keys.estop(args.robot), b"estop")
+        transport.send_estop(s, args.robot)
         time.sleep(0.2)  # let the sample leave before the session closes
     print(f"roomhear: emergency stop sent to {args.robot}")
     return 0
@@ -546,10 +545,11 @@ def cmd_rearm(args: argparse.Namespace) -> int:
     """Re-arm every driver through the planner (which then resumes a paused mission)."""
     from roomhear_svc import transport
     from roomhear_svc.contracts import keys
+    from roomhear_svc.watch import rearm_latest
 
     with transport.session(transport.config("client", [args.connect])) as s:
-        transport.call(s, keys.rearm(args.robot), b"{}", args.timeout)
-    print(f"roomhear: {args.robot} re-armed")
+        n = rearm_latest(s, keys.verb(args.robot, "planner", "safety"), keys.rearm(args.robot), args.timeout)
+    print(f"roomhear: {args.robot} re-armed (emergency stop {n} released)")
     return 0
 
 

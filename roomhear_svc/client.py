@@ -20,6 +20,7 @@ from typing import Any
 from roomhear_svc import transport
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.status import MissionStatus
+from roomhear_svc.watch import rearm_latest
 
 RESULT_POLL_S = 0.2  # a mission's status is asked this often while no end was heard
 PLANNER_GONE_S = 120.0  # a planner silent this long is not restarting
@@ -60,11 +61,14 @@ class RobotClient:
 
     def estop(self) -> None:
         """Every driver halts and stays halted until ``rearm``."""
-        self._session.put(keys.estop(self.robot), b"estop")
+        transport.send_estop(self._session, self.robot)
         time.sleep(0.2)  # let the sample leave before the session may close
 
-    def rearm(self) -> None:
-        self._call(keys.rearm(self.robot))
+    def rearm(self) -> int:
+        """Release the emergency stops seen so far (not one that comes meanwhile); the latch's number."""
+        return rearm_latest(
+            self._session, keys.verb(self.robot, "planner", "safety"), keys.rearm(self.robot), self.timeout_s
+        )
 
     def truth(self) -> dict[str, Any] | None:
         """The simulated world's truth; None on a real rig."""

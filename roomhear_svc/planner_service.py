@@ -37,7 +37,7 @@ from typing import Any
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts import keys
-from roomhear_svc.contracts.messages import Ack, Empty, ResultRequest, SafetyState
+from roomhear_svc.contracts.messages import Ack, Empty, Rearm, ResultRequest, SafetyState
 from roomhear_svc.contracts.planner import MapSnapshot, MissionResult, Progress, ResultReply, StartReply
 from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation.array import DirectPath
@@ -46,7 +46,7 @@ from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
 from roomhear_svc.registry import make_planner
-from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted
+from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted, rearm_latest
 
 log = logging.getLogger("roomhear.planner")
 
@@ -94,7 +94,7 @@ class PlannerService:
         self.svc.alive()
         if latched:  # drivers that started before this planner may not know: tell them again
             log.warning("the emergency stop is latched (from before this start)")
-            session.put(keys.estop(robot), b"latched")
+            transport.send_estop(session, robot)
         if resume:
             self._resume_unfinished()
 
@@ -154,19 +154,27 @@ class PlannerService:
     def _safety(self, payload: bytes) -> bytes:
         if payload:
             Empty.model_validate_json(payload)
-        return SafetyState(estopped=self.watch.estopped).model_dump_json().encode()
+        return SafetyState(estopped=self.watch.estopped, latch=self.watch.latch.seq).model_dump_json().encode()
 
     def _keep_latch(self, estopped: bool) -> None:
         """Persist the latch off Zenoh's callback thread (an fsync'd write), in the order of the changes."""
         self._latch_writer.submit(self.store.set_latched, self.robot, estopped)
 
     def _rearm(self, payload: bytes) -> bytes:
-        """Re-arm every driver after an emergency stop, then let a paused mission go on."""
-        if payload:
-            Empty.model_validate_json(payload)
+        """Re-arm every driver after the emergency stop the request names, then let a paused mission go on.
+
+        Each driver is re-armed at its own latest stop (its ``safety`` read, then its ``rearm``): a stop
+        that reaches a driver while it waits is refused there. One that reaches a driver between this
+        check and that read is caught here instead: the robot's latch is released only if no stop came
+        meanwhile, and if one did, the stop is sent again, so every driver latches once more."""
+        req = Rearm.model_validate_json(payload)
+        if (refused := self.watch.latch.stale(req.latch)) is not None:
+            raise refused
         for d in DRIVERS:
-            transport.call_model(self.s, transport.key(self.robot, d, "rearm"), Empty(), Ack, self.timeout_s)
-        self.watch.rearmed()
+            rearm_latest(self.s, keys.verb(self.robot, d, "safety"), keys.verb(self.robot, d, "rearm"), self.timeout_s)
+        if (refused := self.watch.rearmed(req.latch)) is not None:
+            transport.send_estop(self.s, self.robot)  # the later stop stands for every driver
+            raise refused
         return Ack().model_dump_json().encode()
 
     # --- pausing: a driver lost, an emergency stop -----------------------------------

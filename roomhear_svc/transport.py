@@ -405,6 +405,19 @@ class Service:
                 self._token = None
 
 
+def send_estop(s: zenoh.Session, robot: str) -> None:
+    """The emergency stop, as no congestion may drop it: express (not batched), real-time priority,
+    blocking congestion control (a default put is dropped when the link's queue is full). The key
+    alone trips: every driver ignores the payload, so none is sent."""
+    s.put(
+        keys.estop(robot),
+        b"",
+        express=True,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
+
+
 def wait_alive(s: Any, robot: str, names: list[str], timeout_s: float) -> list[str]:
     """Names of ``robot``'s services still without a liveliness token when ``timeout_s`` runs out (empty: all up)."""
     deadline = time.monotonic() + timeout_s

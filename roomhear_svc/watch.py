@@ -23,7 +23,9 @@ from typing import Any, TypeVar
 import zenoh
 
 from roomhear_svc.contracts import keys
-from roomhear_svc.transport import NoReply, RemoteError
+from roomhear_svc.contracts.messages import Ack, Empty, Rearm, SafetyState
+from roomhear_svc.latch import Latch
+from roomhear_svc.transport import NoReply, RemoteError, call_model
 
 T = TypeVar("T")
 DRIVERS = ("base", "arms", "audio")
@@ -55,7 +57,7 @@ class DriverWatch:
         self._cond = threading.Condition()
         self._alive: set[str] = set()
         self._inflight: dict[str, set[zenoh.CancellationToken]] = {d: set() for d in drivers}
-        self.estopped = estopped
+        self.latch = Latch(keys.verb(robot, "planner", "safety"), estopped)
         self.closed = False
         self.events: list[tuple[float, str]] = []  # (monotonic time, what happened): for logs and tests
         self._live = session.liveliness().declare_subscriber(keys.alive(robot), self._on_alive, history=True)
@@ -79,20 +81,28 @@ class DriverWatch:
 
     def _on_estop(self, _sample: zenoh.Sample) -> None:
         with self._cond:
-            self.estopped = True
+            self.latch.trip()
             self.events.append((time.monotonic(), "estop"))
             self._cond.notify_all()
         if self.on_latch:
             self.on_latch(True)
 
     # --- state ------------------------------------------------------------------------
-    def rearmed(self) -> None:
+    @property
+    def estopped(self) -> bool:
+        return self.latch.tripped.is_set()
+
+    def rearmed(self, latch: int) -> RemoteError | None:
+        """Release the robot's latch if ``latch`` is still the latest stop's number; else the refusal."""
         with self._cond:
-            self.estopped = False
+            refused = self.latch.release(latch)
+            if refused is not None:
+                return refused
             self.events.append((time.monotonic(), "rearmed"))
             self._cond.notify_all()
         if self.on_latch:
             self.on_latch(False)
+        return None
 
     def alive(self) -> set[str]:
         with self._cond:
@@ -144,7 +154,7 @@ class DriverWatch:
                 if exc.code != "estopped":
                     raise
                 with self._cond:
-                    self.estopped = True  # the driver saw the stop before we did
+                    self.latch.tripped.set()  # the driver saw the stop before we did (its sample will count it)
                 if self.on_latch:
                     self.on_latch(True)
             finally:
@@ -157,3 +167,13 @@ class DriverWatch:
             self._cond.notify_all()
         self._live.undeclare()
         self._estop.undeclare()
+
+
+def rearm_latest(s: Any, safety_key: str, rearm_key: str, timeout_s: float) -> int:
+    """Read a latch's number at ``safety_key`` and re-arm that one at ``rearm_key``; the number.
+
+    What an operator means by "re-arm now": the stops seen so far, not one that comes while the
+    re-arm waits (that one the service refuses, ``stale_rearm``)."""
+    st = call_model(s, safety_key, Empty(), SafetyState, timeout_s)
+    call_model(s, rearm_key, Rearm(latch=st.latch), Ack, timeout_s)
+    return int(st.latch)

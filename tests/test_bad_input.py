@@ -29,7 +29,7 @@ from drivers.world.service import SimArms, SimMove, SimRender, serve_world
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts.lifecycle import bring_up
-from roomhear_svc.contracts.messages import ArmsSet, BaseMove, Empty, MeasureRequest, ResultRequest
+from roomhear_svc.contracts.messages import ArmsSet, BaseMove, Empty, MeasureRequest, Rearm, ResultRequest
 from roomhear_svc.planner_service import PlannerService
 from roomhear_svc.registry import create
 from sim.world import create as create_world
@@ -49,6 +49,7 @@ VALID: dict[type[BaseModel], dict[str, Any]] = {
     ArmsSet: {"rotation_rad": 0.5, "extensions_m": [0.2, 0.2, 0.2, 0.2]},
     MeasureRequest: {"rir_length_s": 0.02},
     Empty: {},
+    Rearm: {"latch": 0},
     MissionConfig: {"planner": "fast", "seed": 1},
     ResultRequest: {"mission_id": "ab12"},
     SimMove: {"dx_m": 0.1, "dy_m": 0.0, "dtheta_rad": 0.0},
@@ -118,7 +119,7 @@ DRIVER_VERBS = [
     ("arms", "get", Empty),
     ("arms", "stop", Empty),
     ("audio", "measure", MeasureRequest),
-    ("arms", "rearm", Empty),
+    ("arms", "rearm", Rearm),
 ]
 
 
@@ -176,7 +177,7 @@ def planner(tmp_path_factory):
         svc.close()
 
 
-PLANNER_VERBS = [("start", MissionConfig), ("result", ResultRequest), ("rearm", Empty)]
+PLANNER_VERBS = [("start", MissionConfig), ("result", ResultRequest), ("rearm", Rearm)]
 
 
 @pytest.mark.parametrize(("verb", "model"), PLANNER_VERBS, ids=[v for v, _ in PLANNER_VERBS])

@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 
 from roomhear_svc import transport
 from roomhear_svc.contracts.rig import load_rig, planner_db, state_dir
+from roomhear_svc.watch import rearm_latest
 from tests.services import ROOT, free_port, services
 from tests.test_faults import AUDIO, WORLD, Progress, child_pid
 
@@ -145,7 +146,7 @@ def test_the_latch_holds_against_wildcards_publications_and_restarts_and_yields_
     assert state["estopped"]
     latched()
 
-    transport.call(s, "roomhear/rh1/rearm", b"{}", 30.0)  # the one way out: the exact key
+    rearm_latest(s, "roomhear/rh1/planner/safety", "roomhear/rh1/rearm", 30.0)  # the one way out: the exact key
     assert json.loads(transport.call(s, "roomhear/rh1/arms/set", cmd, 5.0))["rotation_rad"] == 0.3
     assert not json.loads(transport.call(s, "roomhear/rh1/planner/safety", b"", 5.0))["estopped"]
 

@@ -30,7 +30,7 @@ from roomhear_svc.client import run as run_remote
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
-from roomhear_svc.watch import DriverWatch
+from roomhear_svc.watch import DriverWatch, rearm_latest
 from tests.services import free_port, services
 
 pytestmark = pytest.mark.services
@@ -179,7 +179,7 @@ def test_an_emergency_stop_halts_every_driver_pauses_the_mission_until_rearmed(t
         time.sleep(1.0)  # the robot stays stopped: no motion, no sweep
         assert json.loads(transport.call(s, "roomhear/rh1/arms/get", b"", 5.0)) == arms
         assert json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))["measurements"] == n
-        transport.call(s, "roomhear/rh1/rearm", b"{}", 30.0)
+        rearm_latest(s, "roomhear/rh1/planner/safety", "roomhear/rh1/rearm", 30.0)
         t.join(180)
         assert not any(v["estopped"] for v in safety.values())
         for sub in subs:
@@ -297,6 +297,6 @@ def test_the_live_view_shows_a_running_mission_and_its_estop_halts_every_driver(
             marks = store.deserialize_cdr(seen[2], "visualization_msgs/msg/MarkerArray")
             assert room.header.frame_id == "map" and marks.markers[0].action == 3
             assert any(m.ns == "stops" for m in marks.markers)
-            transport.call(s, "roomhear/rh1/rearm", b"{}", 30.0)
+            rearm_latest(s, "roomhear/rh1/planner/safety", "roomhear/rh1/rearm", 30.0)
             t.join(180)
     same_result(out[0], undisturbed)

@@ -21,7 +21,8 @@ from drivers.can.odrive import AxisFault, ODriveBus
 from drivers.service import Safety, handlers
 from roomhear_svc import transport
 from roomhear_svc.contracts.lifecycle import bring_up
-from roomhear_svc.contracts.messages import ArmsSet, MeasureRequest
+from roomhear_svc.contracts.messages import ArmsSet, MeasureRequest, Rearm
+from roomhear_svc.latch import Latch
 from roomhear_svc.up import BACKOFF_S, MAX_RESTARTS, Supervisor
 from sim.odrive import SimulatedODrives
 from sim.world import create as create_world
@@ -63,7 +64,7 @@ def test_an_emergency_stop_halts_moving_can_axes_within_100ms_and_latches_until_
         ok, err = transport.handle(verbs["set"], again)
         assert not ok and b'"estopped"' in err
         assert [arms.sim.position(n) * opts.lead_m_per_turn + 0.1 for n in opts.extension_nodes] == short
-        assert transport.handle(safety.rearm(lock), b"")[0]
+        assert transport.handle(safety.rearm(lock), Rearm(latch=safety.latch_state.seq).model_dump_json().encode())[0]
         ok, st = transport.handle(verbs["set"], again)
         assert ok and json.loads(st)["extensions_m"] == pytest.approx([0.2] * 4, abs=1e-4)
     finally:
@@ -235,3 +236,86 @@ def test_the_restart_policy_backs_off_resets_when_healthy_and_gives_up():
     sup = Supervisor()
     got = [sup.died(sup.started + i * 0.1) for i in range(MAX_RESTARTS + 1)]
     assert None not in got[:MAX_RESTARTS] and got[MAX_RESTARTS] is None
+
+
+class _Backend:
+    """Records what the latch asks of it."""
+
+    lifecycle = "active"
+
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def halt(self) -> None:
+        self.calls.append("halt")
+
+    def recover(self) -> None:
+        self.calls.append("recover")
+
+
+def test_a_rearm_issued_before_a_later_estop_never_releases_it():
+    """E-stop 1, a re-arm of it waiting behind a long measurement, e-stop 2: the re-arm is refused,
+    the latch holds, the backend is halted after its recover; only a re-arm naming stop 2 releases."""
+    backend = _Backend()
+    lock = threading.Lock()
+    safety = Safety("audio", "t", backend)
+    rearm = safety.rearm(lock)
+    try:
+        safety.on_estop()
+        n = json.loads(safety.state(b""))["latch"]
+        assert n == 1 and safety.tripped.is_set()
+        lock.acquire()  # a long measurement holds the driver
+        out: list[tuple[bool, object]] = []
+        waiting = threading.Thread(
+            target=lambda: out.append(transport.handle(rearm, Rearm(latch=n).model_dump_json().encode()))
+        )
+        waiting.start()
+        time.sleep(0.2)  # the re-arm is waiting for the lock
+        safety.on_estop()  # the second stop
+        lock.release()
+        waiting.join(5)
+        ok, err = out[0]
+        assert not ok
+        e = json.loads(err)["error"]
+        assert e["code"] == "stale_rearm" and e["field"] == "latch" and "latest is 2" in e["message"]
+        assert safety.tripped.is_set()
+        with pytest.raises(transport.RemoteError, match="estopped"):
+            safety.check()
+        assert "recover" not in backend.calls  # refused once the lock was had, before anything re-armed
+        ok, _ = transport.handle(rearm, Rearm(latch=2).model_dump_json().encode())
+        assert ok and not safety.tripped.is_set()
+        ok, err = transport.handle(rearm, b"{}")  # a re-arm must say which stop it releases
+        assert not ok and json.loads(err)["error"]["field"] == "latch"
+    finally:
+        safety.close()
+
+
+def test_a_stop_during_the_backends_recover_is_kept_and_the_backend_halted_again():
+    lock = threading.Lock()
+
+    class Slow(_Backend):
+        def recover(self) -> None:
+            super().recover()
+            safety.on_estop()  # arrives while the backend re-arms
+
+    backend = Slow()
+    safety = Safety("arms", "t", backend)
+    try:
+        safety.on_estop()
+        ok, err = transport.handle(safety.rearm(lock), Rearm(latch=1).model_dump_json().encode())
+        assert not ok and json.loads(err)["error"]["code"] == "stale_rearm"
+        assert safety.tripped.is_set() and backend.calls[-2:] == ["recover", "halt"]
+    finally:
+        safety.close()
+
+
+def test_the_robots_latch_is_released_only_for_the_latest_stop():
+    latch = Latch("roomhear/t/planner/safety")
+    latch.trip()
+    assert latch.stale(1) is None
+    latch.trip()
+    refused = latch.release(1)
+    assert refused is not None and refused.code == "stale_rearm" and "roomhear/t/planner/safety" in refused.message
+    assert latch.tripped.is_set()
+    assert latch.release(2) is None and not latch.tripped.is_set()
+    assert Latch("k", latched=True).seq == 1  # a latch kept from before a restart is stop one

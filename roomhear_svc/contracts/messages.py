@@ -254,6 +254,19 @@ class SafetyState(Message):
     halt_s: float | None = None
     detail: str = ""
     backend: str | None = Field(None, description="a driver's backend lifecycle state (contracts.lifecycle)")
+    latch: int = Field(
+        0, ge=0, description="how many emergency stops this service has seen: the number a ``rearm`` names"
+    )
+
+
+class Rearm(Message):
+    """``rearm``: release the latch of the emergency stop numbered ``latch`` (a ``safety`` read's).
+
+    A re-arm names what it releases so that one issued before a later stop cannot clear that one:
+    a re-arm waiting for a long measurement to end would otherwise land after a second stop and
+    release it. It is refused (``stale_rearm``) unless ``latch`` is the latest stop's number."""
+
+    latch: int = Field(ge=0, le=2**53)
 
 
 class Ack(Message):

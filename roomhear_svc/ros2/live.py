@@ -15,7 +15,6 @@ stop, the same sample ``roomhear estop`` puts on ``roomhear/<robot>/estop``. A v
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -26,6 +25,7 @@ from typing import Any
 import foxglove
 from foxglove.websocket import Capability, ServerListener
 
+from roomhear_svc import transport
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.messages import ArmsState, MeasurementWire, Pose2D
 from roomhear_svc.contracts.planner import MapSnapshot, Progress
@@ -204,7 +204,7 @@ class LiveView:
             log.warning("emergency stop from the viewer: this is a replay, there is no robot to stop")
             return
         log.warning("emergency stop from the viewer")
-        self.s.put(keys.estop(self.robot), json.dumps({"from": "viewer"}).encode())
+        transport.send_estop(self.s, self.robot)
 
     def close(self) -> None:
         if self.tap is not None:
