@@ -26,6 +26,7 @@ rules no backend may skip:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
@@ -66,6 +67,7 @@ class Safety:
         self.kind, self.robot, self.backend = kind, robot, backend
         self.publish = publish
         self.latch_state = Latch(keys.verb(robot, kind, "safety"))
+        self.unknown = False  # latched only for want of an answer (``learn_latch``): nobody's stop
         self.tripped = self.latch_state.tripped
         self._wake = threading.Event()
         self._closed = False
@@ -96,33 +98,32 @@ class Safety:
                 logging.getLogger(f"roomhear.driver.{self.kind}").error("estop: %s", detail)
             self._announce(detail)
 
+    def _safety_state(self, detail: str = "") -> SafetyState:
+        return SafetyState(
+            estopped=self.tripped.is_set(),
+            halt_s=self.last_halt_s,
+            detail=detail,
+            backend=self.backend.lifecycle,
+            latch=self.latch_state.seq,
+            unknown=self.unknown,
+        )
+
     def _announce(self, detail: str = "") -> None:
         if self.publish is not None:
-            st = SafetyState(
-                estopped=self.tripped.is_set(),
-                halt_s=self.last_halt_s,
-                detail=detail,
-                backend=self.backend.lifecycle,
-                latch=self.latch_state.seq,
-            )
-            self.publish(st.model_dump_json().encode())
+            self.publish(self._safety_state(detail).model_dump_json().encode())
 
-    def latch(self, detail: str) -> None:
-        """Come up latched: the robot's stop was latched when this driver (re)started."""
+    def latch(self, detail: str, unknown: bool = False) -> None:
+        """Come up latched: the robot's stop was latched when this driver (re)started, or (``unknown``)
+        nobody could say whether it was, and it fails closed."""
         logging.getLogger(f"roomhear.driver.{self.kind}").warning("starting latched: %s", detail)
+        self.unknown = unknown
         self.on_estop()
 
     def state(self, p: bytes) -> bytes:
         """The ``safety`` read: whether this driver holds the latch."""
         if p:
             Empty.model_validate_json(p)
-        st = SafetyState(
-            estopped=self.tripped.is_set(),
-            halt_s=self.last_halt_s,
-            backend=self.backend.lifecycle,
-            latch=self.latch_state.seq,
-        )
-        return st.model_dump_json().encode()
+        return self._safety_state().model_dump_json().encode()
 
     def check(self) -> None:
         if self.tripped.is_set():
@@ -145,18 +146,24 @@ class Safety:
             if not lock.acquire(timeout=30.0):
                 raise transport.RemoteError("busy", "a command is still running; try again")
             try:
-                if (refused := self.latch_state.stale(req.latch)) is not None:
-                    raise refused
-                self.backend.recover()
-                if (refused := self.latch_state.release(req.latch)) is not None:
-                    self.backend.halt()  # recover armed it; the later stop stands
-                    raise refused
+                self.release(req.latch)
             finally:
                 lock.release()
-            self._announce()
             return Ack().model_dump_json().encode()
 
         return run
+
+    def release(self, latch: int) -> None:
+        """Recover the backend and clear the latch if stop ``latch`` is still the latest (the caller holds
+        the driver's lock); ``stale_rearm`` if not, the backend halted again."""
+        if (refused := self.latch_state.stale(latch)) is not None:
+            raise refused
+        self.backend.recover()
+        if (refused := self.latch_state.release(latch)) is not None:
+            self.backend.halt()  # recover armed it; the later stop stands
+            raise refused
+        self.unknown = False
+        self._announce()
 
     def close(self) -> None:
         self._closed = True
@@ -252,19 +259,41 @@ def state_of(kind: str, backend: Any) -> bytes | None:
 
 WORLD_WAIT_S = 30.0
 LATCH_ASK_S = 2.0
+LATCH_RETRY_S = 1.0
 
 
-def latch_holder(s: Any, robot: str, timeout_s: float = LATCH_ASK_S) -> str | None:
-    """The first service of ``robot`` that answers its ``safety`` read as estopped (None: none does)."""
-    for reply in s.get(keys.every(robot, "safety"), payload=b"{}", timeout=timeout_s):
-        if reply.ok is None:
-            continue
+def latch_holder(s: Any, robot: str, kind: str, timeout_s: float = LATCH_ASK_S) -> tuple[str | None, bool]:
+    """Who holds ``robot``'s emergency-stop latch, asked on exact keys (an ACL answers no wildcard):
+    the planner's ``safety`` (it keeps the robot's latch) and the other drivers'. ``(holder, known)``:
+    a holder if any says estopped; known (False: nobody can say) only once the planner has answered."""
+    holder, known = None, False
+    for other in ("planner", *(k for k in KINDS if k != kind)):
         try:
-            if SafetyState.model_validate_json(reply.ok.payload.to_bytes()).estopped:
-                return keys.service_of(str(reply.ok.key_expr))
-        except ValueError:
+            st = transport.call_model(s, keys.verb(robot, other, "safety"), Empty(), SafetyState, timeout_s)
+        except (transport.NoReply, transport.RemoteError, ValueError):
             continue
-    return None
+        if st.estopped and not st.unknown:  # a driver latched for want of an answer holds no stop
+            return other, True
+        known = known or other == "planner"
+    return holder, known
+
+
+def learn_latch(s: Any, robot: str, kind: str, safety: Safety, lock: threading.Lock, stop: threading.Event) -> None:
+    """Fail closed: a driver that could not learn the robot's latch at start came up latched; ask the
+    planner until it answers, then hold the latch (its holder's) or release the one it came up with.
+    A stop that came meanwhile is kept (``Safety.release`` refuses a later number)."""
+    unknown = safety.latch_state.seq
+    while not stop.wait(LATCH_RETRY_S):
+        holder, known = latch_holder(s, robot, kind, timeout_s=LATCH_RETRY_S)
+        if holder is not None:
+            logging.getLogger(f"roomhear.driver.{kind}").warning("%s holds the emergency-stop latch", holder)
+            safety.unknown = False  # latched now for the robot's stop
+            return
+        if known:
+            logging.getLogger(f"roomhear.driver.{kind}").info("the robot's latch is not held: arming")
+            with lock, contextlib.suppress(transport.RemoteError):  # a stop came meanwhile: it stands
+                safety.release(unknown)
+            return
 
 
 def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Event, options: dict[str, Any]) -> None:
@@ -283,9 +312,13 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
         safety_pub = svc.publisher("safety")
         safety = Safety(kind, rig.robot, backend, safety_pub.put)
         estop_sub = s.declare_subscriber(keys.estop(rig.robot), safety.on_estop)
-        holder = latch_holder(s, rig.robot)  # before arming or serving anything: no command runs unlatched
+        # before arming or serving anything: no command runs unlatched
+        holder, known = latch_holder(s, rig.robot, kind)
         if holder is not None:
             safety.latch(f"{holder} holds the emergency-stop latch")  # halted unarmed; rearm arms it
+        elif not known:
+            why = f"the robot's latch is not known yet: no answer from {keys.verb(rig.robot, 'planner', 'safety')}"
+            safety.latch(why, unknown=True)
         else:
             with lock:
                 if not safety.tripped.is_set():
@@ -296,7 +329,9 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
             svc.serve(verb, h, command=verb not in READS)
         svc.serve("rearm", safety.rearm(lock), command=True)
         svc.serve("safety", safety.state)
-        svc.alive()
+        if holder is None and not known:
+            learn_latch(s, rig.robot, kind, safety, lock, stop)  # serving reads and rearm meanwhile
+        svc.alive()  # the planner commands a driver it sees alive: only once the latch is known
         pub = svc.publisher("state") if kind != "audio" else None
         period = 1.0 / section.state_rate_hz
         while not stop.wait(period):

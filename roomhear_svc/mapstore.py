@@ -10,6 +10,13 @@ planner reads them exactly or refuses them, and never runs what a row holds).
 A map, its state and the observation that produced them are written in one
 transaction.
 
+Every observation row carries a CRC-32 of its mission, number and bytes, and a mission's state
+counts its observations: a resumed mission's journal must be whole (numbered 0..n-1 without a gap,
+at least as many as its state counts, every checksum right), or the mission is not resumed.
+A database that cannot be read at all (a damaged header, a truncated file, a row that is not
+JSON) is moved aside whole by ``open_store``, with the reason, and a new one is started: the
+planner comes up, never crash-loops on its own file.
+
 Each mission also keeps its identity (the rig file's hash and the base's
 odometry frame), so that a planner resumes it only on the robot and in the
 frame it started in, and the robot's emergency-stop latch is kept here too, so
@@ -19,9 +26,11 @@ that a restarted planner is as latched as the one that stopped.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import threading
 import time
+import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -51,6 +60,7 @@ CREATE TABLE IF NOT EXISTS observations (
     mission_id TEXT NOT NULL,
     seq INTEGER NOT NULL,
     data BLOB NOT NULL,
+    crc INTEGER,
     PRIMARY KEY (mission_id, seq)
 );
 """
@@ -58,6 +68,49 @@ CREATE TABLE IF NOT EXISTS observations (
 
 RESUMABLE = tuple(s.value for s in _RESUMABLE)  # the stored column's values of a mission that can resume
 ABANDONED = MissionStatus.ABANDONED
+
+
+class DamagedStore(Exception):
+    """The database cannot be read as a map database (``MapStore.check``)."""
+
+
+def _crc(mission_id: str, seq: int, data: bytes) -> int:
+    return zlib.crc32(data, zlib.crc32(f"{mission_id}/{seq}/".encode()))
+
+
+def _journal_damage(mission_id: str, rows: list[Any], counted: int) -> str | None:
+    """What is wrong with a mission's observation rows ``(seq, data, crc)`` (None: they are whole)."""
+    for i, (seq, data, crc) in enumerate(rows):
+        if seq != i:
+            return f"observation {i} is missing (the next row is {seq})"
+        if crc is not None and crc != _crc(mission_id, seq, data):
+            return f"observation {seq} fails its checksum"
+    if len(rows) < counted:
+        return f"{counted} observations were logged, {len(rows)} are there"
+    return None
+
+
+def open_store(path: str | Path) -> tuple[MapStore, str | None]:
+    """The map database at ``path``, and None; or, if it cannot be read, a new one there and why the
+    old one was moved aside (to ``<path>.damaged-<unix time>``, with its WAL and shared-memory files)."""
+    try:
+        store = MapStore(path)
+    except sqlite3.DatabaseError as exc:
+        why = f"{type(exc).__name__}: {exc}"
+    else:
+        try:
+            store.check()
+            return store, None
+        except DamagedStore as exc:
+            why = str(exc)
+            store.close()
+    if str(path) == ":memory:":
+        raise DamagedStore(why)
+    aside = f"{path}.damaged-{int(time.time())}"
+    for suffix in ("", "-wal", "-shm"):
+        if os.path.exists(f"{path}{suffix}"):
+            os.replace(f"{path}{suffix}", f"{aside}{suffix}")
+    return MapStore(path), f"the map database {path} is damaged ({why}); moved aside to {aside}, starting a new one"
 
 
 class UnreadableJournal(Exception):
@@ -78,6 +131,31 @@ class MapStore:
         for col in ("state", "identity"):  # a database from before resumable missions, or their identity
             if col not in cols:
                 self._db.execute(f"ALTER TABLE missions ADD COLUMN {col} TEXT")
+        if "crc" not in {r[1] for r in self._db.execute("PRAGMA table_info(observations)")}:
+            self._db.execute("ALTER TABLE observations ADD COLUMN crc INTEGER")  # older rows: NULL, unchecked
+
+    def check(self) -> None:
+        """Read everything a planner reads at start; ``DamagedStore`` saying what is wrong, if anything.
+
+        SQLite's own check of its pages, then every mission row's JSON: what a restarted planner
+        parses first (the latest map, an unfinished mission's config and state)."""
+        with self._lock:
+            try:
+                ok = self._db.execute("PRAGMA quick_check").fetchone()
+                if not ok or ok[0] != "ok":
+                    raise DamagedStore(f"SQLite's check: {ok[0] if ok else 'no answer'}")
+                rows = self._db.execute("SELECT id, config, map, result, state, identity FROM missions").fetchall()
+                self._db.execute("SELECT robot, estopped FROM latch").fetchall()
+            except sqlite3.DatabaseError as exc:
+                raise DamagedStore(f"{type(exc).__name__}: {exc}") from None
+        for row in rows:
+            for name, text in zip(("config", "map", "result", "state", "identity"), row[1:], strict=True):
+                if text is None and name in ("result", "state", "identity"):
+                    continue
+                try:
+                    json.loads(text)
+                except (TypeError, ValueError) as exc:
+                    raise DamagedStore(f"mission {row[0]}: its {name} is not JSON ({exc})") from None
 
     @contextmanager
     def _transaction(self) -> Iterator[None]:
@@ -154,9 +232,10 @@ class MapStore:
                 ),
             )
             if observation is not None:
+                data = journal.dumps(observation[1])
                 self._db.execute(
-                    "INSERT OR REPLACE INTO observations (mission_id, seq, data) VALUES (?, ?, ?)",
-                    (mission_id, observation[0], journal.dumps(observation[1])),
+                    "INSERT OR REPLACE INTO observations (mission_id, seq, data, crc) VALUES (?, ?, ?, ?)",
+                    (mission_id, observation[0], data, _crc(mission_id, observation[0], data)),
                 )
 
     def unfinished(self) -> tuple[str, dict[str, Any], dict[str, Any] | None, list[Any]] | None:
@@ -172,13 +251,20 @@ class MapStore:
             if not row or row[1] not in RESUMABLE:
                 return None
             obs = self._db.execute(
-                "SELECT data FROM observations WHERE mission_id = ? ORDER BY seq", (row[0],)
+                "SELECT seq, data, crc FROM observations WHERE mission_id = ? ORDER BY seq", (row[0],)
             ).fetchall()
         try:
-            observations = [journal.loads(o[0]) for o in obs]
+            state = json.loads(row[3]) if row[3] else None
+            counted = int(state.get("observations", 0)) if isinstance(state, dict) else 0
+        except (ValueError, TypeError, AttributeError):
+            raise UnreadableJournal(row[0], "its state is not readable") from None
+        if (why := _journal_damage(row[0], obs, counted)) is not None:
+            raise UnreadableJournal(row[0], f"its journal is damaged: {why}")
+        try:
+            observations = [journal.loads(o[1]) for o in obs]
         except journal.UnreadableObservation as exc:
             raise UnreadableJournal(row[0], f"its observations are not readable here: {exc}") from None
-        return row[0], json.loads(row[2]), json.loads(row[3]) if row[3] else None, observations
+        return row[0], json.loads(row[2]), state, observations
 
     def latest(self) -> dict[str, Any] | None:
         with self._lock:

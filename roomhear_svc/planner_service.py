@@ -41,7 +41,7 @@ from roomhear_svc.contracts.messages import Ack, Empty, Rearm, ResultRequest, Sa
 from roomhear_svc.contracts.planner import MapSnapshot, MissionResult, Progress, ResultReply, StartReply
 from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation.array import DirectPath
-from roomhear_svc.mapstore import ABANDONED, RESUMABLE, MapStore, UnreadableJournal
+from roomhear_svc.mapstore import ABANDONED, RESUMABLE, UnreadableJournal, open_store
 from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
 from roomhear_svc.planning.base import Planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
@@ -68,7 +68,11 @@ class PlannerService:
         self.s = session
         self.robot = robot
         self.rig_id = rig_id
-        self.store = MapStore(db_path)
+        self.store, damaged = open_store(db_path)
+        if damaged is not None:
+            # The latch was in the damaged file too: not knowing it, the robot starts latched (fail closed).
+            log.error("%s; the emergency stop is latched until re-armed", damaged)
+            self.store.set_latched(robot, True)
         self.timeout_s = driver_timeout_s
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -213,17 +217,21 @@ class PlannerService:
         if why is not None:
             self._abandon(mid, why)
             return
-        cfg = MissionConfig.model_validate(cfg_json)
-        past = MissionLog()
-        if state is not None:
-            n = int(state["observations"])
-            past = MissionLog(
-                observations=observations[:n],
-                trajectory=state["trajectory"],
-                counters=Counters(**state["counters"]),
-                c_seen=[DirectPath(*row) for row in state["c_seen"]],
-                move_from=state["move_from"],
-            )
+        try:
+            cfg = MissionConfig.model_validate(cfg_json)
+            past = MissionLog()
+            if state is not None:
+                n = int(state["observations"])
+                past = MissionLog(
+                    observations=observations[:n],
+                    trajectory=state["trajectory"],
+                    counters=Counters(**state["counters"]),
+                    c_seen=[DirectPath(*row) for row in state["c_seen"]],
+                    move_from=state["move_from"],
+                )
+        except (ValueError, KeyError, TypeError) as exc:  # JSON, but not what this version wrote
+            self._abandon(mid, f"its stored config or state is not readable here ({type(exc).__name__}: {exc})")
+            return
         log.info("resuming mission %s after %d observations", mid, len(past.observations))
         self._identity_checked.clear()
         with self._lock:

@@ -64,7 +64,9 @@ def test_an_older_versions_pickled_row_is_refused_by_mission_and_never_unpickled
     store.begin("m1", {}, {"status": "running"})
     store.save("m1", {"status": "running"}, state={"observations": 1}, observation=(0, observations[0]))
     with store._lock, store._transaction():  # what v0.2 wrote
-        store._db.execute("UPDATE observations SET data = ? WHERE mission_id = 'm1'", (pickle.dumps(observations[0]),))
+        store._db.execute(
+            "UPDATE observations SET data = ?, crc = NULL WHERE mission_id = 'm1'", (pickle.dumps(observations[0]),)
+        )
     with pytest.raises(UnreadableJournal) as got:
         store.unfinished()
     assert got.value.mission_id == "m1" and "pickle" in got.value.why

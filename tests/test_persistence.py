@@ -13,14 +13,14 @@ import pytest
 
 from roomhear_svc import transport
 from roomhear_svc.contracts.rig import parse_rig
-from roomhear_svc.mapstore import MapStore
+from roomhear_svc.mapstore import MapStore, UnreadableJournal, open_store
 from tests.services import ROOT, free_port
 
 pytestmark = pytest.mark.services
 
 WRITER = """
 import sys
-from roomhear_svc.mapstore import MapStore
+from roomhear_svc.mapstore import MapStore, UnreadableJournal, open_store
 store = MapStore(sys.argv[1])
 store.begin("m1", {}, {"status": "running", "n": 0})
 n = 0
@@ -107,3 +107,69 @@ def test_a_driver_service_outlives_a_restart_of_its_router(tmp_path, mode):
         world.send_signal(signal.SIGTERM)
         world.wait(10)
     assert not driver.is_alive()  # and it still stops cleanly when told to
+
+
+def a_mission(path, n: int = 4) -> None:
+    """An unfinished mission of ``n`` observations, as a planner that died left it."""
+    store = MapStore(path)
+    store.begin("m1", {"planner": "fast"}, {"status": "running", "n": 0})
+    for i in range(n):
+        store.save("m1", {"status": "running", "n": i + 1}, state={"observations": i + 1}, observation=(i, {"obs": i}))
+    store.set_latched("rh1", False)
+    store.close()
+
+
+def test_a_whole_journal_is_resumed_and_a_damaged_one_is_refused_saying_where(tmp_path):
+    db = tmp_path / "map.sqlite"
+    a_mission(db)
+    store = MapStore(db)
+    assert [o["obs"] for o in store.unfinished()[3]] == [0, 1, 2, 3]
+    with store._lock, store._transaction():
+        store._db.execute("DELETE FROM observations WHERE seq = 1")  # a deleted row: once replayed silently
+    with pytest.raises(UnreadableJournal, match="observation 1 is missing"):
+        store.unfinished()
+    with store._lock, store._transaction():
+        store._db.execute("DELETE FROM observations WHERE seq >= 1")  # the tail gone: fewer than counted
+    with pytest.raises(UnreadableJournal, match="4 observations were logged, 1 are there"):
+        store.unfinished()
+    store.close()
+
+    a_mission(db2 := tmp_path / "flip.sqlite")
+    raw = bytearray(db2.read_bytes())
+    at = raw.index(b'"obs":2')
+    raw[at + 6] ^= 0x01  # one bit of observation 2 flipped on disk: still JSON, another number
+    db2.write_bytes(bytes(raw))
+    with pytest.raises(UnreadableJournal, match="observation 2 fails its checksum"):
+        MapStore(db2).unfinished()
+
+
+@pytest.mark.parametrize("damage", ["header", "truncated", "row not JSON"])
+def test_a_damaged_database_is_moved_aside_and_the_planner_starts_clean_and_latched(tmp_path, damage):
+    from roomhear_svc.planner_service import PlannerService
+
+    db = tmp_path / "map.sqlite"
+    a_mission(db, n=40)
+    raw = db.read_bytes()
+    if damage == "header":
+        db.write_bytes(b"\x00" * 100 + raw[100:])
+    elif damage == "truncated":
+        db.write_bytes(raw[: len(raw) // 2])
+    else:
+        store = MapStore(db)
+        with store._lock, store._transaction():
+            store._db.execute("UPDATE missions SET state = '{\"observations\": ' WHERE id = 'm1'")
+        store.close()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with transport.session(transport.config("router", listen=[ep])) as s:
+        planner = PlannerService(s, "rh1", str(db))  # raised, and so crash-looped, before
+        try:
+            assert planner.watch.estopped  # the latch was in the damaged file: fail closed
+            assert json.loads(transport.call(s, "roomhear/rh1/map", b"", 5.0))["status"] == "idle"
+            assert planner.store.latest() is None
+        finally:
+            planner.close()
+    aside = list(tmp_path.glob("map.sqlite.damaged-*"))
+    assert [p.name for p in aside if not p.name.endswith(("-wal", "-shm"))], "the damaged file was not kept"
+    reopened, why = open_store(db)
+    assert why is None  # the new database is whole
+    reopened.close()

@@ -257,6 +257,9 @@ class SafetyState(Message):
     latch: int = Field(
         0, ge=0, description="how many emergency stops this service has seen: the number a ``rearm`` names"
     )
+    unknown: bool = Field(
+        False, description="latched only because it could not learn the robot's latch at start (fail closed)"
+    )
 
 
 class Rearm(Message):

@@ -1,8 +1,11 @@
-"""No payload disables a service: hostile queries get an error reply and the next command works.
+"""The services against a hostile or unlucky network: no payload disables a service, and a driver
+that cannot learn the robot's emergency-stop latch starts latched.
 
 A JSON integer of 5000 digits (Python's int refuses more than 4300) and an array nested 100 000
 deep (the recursion limit) used to escape the command guard and kill the verb's worker: every later
-command on it then timed out while liveliness still said the service was fine.
+command on it then timed out while liveliness still said the service was fine. A driver that
+started asked ``roomhear/<robot>/*/safety``, which an ACL answers with nothing, and took the silence
+for "not latched".
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ def net():
         transport.session(transport.config("client", [ep])) as server,
         transport.session(transport.config("client", [ep])) as client,
     ):
-        yield server, client
+        yield server, client, ep
 
 
 def error_of(client, key: str, payload: bytes) -> transport.RemoteError:
@@ -47,7 +50,7 @@ def error_of(client, key: str, payload: bytes) -> transport.RemoteError:
 
 
 def test_poison_payloads_get_an_error_and_every_command_and_read_still_answers(net):
-    server, client = net
+    server, client, ep = net
     moved: list[float] = []
     svc = transport.Service(server, "rh1", "base")
     svc.serve("move", lambda p: moved.append(json.loads(p)["dx_m"]) or b"{}", command=True)
@@ -87,7 +90,7 @@ def test_the_bounds_refuse_only_what_no_request_of_the_protocol_is():
 
 
 def test_a_worker_that_dies_anyway_is_replaced_and_its_liveliness_says_so(net):
-    server, client = net
+    server, client, ep = net
     calls: list[bytes] = []
 
     def fragile(p: bytes) -> bytes:
@@ -115,7 +118,7 @@ def test_a_worker_that_dies_anyway_is_replaced_and_its_liveliness_says_so(net):
 
 
 def test_a_flood_is_answered_busy_beyond_the_queue_not_held_in_memory(net):
-    server, client = net
+    server, client, ep = net
     release = threading.Event()
     svc = transport.Service(server, "rh1", "audio")
     svc.serve("measure", lambda p: release.wait(10) and b"{}", command=True)
@@ -136,3 +139,54 @@ def test_a_flood_is_answered_busy_beyond_the_queue_not_held_in_memory(net):
         assert codes.count("ok") == len(codes) - codes.count("busy")
     finally:
         svc.close()
+
+
+def test_a_driver_that_cannot_learn_the_latch_starts_latched_unseen_until_the_planner_answers(net):
+    from drivers.service import run
+    from drivers.world.service import serve_world
+    from roomhear_svc.contracts.messages import SafetyState
+    from roomhear_svc.contracts.rig import parse_rig
+    from sim.world import create as create_world
+
+    server, client, ep = net
+    world = create_world({"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}, "start": [2, 2], "seed": 1})
+    world_svc = serve_world(server, "rh1", world)
+    world_svc.alive()
+    rig = parse_rig(
+        {"robot": "rh1", "base": {"backend": "sim"}, "arms": {"backend": "sim"}, "audio": {"backend": "sim"}}
+    )
+    stop = threading.Event()
+    seen: list[str] = []
+    client.liveliness().declare_subscriber("roomhear/rh1/alive/arms", lambda smp: seen.append(str(smp.kind)))
+    driver = threading.Thread(target=run, args=("arms", rig, [ep], stop, {}), daemon=True)
+    driver.start()
+    cmd = b'{"rotation_rad": 0.3, "extensions_m": [0.2, 0.2, 0.2, 0.2]}'
+    planner = None
+    try:
+        deadline = time.monotonic() + 20
+        while True:  # serving its reads, latched for want of an answer
+            try:
+                st = SafetyState.model_validate_json(transport.call(client, "roomhear/rh1/arms/safety", b"", 1.0))
+                break
+            except transport.NoReply:
+                assert time.monotonic() < deadline
+        assert st.estopped and st.unknown
+        assert error_of(client, "roomhear/rh1/arms/set", cmd).code == "estopped"  # nothing moves
+        time.sleep(1.5)
+        assert seen == []  # and the planner, which commands what it sees alive, does not see it
+        planner = transport.Service(server, "rh1", "planner")
+        planner.serve("safety", lambda p: SafetyState(estopped=False).model_dump_json().encode())
+        deadline = time.monotonic() + 10
+        while not seen:
+            assert time.monotonic() < deadline, "the driver did not arm once the planner answered"
+            time.sleep(0.05)
+        assert json.loads(transport.call(client, "roomhear/rh1/arms/set", cmd, 5.0))["rotation_rad"] == 0.3
+        assert not SafetyState.model_validate_json(
+            transport.call(client, "roomhear/rh1/arms/safety", b"", 2.0)
+        ).estopped
+    finally:
+        stop.set()
+        driver.join(10)
+        if planner is not None:
+            planner.close()
+        world_svc.close()
