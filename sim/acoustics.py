@@ -105,6 +105,35 @@ def tail_images(
     return pos, np.sqrt(1.0 - alpha) ** refl
 
 
+RENDER_BUDGET_BYTES = 1 << 30  # what one render may hold: a 6x5x3 room to 0.4 s, a 6x5 plan past the 2 s limit
+_BYTES_PER_TAP = 24  # a pulse tap's value, its index and the sum's temporaries (measured: 0.98 GB at 0.4 s 3D)
+
+
+class RenderTooLong(ValueError):
+    """A render whose images would not fit the memory budget; the message names ``duration_s``."""
+
+
+def render_bytes(room: Room, duration_s: float, n_mics: int) -> float:
+    """What a render holds at its peak: every image within ``c * duration_s`` (one per room area in
+    the plane, per room volume in 3D, as the tail draws them), an 81-tap pulse at each microphone."""
+    r = room.c * duration_s
+    images = 4.0 / 3.0 * np.pi * r**3 / room.volume if room.is_3d else np.pi * r**2 / room.area
+    return float(images * n_mics * PULSE_TAPS * _BYTES_PER_TAP)
+
+
+def check_render(room: Room, duration_s: float, n_mics: int, budget: float = RENDER_BUDGET_BYTES) -> None:
+    """Refuse, before anything is allocated, a render beyond the budget (cubic in the length in 3D:
+    2 s of a 6x5x3 room would take some 36 GiB and the world's lock for half a minute)."""
+    need = render_bytes(room, duration_s, n_mics)
+    if need <= budget:
+        return
+    longest = duration_s * (budget / need) ** (1 / 3 if room.is_3d else 1 / 2)
+    raise RenderTooLong(
+        f"duration_s: {duration_s:g} s of this room's RIRs would take {need / 2**30:.1f} GiB to render; "
+        f"at most {np.floor(longest * 1000) / 1000:g} s here (a {budget / 2**30:g} GiB budget)"
+    )
+
+
 def render_rirs(
     room: Room,
     source: np.ndarray,

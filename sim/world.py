@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from sim.acoustics import Engine, direct_peak, render_rirs
+from sim.acoustics import Engine, check_render, direct_peak, render_rirs
 from sim.images import ImageSource, ImageSource3D, image_sources, image_sources_3d
 from sim.room import Room, RoomError
 
@@ -226,6 +226,7 @@ class World:
         key = (*self._tail[0], duration_s, counter)
         if self._last is None or self._last[0] != key:
             mics = self.mic_positions()
+            check_render(self.room, duration_s, mics.shape[0])
             src = self.pose[:2]
             rirs = render_rirs(
                 self.room,

@@ -190,3 +190,34 @@ def test_a_driver_that_cannot_learn_the_latch_starts_latched_unseen_until_the_pl
         if planner is not None:
             planner.close()
         world_svc.close()
+
+
+def test_a_render_beyond_the_memory_budget_is_refused_at_once_naming_the_field(net):
+    """2 s of a 6x5x3 room's RIRs used to allocate some 36 GiB and hold the world's lock for 14-25 s."""
+    import resource
+
+    from drivers.audio.backends.sim import SimAudio, SimAudioOptions
+    from drivers.service import handlers
+    from drivers.world.service import serve_world
+    from roomhear_svc.contracts.lifecycle import bring_up
+    from sim.world import create as create_world
+
+    server, client, _ = net
+    world = create_world({"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0}, "start": [2, 2]})
+    svc = serve_world(server, "rh1", world)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    try:
+        t0 = time.monotonic()
+        e = error_of(client, "roomhear/rh1/sim/render", b'{"duration_s": 2.0}')
+        assert time.monotonic() - t0 < 2.0
+        assert e.code == "invalid_request" and e.field == "duration_s" and "at most 0.4" in e.message, e
+        assert world.renders == 0
+        assert len(transport.call_full(client, "roomhear/rh1/sim/render", b'{"duration_s": 0.05}', 10.0).data) > 0
+        audio = SimAudio(world, SimAudioOptions(fidelity="rir"))  # the driver's own verb names its own field
+        bring_up(audio)
+        ok, out = transport.handle(handlers("audio", audio, threading.Lock())["measure"], b'{"rir_length_s": 2.0}')
+        err = json.loads(out)["error"]
+        assert not ok and err["code"] == "invalid_request" and err["field"] == "rir_length_s"
+    finally:
+        svc.close()
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 512 * 1024  # KiB: nothing near it held

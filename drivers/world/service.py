@@ -15,7 +15,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from roomhear_svc.contracts.messages import MAX_AVERAGES, NDArray, raw
-from roomhear_svc.transport import Answer, Service
+from roomhear_svc.transport import Answer, RemoteError, Service
+from sim.acoustics import RenderTooLong
 from sim.room_loop import RoomLoopProcess, retune_from
 from sim.world import World
 
@@ -87,7 +88,10 @@ def serve_world(session: Any, robot: str, world: World, card: RoomLoopProcess | 
     def render(p: bytes) -> Answer:
         d = SimRender.model_validate_json(p)
         with lock:
-            r = world.render_measurement(d.duration_s, d.sweeps)
+            try:
+                r = world.render_measurement(d.duration_s, d.sweeps)
+            except RenderTooLong as exc:  # refused before anything was allocated
+                raise RemoteError("invalid_request", str(exc).split(": ", 1)[1], "duration_s") from None
         head = json.dumps(
             {
                 "rirs": NDArray.of(r.rirs, inline=False).model_dump(),

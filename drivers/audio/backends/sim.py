@@ -35,6 +35,8 @@ from drivers.audio.quality import check_recording
 from roomhear_svc.contracts.lifecycle import LifecycleBackend
 from roomhear_svc.contracts.messages import Measurement, MeasureRequest
 from roomhear_svc.measurement.sweep import Sweep, SweepConfig, convolve, deconvolve
+from roomhear_svc.transport import RemoteError
+from sim.acoustics import RenderTooLong
 from sim.world import World, mic_offsets
 
 
@@ -127,7 +129,13 @@ class SimAudio(LifecycleBackend):
         if started is not None:  # the simulated sweep is the computation that follows
             started()
         sweeps = req.averages
-        got = w.render_measurement(req.rir_length_s, sweeps)
+        try:
+            got = w.render_measurement(req.rir_length_s, sweeps)
+        except (RenderTooLong, RemoteError) as exc:  # the world's memory budget: this request's field
+            if isinstance(exc, RemoteError) and exc.field != "duration_s":
+                raise
+            why = exc.message if isinstance(exc, RemoteError) else str(exc).split(": ", 1)[1]
+            raise RemoteError("invalid_request", why, "rir_length_s") from None
         rirs, peak = got.rirs, got.direct_peak
 
         if opts.fidelity == "rir":
