@@ -128,6 +128,18 @@ class MissionConfig(BaseModel):
             )
         return self
 
+    @field_validator("planner")
+    @classmethod
+    def _planner(cls, v: str) -> str:
+        """An installed planner (entry point group ``roomhear.planners``): refused here, with the field,
+        not when the mission starts (a start naming an unknown planner was answered as a fault)."""
+        from roomhear_svc.registry import planners
+
+        known = planners()
+        if v not in known:
+            raise ValueError(f"planner: unknown planner {v!r} (available: {', '.join(known)})")
+        return v
+
     @field_validator("extensions_m")
     @classmethod
     def _ext(cls, v: tuple[float, ...]) -> tuple[float, ...]:

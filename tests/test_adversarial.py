@@ -221,3 +221,16 @@ def test_a_render_beyond_the_memory_budget_is_refused_at_once_naming_the_field(n
     finally:
         svc.close()
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 512 * 1024  # KiB: nothing near it held
+
+
+def test_an_unknown_planner_is_a_bad_request_naming_the_field_not_a_fault(net, tmp_path):
+    from roomhear_svc.planner_service import PlannerService
+
+    server, client, _ = net
+    planner = PlannerService(server, "rh1", str(tmp_path / "map.sqlite"), resume=False)
+    try:
+        e = error_of(client, "roomhear/rh1/planner/start", b'{"planner": "nope"}')
+        assert e.code == "invalid_request" and e.field == "planner" and "available: " in e.message
+        assert planner._thread is None  # nothing started
+    finally:
+        planner.close()
