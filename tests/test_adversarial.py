@@ -234,3 +234,27 @@ def test_an_unknown_planner_is_a_bad_request_naming_the_field_not_a_fault(net, t
         assert planner._thread is None  # nothing started
     finally:
         planner.close()
+
+
+def test_the_worlds_move_obeys_base_moves_limits_whoever_asks(net):
+    """Any client could ``sim/move`` the robot 5 m through the room in one step."""
+    from drivers.world.service import serve_world
+    from sim.world import create as create_world
+
+    server, client, _ = net
+    world = create_world({"room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]]}, "start": [2, 2], "heading_deg": 0})
+    svc = serve_world(server, "rh1", world)
+    try:
+        before = world.pose.tolist()
+        for p, field in (
+            (b'{"dx_m": 5.0, "dy_m": 0, "dtheta_rad": 0}', "dx_m"),
+            (b'{"dx_m": 0.4, "dy_m": 0.4, "dtheta_rad": 0}', "dx_m"),  # each within, the step not
+            (b'{"dx_m": 0, "dy_m": 0, "dtheta_rad": 7.0}', "dtheta_rad"),
+        ):
+            e = error_of(client, "roomhear/rh1/sim/move", p)
+            assert e.code == "invalid_request" and e.field == field, (p, e)
+        assert world.pose.tolist() == before
+        out = json.loads(transport.call(client, "roomhear/rh1/sim/move", b'{"dx_m": 0.5, "dy_m": 0, "dtheta_rad": 0}'))
+        assert out["travelled_m"] == pytest.approx(0.5)
+    finally:
+        svc.close()

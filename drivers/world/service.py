@@ -8,19 +8,22 @@ sim backends and reports use them.
 from __future__ import annotations
 
 import json
+import math
 import threading
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from roomhear_svc.contracts.messages import MAX_AVERAGES, NDArray, raw
+from roomhear_svc.contracts.messages import MAX_AVERAGES, MAX_STEP_M, NDArray, raw
 from roomhear_svc.transport import Answer, RemoteError, Service
 from sim.acoustics import RenderTooLong
 from sim.room_loop import RoomLoopProcess, retune_from
 from sim.world import World
 
-SIM_MAX_MOVE_M = 10.0
+SETPOINT_SLACK = 1e-3  # a CAN wheel segment arrives through float32 setpoints, a hair over the limit
+SIM_MAX_STEP_M = MAX_STEP_M + SETPOINT_SLACK
+SIM_MAX_TURN_RAD = 2 * math.pi + SETPOINT_SLACK  # the turn back after a drive: dtheta minus the facing turn
 
 
 class _Strict(BaseModel):
@@ -28,12 +31,20 @@ class _Strict(BaseModel):
 
 
 class SimMove(_Strict):
-    """The world is physics, not a driver: the step limit is the drivers' to enforce (a CAN wheel
-    segment arrives here through float32 setpoints, a hair over it), the world only refuses nonsense."""
+    """One segment of the base's motion, with base/move's limits: the world moves a robot only as
+    far as its driver could (a step of at most 0.5 m; a turn on the spot of at most one turn, as
+    the turn-drive-turn of a move splits its dtheta), whoever asks. A CAN segment's float32
+    setpoints may pass the limit by a hair (``SETPOINT_SLACK``)."""
 
-    dx_m: float = Field(ge=-SIM_MAX_MOVE_M, le=SIM_MAX_MOVE_M)
-    dy_m: float = Field(ge=-SIM_MAX_MOVE_M, le=SIM_MAX_MOVE_M)
-    dtheta_rad: float = Field(ge=-7.0, le=7.0)
+    dx_m: float = Field(ge=-SIM_MAX_STEP_M, le=SIM_MAX_STEP_M)
+    dy_m: float = Field(ge=-SIM_MAX_STEP_M, le=SIM_MAX_STEP_M)
+    dtheta_rad: float = Field(ge=-SIM_MAX_TURN_RAD, le=SIM_MAX_TURN_RAD)
+
+    @model_validator(mode="after")
+    def _step(self) -> SimMove:
+        if math.hypot(self.dx_m, self.dy_m) > SIM_MAX_STEP_M:
+            raise ValueError(f"dx_m: the step length hypot(dx_m, dy_m) must be at most {MAX_STEP_M} m")
+        return self
 
 
 class SimArms(_Strict):
