@@ -299,7 +299,9 @@ def learn_latch(s: Any, robot: str, kind: str, safety: Safety, lock: threading.L
 def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Event, options: dict[str, Any]) -> None:
     section = getattr(rig, kind)
     z = rig.zenoh
-    cfg = transport.config(z.mode, connect or z.connect, z.listen, z.config_file, wait=True)
+    cfg = transport.config(
+        z.mode, connect or z.connect, z.listen, z.config_file, wait=True, tls=transport.Tls.of(z.tls_dir, kind)
+    )
     with transport.session(cfg) as s:
         world = WorldClient(s, rig.robot)
         if section.backend == "sim" and transport.wait_alive(s, rig.robot, ["sim"], WORLD_WAIT_S):

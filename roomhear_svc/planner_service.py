@@ -404,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     z = rig.zenoh
-    cfg = transport.config(z.mode, args.connect or z.connect, z.listen, z.config_file, wait=True)
+    tls = transport.Tls.of(z.tls_dir, "planner")
+    cfg = transport.config(z.mode, args.connect or z.connect, z.listen, z.config_file, wait=True, tls=tls)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     with transport.session(cfg) as s:
         p = rig.planner

@@ -79,19 +79,59 @@ key = keys.verb
 alive_key = keys.alive
 
 
+TLS_DIR_ENV = "ROOMHEAR_TLS_DIR"  # a client's certificates (deploy/zenoh/make-certs.sh's folder) ...
+TLS_ROLE_ENV = "ROOMHEAR_TLS_ROLE"  # ... and which of them it is (default: operator)
+
+
+@dataclass(frozen=True)
+class Tls:
+    """Mutual TLS as one role: ``<dir>/ca.pem`` and the role's ``<role>.pem``, ``<role>-key.pem``.
+
+    Every service connects with a certificate of its own (its common name is its role), so the
+    router's access control can give each only its own keys (deploy/zenoh/router-tls-acl.json5)."""
+
+    dir: str
+    role: str
+
+    @classmethod
+    def of(cls, folder: str | None, role: str) -> Tls | None:
+        """``role``'s certificates in ``folder`` (a rig's ``zenoh.tls_dir``); None without a folder."""
+        return cls(folder, role) if folder else None
+
+    @classmethod
+    def from_env(cls, role: str = "operator") -> Tls | None:
+        d = os.environ.get(TLS_DIR_ENV)
+        return cls(d, os.environ.get(TLS_ROLE_ENV, role)) if d else None
+
+
 def config(
     mode: str = "client",
     connect: list[str] | None = None,
     listen: list[str] | None = None,
     extra: str | None = None,
     wait: bool = False,
+    tls: Tls | None = None,
 ) -> zenoh.Config:
     """A Zenoh config with explicit endpoints and multicast scouting off (these machines have no multicast).
 
     ``wait``: a service waits for its router instead of failing at start-up (a
-    one-shot command line tool should fail and say so).
+    one-shot command line tool should fail and say so). ``tls``: connect with that role's
+    certificate; a client connecting to a ``tls/`` endpoint without one takes ``$ROOMHEAR_TLS_DIR``'s
+    (as ``$ROOMHEAR_TLS_ROLE``, default operator).
     """
     cfg = zenoh.Config.from_file(extra) if extra else zenoh.Config()
+    if tls is None and any(e.startswith("tls/") for e in connect or []):
+        tls = Tls.from_env()
+    if tls is not None:
+        d = os.path.abspath(tls.dir)
+        for k, v in (
+            ("root_ca_certificate", f"{d}/ca.pem"),
+            ("connect_private_key", f"{d}/{tls.role}-key.pem"),
+            ("connect_certificate", f"{d}/{tls.role}.pem"),
+        ):
+            cfg.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
+        cfg.insert_json5("transport/link/tls/enable_mtls", "true")
+        cfg.insert_json5("transport/link/tls/verify_name_on_connect", "false")
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     # A peer that vanishes without closing its link (cable, power) is declared gone

@@ -125,6 +125,7 @@ def child_commands(
     if world is not None:
         z = rig.zenoh  # the world joins as the drivers do: a peer of theirs when they are peers
         zenoh_args = ["--mode", z.mode, *(a for e in z.listen for a in ("--listen", e))]
+        zenoh_args += ["--tls-dir", z.tls_dir] if z.tls_dir else []
         cmds["sim"] = [
             *py,
             "world",
@@ -174,7 +175,8 @@ def up(
         folder = tempfile.mkdtemp(prefix="roomhear-audio-")
         world, audio, card = sim_audio_plan(rig, world, audio, folder)
         env = {**os.environ, **audio_env(folder)}
-    with transport.session(transport.config("router", listen=[endpoint])) as s:
+    # A rig with a router_config (TLS and the ACL) has it for up's router too; the endpoint is up's.
+    with transport.session(transport.config("router", listen=[endpoint], extra=rig.zenoh.router_config)) as s:
         try:
             cmds = child_commands(rig_path, rig, endpoint, world, audio, db, card)
             # A sound card the audio driver opens must be there first: the world brings it.

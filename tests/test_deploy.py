@@ -98,8 +98,47 @@ def test_compose_services_use_real_subcommands_and_files():
     comp = yaml.safe_load((DEPLOY / "compose.yaml").read_text())
     names = set(comp["services"])
     assert {"router", "sim", "base", "arms", "audio", "planner"} <= names
-    for svc in comp["services"].values():
+    for name, svc in comp["services"].items():
         cmd = svc["command"]
+        if name == "certs":  # a one-shot shell step: the certificate script it runs is in the repo
+            assert (DEPLOY / "zenoh" / "make-certs.sh").exists() and "make-certs.sh" in " ".join(svc["entrypoint"])
+            continue
         assert cmd[0] in SUBCOMMANDS
         if "--rig" in cmd:
             assert (DEPLOY.parent / cmd[cmd.index("--rig") + 1]).exists()
+
+
+def test_the_shipped_deploy_is_locked():
+    """Plain TCP listens only on loopback; what the units and the containers run is TLS under the ACL;
+    a networked rig connects with its own certificates, as a client (peers bypass the router's rules)."""
+    import json as _json
+
+    def listens(name: str) -> list[str]:
+        return _json.loads(zenoh.Config.from_file(str(DEPLOY / "zenoh" / name)).get_json("listen/endpoints"))
+
+    for plain in ("router.json5", "peer.json5"):
+        assert listens(plain) and all(e.startswith("tcp/127.0.0.1:") for e in listens(plain)), plain
+    acl = zenoh.Config.from_file(str(DEPLOY / "zenoh" / "router-tls-acl.json5"))
+    assert all(e.startswith("tls/") for e in listens("router-tls-acl.json5"))
+    assert _json.loads(acl.get_json("access_control/enabled")) is True
+    assert _json.loads(acl.get_json("access_control/default_permission")) == "deny"
+    assert _json.loads(acl.get_json("transport/link/tls/enable_mtls")) is True
+    assert (
+        "--config /etc/roomhear/zenoh/router-tls-acl.json5" in (DEPLOY / "systemd/roomhear-router.service").read_text()
+    )
+    comp = yaml.safe_load((DEPLOY / "compose.yaml").read_text())
+    assert comp["services"]["router"]["command"][-1].endswith("router-tls-acl.json5")
+    for name, svc in comp["services"].items():
+        cmd = svc["command"]
+        if "--connect" in cmd:
+            assert cmd[cmd.index("--connect") + 1].startswith("tls/") and "--tls-dir" in cmd, name
+        if "--rig" in cmd:
+            z = load_rig(DEPLOY.parent / cmd[cmd.index("--rig") + 1]).zenoh
+            assert z.mode == "client" and z.tls_dir and all(e.startswith("tls/") for e in z.connect), name
+    real = load_rig(DEPLOY / "rigs" / "real-rig.example.toml").zenoh
+    assert real.mode == "client" and real.tls_dir and all(e.startswith("tls/") for e in real.connect)
+    with pytest.raises(RigError, match="tls_dir"):  # peers would link past the router's rules
+        parse_rig(
+            {"zenoh": {"mode": "peer", "tls_dir": "/etc/roomhear/tls"}}
+            | {k: {"backend": "sim"} for k in ("base", "arms", "audio")}
+        )

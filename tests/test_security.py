@@ -127,3 +127,82 @@ def test_a_client_without_a_certificate_of_the_ca_gets_no_session(tmp_path):
         cfg.insert_json5("transport/link/tls/root_ca_certificate", f'"{tls / "ca.pem"}"')
         with pytest.raises(Exception, match="[Uu]nable to connect"):
             zenoh.open(cfg)
+
+
+@pytest.mark.slow
+def test_the_deploy_runs_a_mission_under_tls_and_the_acl_and_refuses_an_impostor(tmp_path, monkeypatch):
+    """``roomhear up`` on the shipped ACL, each service with its own certificate: a mission maps the
+    room; declared publications arrive; a driver's certificate can neither command, nor publish
+    or hold liveliness as another service; a driver restarted while latched comes up latched."""
+    import json as _json
+    import os
+    import signal
+
+    from roomhear_svc.client import RobotClient
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.up import running
+    from tests.test_faults import AUDIO, WORLD, child_pid
+
+    tls = certs(tmp_path / "tls")
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    router = deployed("router-tls-acl.json5", tls, "router", port, tmp_path)
+    rig = tmp_path / "rig.toml"
+    rig.write_text(
+        f'robot = "rh1"\n[zenoh]\nmode = "client"\nconnect = ["{ep}"]\ntls_dir = "{tls}"\nrouter_config = "{router}"\n'
+        '[base]\nbackend = "sim"\n[arms]\nbackend = "sim"\n[audio]\nbackend = "sim"\n'
+    )
+    monkeypatch.setenv("ROOMHEAR_TLS_DIR", str(tls))  # the operator's certificate, for the clients below
+
+    def client(role: str):
+        return transport.session(transport.config("client", [ep], tls=transport.Tls(str(tls), role)))
+
+    with (
+        running(str(rig), WORLD, AUDIO, str(tmp_path / "map.sqlite"), endpoint=ep, announce=False),
+        client("operator") as op,
+        client("arms") as impostor,
+    ):
+        states: list[bytes] = []
+        op.declare_subscriber("roomhear/rh1/*/state", lambda smp: states.append(smp.payload.to_bytes()))
+        with RobotClient(ep) as robot:
+            res = robot.run_mission(MissionConfig(planner="fast", seed=5))
+        assert res["success"] and len(res["walls"]) == 4
+        assert any(b'"x_m"' in p for p in states), "base/state never reached a subscriber"  # declared publisher
+
+        # an impostor with a driver's certificate: no command, no other service's keys, no liveliness
+        seen: list[bytes] = []
+        op.declare_subscriber("roomhear/rh1/base/state", lambda smp: seen.append(smp.payload.to_bytes()))
+        op.declare_subscriber("roomhear/rh1/planner/safety", lambda smp: seen.append(smp.payload.to_bytes()))
+        impostor.put("roomhear/rh1/base/state", b'{"forged": 1}')
+        impostor.put("roomhear/rh1/planner/safety", b'{"forged": 1}')
+        token = impostor.liveliness().declare_token("roomhear/rh1/alive/ghost")
+        assert answered(impostor, "roomhear/rh1/base/move") is None
+        assert answered(op, "roomhear/rh1/arms/set") is None
+        time.sleep(1.0)
+        assert not any(b"forged" in p for p in seen)
+        alive = {str(r.ok.key_expr) for r in op.liveliness().get("roomhear/rh1/alive/*", timeout=2.0) if r.ok}
+        assert "roomhear/rh1/alive/ghost" not in alive and "roomhear/rh1/alive/planner" in alive
+        token.undeclare()
+
+        # a driver restarted while the robot is latched asks exact keys and comes up latched
+        transport.send_estop(op, "rh1")
+        deadline = time.monotonic() + 5
+        while not _json.loads(transport.call(op, "roomhear/rh1/planner/safety", b"", 2.0))["estopped"]:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        old = child_pid(ep, "driver", "arms")
+        os.kill(old, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                if child_pid(ep, "driver", "arms") != old:
+                    st = _json.loads(transport.call(op, "roomhear/rh1/arms/safety", b"", 1.0))
+                    break
+            except (LookupError, transport.NoReply):
+                pass
+            assert time.monotonic() < deadline, "the arms driver did not come back"
+            time.sleep(0.1)
+        assert st["estopped"] and not st["unknown"]  # latched for the robot's stop, learned under the ACL
+        with RobotClient(ep) as robot:
+            robot.rearm()
+        assert not _json.loads(transport.call(op, "roomhear/rh1/arms/safety", b"", 2.0))["estopped"]

@@ -149,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world", required=True, help="world options as JSON (room, start, heading_deg, seed, engine)")
     ap.add_argument("--mode", choices=["client", "peer"], default="client")
     ap.add_argument("--listen", action="append", default=[], help="a peer's own endpoint (tcp/127.0.0.1:0: any port)")
+    ap.add_argument("--tls-dir", help="connect with the world's certificate from this folder (make-certs.sh's)")
     ap.add_argument("--audio-card", help="a simulated sound card as JSON: folder and the room loop's options")
     args = ap.parse_args(argv)
     world = create(json.loads(args.world))
@@ -165,7 +166,9 @@ def main(argv: list[str] | None = None) -> int:
             except AudioServerError as exc:
                 logging.getLogger("roomhear.world").error("%s", exc)  # up reports the world's exit
                 return 2
-        s = stack.enter_context(transport.session(transport.config(args.mode, args.connect, args.listen, wait=True)))
+        tls = transport.Tls.of(args.tls_dir, "world")
+        cfg = transport.config(args.mode, args.connect, args.listen, wait=True, tls=tls)
+        s = stack.enter_context(transport.session(cfg))
         svc = serve_world(s, args.robot, world, card)
         stop.wait()
         svc.close()

@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class RigError(ValueError):
@@ -25,6 +25,20 @@ class ZenohSection(BaseModel):
     connect: list[str] = ["tcp/127.0.0.1:7447"]
     listen: list[str] = []
     config_file: str | None = Field(None, description="a zenoh JSON5 config merged first (TLS, access control)")
+    tls_dir: str | None = Field(
+        None,
+        description="deploy/zenoh/make-certs.sh's folder: each service connects with its own role's certificate "
+        "(base, arms, audio, planner, world); mode must be client, so that the router's ACL sees every message",
+    )
+    router_config: str | None = Field(
+        None, description="the config of `roomhear up`'s own router (deploy/zenoh/router-tls-acl.json5)"
+    )
+
+    @model_validator(mode="after")
+    def _tls_client(self) -> ZenohSection:
+        if self.tls_dir is not None and self.mode != "client":
+            raise ValueError('tls_dir: needs mode = "client" (peers link directly, past the router\'s ACL)')
+        return self
 
     @field_validator("connect", "listen")
     @classmethod
