@@ -128,7 +128,7 @@ class MapStore:
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(SCHEMA_SQL)
         cols = {r[1] for r in self._db.execute("PRAGMA table_info(missions)")}
-        for col in ("state", "identity"):  # a database from before resumable missions, or their identity
+        for col in ("state", "identity", "ledger"):  # a database from before resumable missions, or these
             if col not in cols:
                 self._db.execute(f"ALTER TABLE missions ADD COLUMN {col} TEXT")
         if "crc" not in {r[1] for r in self._db.execute("PRAGMA table_info(observations)")}:
@@ -144,13 +144,15 @@ class MapStore:
                 ok = self._db.execute("PRAGMA quick_check").fetchone()
                 if not ok or ok[0] != "ok":
                     raise DamagedStore(f"SQLite's check: {ok[0] if ok else 'no answer'}")
-                rows = self._db.execute("SELECT id, config, map, result, state, identity FROM missions").fetchall()
+                rows = self._db.execute(
+                    "SELECT id, config, map, result, state, identity, ledger FROM missions"
+                ).fetchall()
                 self._db.execute("SELECT robot, estopped FROM latch").fetchall()
             except sqlite3.DatabaseError as exc:
                 raise DamagedStore(f"{type(exc).__name__}: {exc}") from None
         for row in rows:
-            for name, text in zip(("config", "map", "result", "state", "identity"), row[1:], strict=True):
-                if text is None and name in ("result", "state", "identity"):
+            for name, text in zip(("config", "map", "result", "state", "identity", "ledger"), row[1:], strict=True):
+                if text is None and name in ("result", "state", "identity", "ledger"):
                     continue
                 try:
                     json.loads(text)
@@ -196,6 +198,16 @@ class MapStore:
     def set_identity(self, mission_id: str, identity: dict[str, Any]) -> None:
         with self._lock, self._transaction():
             self._db.execute("UPDATE missions SET identity = ? WHERE id = ?", (json.dumps(identity), mission_id))
+
+    def set_ledger(self, mission_id: str, counters: dict[str, Any]) -> None:
+        """What the rig has done so far (``mission.Counters``), after every sweep: what a restart loses."""
+        with self._lock, self._transaction():
+            self._db.execute("UPDATE missions SET ledger = ? WHERE id = ?", (json.dumps(counters), mission_id))
+
+    def ledger(self, mission_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute("SELECT ledger FROM missions WHERE id = ?", (mission_id,)).fetchone()
+        return json.loads(row[0]) if row and row[0] else None
 
     def latched(self, robot: str) -> bool:
         with self._lock:

@@ -44,10 +44,23 @@ NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging 
 
 @dataclass
 class Counters:
-    measurements: int = 0
+    measurements: int = 0  # sweeps the map is built from
     path_length_m: float = 0.0
-    rig_time_s: float = 0.0
+    rig_time_s: float = 0.0  # every sweep and motion the rig made, repeats included
     contacts: int = 0
+    repeated_sweeps: int = 0  # sweeps played again after a restart of the planner (lost with it)
+
+
+def resumed_counters(state: dict[str, Any], ledger: dict[str, Any] | None) -> Counters:
+    """A resumed mission's counters: those of its last observation (its state), plus what the rig did
+    after it and the restart lost (its ledger, written after every sweep): those sweeps are played
+    again, so they count as repeated, and their rig time was spent."""
+    k = Counters(**state)
+    if ledger is not None:
+        lost = Counters(**ledger)
+        k.repeated_sweeps += max(0, lost.measurements - k.measurements)
+        k.rig_time_s += max(0.0, lost.rig_time_s - k.rig_time_s)
+    return k
 
 
 @dataclass(frozen=True)
@@ -84,8 +97,11 @@ class Acquirer:
     the scan under way uses (shortened where the arms would touch a wall).
     """
 
-    def __init__(self, arms: Arms, audio: Audio, cfg: MissionConfig, k: Counters) -> None:
-        self.arms, self.audio, self.cfg, self.k = arms, audio, cfg, k
+    def __init__(
+        self, arms: Arms, audio: Audio, cfg: MissionConfig, k: Counters, spent: Callable[[Counters], None] | None = None
+    ) -> None:
+        """``spent(k)``: told the counters after every arm setting measured (the planner service's ledger)."""
+        self.arms, self.audio, self.cfg, self.k, self.spent = arms, audio, cfg, k, spent
         st = arms.state()
         self.rot, self.ext = st.rotation_rad, max(st.extensions_m)
         self.level: float | None = None  # the noise level last measured (dB re the source at 1 m)
@@ -128,6 +144,8 @@ class Acquirer:
             k.measurements += more.averages
             for _ in range(more.averages):  # added one sweep at a time, as the rest of the rig time is
                 k.rig_time_s += rig.measurement()
+        if self.spent is not None:
+            self.spent(k)
         return Acquired(rirs, meas, want)
 
 
@@ -254,6 +272,7 @@ def run_mission(
     observer: Callable[[Planner, MissionLog], None] | None = None,
     log: MissionLog | None = None,
     journal: Callable[[MissionLog], None] | None = None,
+    ledger: Callable[[Counters], None] | None = None,
 ) -> dict[str, Any]:
     """Run a mission to its end and return the ``roomhear.mission/2`` result.
 
@@ -262,12 +281,12 @@ def run_mission(
     observation, with the log that now ends with it (the planner service persists and
     publishes the map there). ``log``: a mission to resume (replayed into a fresh
     planner); ``journal`` is called with the log before every move (the move's origin is
-    in it), for persisting it.
+    in it), for persisting it; ``ledger`` with the counters after every arm setting measured.
     """
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
     log = log or MissionLog()
-    acquirer = Acquirer(arms, audio, cfg, log.counters)
+    acquirer = Acquirer(arms, audio, cfg, log.counters, ledger)
     if not log.trajectory:
         log.trajectory.append(base.pose().as_array().tolist())
     action = planner.start()
@@ -341,6 +360,7 @@ def build_result(
         path_length_m=k.path_length_m,
         contacts=k.contacts,
         rig_time_s=k.rig_time_s,
+        repeated_sweeps=k.repeated_sweeps,
         compute_time_s=compute_s,
         corners=poly.corners.tolist() if poly is not None else [],
         dimensions=poly.sides.tolist() if poly is not None else [],

@@ -41,8 +41,8 @@ from roomhear_svc.contracts.messages import Ack, Empty, Rearm, ResultRequest, Sa
 from roomhear_svc.contracts.planner import MapSnapshot, MissionResult, Progress, ResultReply, StartReply
 from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation.array import DirectPath
-from roomhear_svc.mapstore import ABANDONED, RESUMABLE, UnreadableJournal, open_store
-from roomhear_svc.mission import Counters, MissionLog, map_snapshot, run_mission
+from roomhear_svc.mapstore import ABANDONED, UnreadableJournal, open_store
+from roomhear_svc.mission import Counters, MissionLog, map_snapshot, resumed_counters, run_mission
 from roomhear_svc.planning.base import Planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
 from roomhear_svc.registry import make_planner
@@ -135,8 +135,8 @@ class PlannerService:
         with self._lock:
             live = self._snapshot
             ending = self._mission_id == mid and self._thread is not None and self._thread.is_alive()
-        if ending and status not in RESUMABLE:
-            status = MissionStatus.RUNNING  # the last map is stored, the result is being: not over until both are
+        if ending:  # its thread runs: not over until map and result are stored, and a resumed one
+            status = MissionStatus.RUNNING  # runs again, whatever ``interrupted`` its last stored map says
         paused = live is not None and live.mission_id == mid and live.status == MissionStatus.PAUSED
         if status == MissionStatus.RUNNING and paused:
             status = MissionStatus.PAUSED  # a pause is not stored: it ends when the fault does
@@ -225,7 +225,7 @@ class PlannerService:
                 past = MissionLog(
                     observations=observations[:n],
                     trajectory=state["trajectory"],
-                    counters=Counters(**state["counters"]),
+                    counters=resumed_counters(state["counters"], self.store.ledger(mid)),
                     c_seen=[DirectPath(*row) for row in state["c_seen"]],
                     move_from=state["move_from"],
                 )
@@ -300,7 +300,11 @@ class PlannerService:
                 if not resumed:
                     self.store.set_identity(mid, {"rig": self.rig_id, "frame": frame})
                 elif (self.store.identity(mid) or {}).get("frame") != frame:
-                    why = "the base's odometry restarted (another frame: a new world or a new base driver)"
+                    why = (
+                        "the base's odometry restarted (another frame: a new world, or a new base driver): "
+                        "where the robot stands in the mission's map is not known, so it is not resumed; "
+                        "start a new mission"
+                    )
                     self._abandon(mid, why)
                     with self._lock:
                         self._thread = None  # over: a start may come now
@@ -308,7 +312,15 @@ class PlannerService:
             finally:
                 self._identity_checked.set()
             result = run_mission(
-                base, arms, audio, cfg, planner=planner, observer=observe, log=journey, journal=journal
+                base,
+                arms,
+                audio,
+                cfg,
+                planner=planner,
+                observer=observe,
+                log=journey,
+                journal=journal,
+                ledger=lambda k: self.store.set_ledger(mid, asdict(k)),
             )
             result["mission_id"] = mid
             done = Counters(measurements=result["measurements"])

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import uuid
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -121,17 +122,22 @@ class World:
         self.pose = np.array([xy[0], xy[1], heading])
         self.start_pose = self.pose.copy()
         self.odometry = np.zeros(3)  # robot start frame
+        self.run_id = uuid.uuid4().hex[:12]  # this world's run: names its odometry frame, never seeds anything
         self.mic_error = self.stream("mic-error").uniform(-1, 1, size=(N_MICS, 2)) * cfg.mic_position_error_m
 
     @property
     def frame_id(self) -> str:
-        """The odometry frame's name: the world's every option, hashed. A world made again from the
-        same options puts the robot at the same start, so its odometry is in the same frame; any
-        other world is another frame."""
+        """The odometry frame's name: the world's every option, hashed, and this world's run.
+
+        A world made again, even from the same options, puts the robot back at its start: a mission
+        that was somewhere else in the old one would resume from a pose the robot is not at (stop 6
+        repeating stop 2's pose, 1.12 m away). So each world is a frame of its own, as a real base
+        driver's odometry is (``odrive_can``: a new process, a new frame); the options stay in the
+        name, so that a report can still tell which room it was."""
         cfg = self.config
         opts = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "room"} | {"room": cfg.room.to_dict()}
         text = json.dumps(opts, sort_keys=True, default=repr)
-        return "sim-" + hashlib.sha256(text.encode()).hexdigest()[:24]
+        return f"sim-{hashlib.sha256(text.encode()).hexdigest()[:24]}-{self.run_id}"
 
     def stream(self, purpose: str, counter: int = 0) -> np.random.Generator:
         """An independent random stream for (seed, purpose, counter)."""

@@ -217,7 +217,7 @@ def wait_result(s, mid: str, timeout_s: float = 180) -> dict:
 
 
 @pytest.mark.slow
-def test_a_new_world_abandons_the_old_mission_and_the_same_world_resumes_it(tmp_path):
+def test_a_new_world_or_the_same_one_started_again_abandons_the_old_mission_saying_why(tmp_path):
     from roomhear_svc.client import run as run_remote
     from roomhear_svc.config import MissionConfig
 
@@ -235,12 +235,15 @@ def test_a_new_world_abandons_the_old_mission_and_the_same_world_resumes_it(tmp_
         assert kept["status"] == "abandoned" and kept["measurements"] >= 8 and "odometry" in kept["error"]
     assert p.err_text.count(f"mission {old} abandoned") == 1  # one line, saying why
 
+    # The same options again: the same room, but the robot is back at its start, not where the
+    # mission left it. It used to resume as if it were there (a 1.12 m jump); it is abandoned, saying why.
     again = start_and_interrupt(tmp_path, "6x5")
     with up_process(tmp_path, "6x5", free_port()) as (s, p):
         got = wait_result(s, again)
-    assert got["status"] == "success" and got["result"]["mission_id"] == again
-    assert sorted(np.round(got["result"]["dimensions"], 2)) == [5.0, 5.0, 6.0, 6.0]
-    assert f"resuming mission {again}" in p.err_text  # the planner logs to stderr
+        kept = json.loads(transport.call(s, "roomhear/rh1/map", json.dumps({"mission_id": again}).encode()))
+    assert got["status"] == "abandoned" and "where the robot stands" in kept["error"]
+    assert kept["measurements"] >= 8  # what it measured is kept
+    assert p.err_text.count(f"mission {again} abandoned") == 1
 
 
 def test_the_database_lives_in_the_robots_state_folder(tmp_path, monkeypatch):

@@ -213,8 +213,20 @@ def test_a_planner_stopped_cleanly_mid_mission_marks_it_interrupted_and_resumes_
         prog = Progress(s)
         t, out = mission_in_thread(ep)
         prog.wait(lambda e: e["measurements"] >= 3, 60)
-        os.kill(child_pid(ep, "planner"), signal.SIGTERM)
-        prog.wait(lambda e: e["status"] == "interrupted", 20)  # said so before it went
+        old = child_pid(ep, "planner")
+        os.kill(old, signal.SIGTERM)
+        _, said = prog.wait(lambda e: e["status"] == "interrupted", 20)  # said so before it went
+        deadline = time.monotonic() + 30
+        while True:  # the restarted planner's first answer: the mission runs again, and says so
+            try:
+                if child_pid(ep, "planner") != old:
+                    got = json.loads(transport.call(s, "roomhear/rh1/planner/result", b"{}", 2.0))
+                    break
+            except (LookupError, transport.NoReply):
+                pass
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert got["mission_id"] == said["mission_id"] and got["status"] == "running", got["status"]
         t.join(180)
     same_result(out[0], undisturbed)
 

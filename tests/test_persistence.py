@@ -173,3 +173,22 @@ def test_a_damaged_database_is_moved_aside_and_the_planner_starts_clean_and_latc
     reopened, why = open_store(db)
     assert why is None  # the new database is whole
     reopened.close()
+
+
+def test_sweeps_a_restart_lost_count_as_repeated_and_their_rig_time_as_spent(tmp_path):
+    """The ledger is written after every arm setting; the state only with an observation. A planner that
+    dies between them loses those sweeps: played again after the restart, they were missing from the
+    count and the rig time."""
+    from roomhear_svc.mission import Counters, resumed_counters
+
+    store = MapStore(tmp_path / "map.sqlite")
+    store.begin("m1", {}, {"status": "running"})
+    at_obs = {"measurements": 36, "path_length_m": 0.5, "rig_time_s": 60.0, "contacts": 0, "repeated_sweeps": 0}
+    store.save("m1", {"status": "running"}, state={"observations": 1, "counters": at_obs}, observation=(0, {"o": 0}))
+    store.set_ledger("m1", at_obs | {"measurements": 40, "rig_time_s": 67.0})  # 4 sweeps later, the planner died
+    _, _, state, _ = store.unfinished()
+    k = resumed_counters(state["counters"], store.ledger("m1"))
+    assert k == Counters(measurements=36, path_length_m=0.5, rig_time_s=67.0, contacts=0, repeated_sweeps=4)
+    assert resumed_counters(at_obs, None) == Counters(**at_obs)  # a database from before the ledger
+    assert resumed_counters(at_obs, at_obs) == Counters(**at_obs)  # died right after an observation: nothing lost
+    store.close()

@@ -90,7 +90,12 @@ class MissionResult(Wire):
     measurements: int = Field(description="sweeps measured")
     path_length_m: float = Field(description="distance the base travelled (m)")
     contacts: int = Field(description="moves that ended against something")
-    rig_time_s: float = Field(description="modelled time on a real rig: sweeps, arm and base motion")
+    rig_time_s: float = Field(
+        description="modelled time on a real rig: sweeps, arm and base motion, repeated sweeps included"
+    )
+    repeated_sweeps: int = Field(
+        0, description="sweeps played again after a restart of the planner (not in measurements; in rig_time_s)"
+    )
     compute_time_s: float = Field(description="CPU time of the mission's process (s)")
     corners: list[list[float]] = Field(description="the room polygon's corners (m); empty if not closed")
     dimensions: list[float] = Field(description="the polygon's side lengths (m)")
