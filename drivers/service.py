@@ -29,6 +29,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -171,6 +172,32 @@ class Safety:
         self._thread.join(2.0)
 
 
+LEASE_S = 120.0  # a lease unused this long is free: a mission measures every few seconds, or is paused
+
+
+class Lease:
+    """The audio device's holder: a mission's sweeps are not interleaved with anyone else's.
+
+    A measurement naming a lease takes it (a planner restarted with a new one takes over); one
+    that names another lease, or none, while the lease was used within ``LEASE_S`` is answered
+    ``busy``. In the simulator a foreign sweep would also shift the noise of the mission's next
+    ones; on a rig it would sound in the middle of its recordings."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.holder: str | None = None
+        self.used = -math.inf
+        self.clock = clock
+
+    def take(self, lease: str | None) -> None:
+        now = self.clock()
+        if lease is not None:
+            self.holder, self.used = lease, now
+        elif self.holder is not None and now - self.used < LEASE_S:
+            raise transport.RemoteError(
+                "busy", f"a mission is measuring (lease {self.holder}); try again when it ends", "lease"
+            )
+
+
 def handlers(
     kind: str,
     backend: Any,
@@ -181,6 +208,7 @@ def handlers(
 ) -> dict[str, Callable[[bytes], bytes | transport.Answer]]:
     """The verbs of one driver. Every request is validated before the backend sees it.
     ``publish_rirs(head, samples)``: the audio driver's publication of every measurement."""
+    lease = Lease()
 
     def locked(f: Callable[[bytes], Any], moves: bool = False) -> Callable[[bytes], bytes | transport.Answer]:
         def run(p: bytes) -> bytes | transport.Answer:
@@ -201,6 +229,7 @@ def handlers(
 
     def measure(p: bytes) -> transport.Answer:
         req = MeasureRequest.model_validate_json(p)
+        lease.take(req.lease)
         for attempt in range(1, max_attempts + 1):
             try:
                 ans = transport.Answer(*MeasurementWire.encode(backend.measure(req)))

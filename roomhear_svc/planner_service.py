@@ -68,6 +68,7 @@ class PlannerService:
         self.s = session
         self.robot = robot
         self.rig_id = rig_id
+        self.lease = uuid.uuid4().hex[:16]  # the audio device's, while this planner's missions measure
         self.store, damaged = open_store(db_path)
         if damaged is not None:
             # The latch was in the damaged file too: not knowing it, the robot starts latched (fail closed).
@@ -269,6 +270,7 @@ class PlannerService:
         base = BaseProxy(self.s, self.robot, self.timeout_s, self.watch)
         arms = ArmsProxy(self.s, self.robot, self.timeout_s, self.watch)
         audio = AudioProxy(self.s, self.robot, self.timeout_s, self.watch)
+        audio.lease = self.lease
         resumed = past is not None
         if past is None:
             first = map_snapshot(planner, [], Counters(), mid)

@@ -96,7 +96,11 @@ class ArmsProxy(_Proxy):
 class AudioProxy(_Proxy):
     service = "audio"
 
+    lease: str | None = None  # the planner's: its missions' sweeps are never interleaved with another client's
+
     def measure(self, req: MeasureRequest, started: Callable[[], None] | None = None) -> Measurement:
+        if self.lease is not None:
+            req = req.model_copy(update={"lease": self.lease})
         body = req.model_dump_json().encode()
 
         def go(tok: zenoh.CancellationToken | None) -> Measurement:

@@ -312,3 +312,39 @@ def test_the_live_view_shows_a_running_mission_and_its_estop_halts_every_driver(
             rearm_latest(s, "roomhear/rh1/planner/safety", "roomhear/rh1/rearm", 30.0)
             t.join(180)
     same_result(out[0], undisturbed)
+
+
+def test_a_foreign_clients_measurement_during_a_mission_is_refused_and_changes_nothing(tmp_path):
+    """In the simulator every sweep draws the world's next noise: another client's sweep mid-mission
+    used to change the mission's result (and on a rig it would sound in its recordings)."""
+    noisy = {**AUDIO, "snr_db": 30.0}
+    rig = sim_rig(WORLD, noisy)
+    alone = run_mission(rig.base, rig.arms, rig.audio, CFG, truth=rig.world.truth())
+    with (
+        services(WORLD, noisy, db=str(tmp_path / "map.sqlite")) as ep,
+        transport.session(transport.config("client", [ep])) as s,
+    ):
+        prog = Progress(s)
+        t, out = mission_in_thread(ep)
+        prog.wait(lambda e: e["measurements"] >= 3, 60)
+        with pytest.raises(transport.RemoteError) as e:
+            transport.call(s, "roomhear/rh1/audio/measure", b'{"rir_length_s": 0.05}', 10.0)
+        assert e.value.code == "busy" and e.value.field == "lease"
+        t.join(180)
+    same_result(out[0], alone)
+    assert out[0]["corners"] == alone["corners"]  # to the bit: the world's noise was not touched
+
+
+def test_the_audio_lease_is_taken_by_a_naming_request_and_frees_when_unused():
+    from drivers.service import LEASE_S, Lease
+
+    now = [0.0]
+    lease = Lease(clock=lambda: now[0])
+    lease.take(None)  # nobody holds it: anyone measures
+    lease.take("planner-a")
+    now[0] = LEASE_S - 1
+    with pytest.raises(transport.RemoteError, match="busy"):
+        lease.take(None)
+    lease.take("planner-b")  # a restarted planner takes over
+    now[0] = 2 * LEASE_S
+    lease.take(None)  # unused for LEASE_S: free

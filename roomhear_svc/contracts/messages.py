@@ -134,6 +134,11 @@ class MeasureRequest(Message):
     mics_m: list[list[float]] | None = Field(
         None, description="microphone positions (robot frame) from the arms' state; a real audio device needs them"
     )
+    lease: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_-]{1,64}$",
+        description="who measures (the planner's): while a lease is in use, a measurement without it is answered busy",
+    )
 
     @field_validator("mics_m")
     @classmethod
