@@ -40,6 +40,7 @@ from drivers.audio.quality import RecordingFault
 from drivers.world.client import WorldClient
 from roomhear_svc import registry, transport
 from roomhear_svc.contracts import keys
+from roomhear_svc.contracts.latch import Latch
 from roomhear_svc.contracts.lifecycle import Lifecycle
 from roomhear_svc.contracts.messages import (
     Ack,
@@ -53,7 +54,6 @@ from roomhear_svc.contracts.messages import (
     SafetyState,
 )
 from roomhear_svc.contracts.rig import RigConfig, load_rig
-from roomhear_svc.latch import Latch
 
 KINDS = ("base", "arms", "audio")
 READS = {"pose", "get", "frame", "safety"}  # every other verb is a command: exact key, JSON object only

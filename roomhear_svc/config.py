@@ -133,7 +133,7 @@ class MissionConfig(BaseModel):
     def _planner(cls, v: str) -> str:
         """An installed planner (entry point group ``roomhear.planners``): refused here, with the field,
         not when the mission starts (a start naming an unknown planner was answered as a fault)."""
-        from roomhear_svc.registry import planners
+        from roomhear_svc.plugins import planners
 
         known = planners()
         if v not in known:

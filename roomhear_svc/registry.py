@@ -20,8 +20,8 @@ if TYPE_CHECKING:
     from roomhear_svc.config import MissionConfig
     from roomhear_svc.planning.base import Planner
 
-GROUP = "roomhear.backends"
-PLANNERS = "roomhear.planners"
+from roomhear_svc.plugins import BACKENDS as GROUP
+from roomhear_svc.plugins import PLANNERS, planners
 
 
 class BackendNotFound(LookupError):
@@ -52,10 +52,6 @@ def create(kind: str, name: str, options: dict[str, Any] | None = None, world: A
             raise ValueError(f"backend: {kind} backend {name!r} simulates hardware and needs a world")
         return factory(dict(options or {}), world)
     return factory(dict(options or {}))
-
-
-def planners() -> list[str]:
-    return sorted(ep.name for ep in entry_points(group=PLANNERS))
 
 
 def make_planner(cfg: MissionConfig) -> Planner:

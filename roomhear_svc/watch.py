@@ -23,8 +23,8 @@ from typing import Any, TypeVar
 import zenoh
 
 from roomhear_svc.contracts import keys
+from roomhear_svc.contracts.latch import Latch
 from roomhear_svc.contracts.messages import Ack, Empty, Rearm, SafetyState
-from roomhear_svc.latch import Latch
 from roomhear_svc.transport import NoReply, RemoteError, call_model
 
 T = TypeVar("T")

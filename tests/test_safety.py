@@ -20,9 +20,9 @@ from drivers.can import cansimple as cs
 from drivers.can.odrive import AxisFault, ODriveBus
 from drivers.service import Safety, handlers
 from roomhear_svc import transport
+from roomhear_svc.contracts.latch import Latch
 from roomhear_svc.contracts.lifecycle import bring_up
 from roomhear_svc.contracts.messages import ArmsSet, MeasureRequest, Rearm
-from roomhear_svc.latch import Latch
 from roomhear_svc.up import BACKOFF_S, MAX_RESTARTS, Supervisor
 from sim.odrive import SimulatedODrives
 from sim.world import create as create_world
