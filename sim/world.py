@@ -13,12 +13,15 @@ import json
 import math
 import uuid
 from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
 
+from sim import transducers
 from sim.acoustics import Engine, check_render, direct_peak, render_rirs
 from sim.images import ImageSource, ImageSource3D, image_sources, image_sources_3d
 from sim.room import Room, RoomError
+from sim.transducers import pair_responses
 
 N_MICS = 4
 EXT_MIN_M, EXT_MAX_M = 0.1, 0.5
@@ -56,6 +59,8 @@ class WorldConfig:
     c_true_m_s: float | None = None  # the air's real speed of sound; default room.c
     mic_height_m: float = 0.5  # the acoustic plane (loudspeaker, microphones) above the floor: 3D rooms only
     air_absorption: bool = True  # pyroomacoustics' air absorption in 3D (engine pra)
+    loudspeaker: Any = "ideal"  # its response (sim.transducers): "ideal", {"file": ...} or {"model": {...}}
+    microphones: Any = "ideal"  # the capsules': one spec for the four, or a list of four
 
 
 @dataclass
@@ -124,6 +129,7 @@ class World:
         self.odometry = np.zeros(3)  # robot start frame
         self.run_id = uuid.uuid4().hex[:12]  # this world's run: names its odometry frame, never seeds anything
         self.mic_error = self.stream("mic-error").uniform(-1, 1, size=(N_MICS, 2)) * cfg.mic_position_error_m
+        self.responses = pair_responses(cfg.loudspeaker, cfg.microphones, float(cfg.fs_hz), N_MICS)
 
     @property
     def frame_id(self) -> str:
@@ -245,8 +251,11 @@ class World:
                 mic_height_m=self.config.mic_height_m if self.room.is_3d else None,
                 air_absorption=self.config.air_absorption,
             )
+            rirs = transducers.apply(rirs, self.responses)  # every engine's RIRs through the rig's transducers
             rirs.setflags(write=False)
             peak = direct_peak(self.room, src, mics)
+            if self.responses is not None:  # the noise is set against the direct sound as the rig records it
+                peak = peak * np.abs(self.responses).max(axis=1)
             peak.setflags(write=False)
             self._last = (key, rirs, peak)
         self.renders += 1
