@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from roomhear_svc.estimation import transducer
 from roomhear_svc.estimation.planes import GeometryError, check_geometry, locate_planes
 from roomhear_svc.estimation.stop import StopParams, analyse, configuration, first_order_candidates
 
@@ -110,6 +111,12 @@ def locate(
     # and analyse in (x, y, |z|): a planar array hears the floor and the ceiling over the source
     prm = replace(params or StopParams(max_peaks=60, space="3d"), c_m_s=c)
     prm = replace(prm, min_support=min(prm.min_support, rirs.shape[0]))
+    # the loudspeaker and microphones' response, learnt from every direct path of the stop, divided out
+    expect = np.linalg.norm(mics, axis=-1).reshape(-1) / c - t0
+    tr = transducer.learn(rirs.reshape(-1, rirs.shape[-1]), expect, fs)
+    if tr is not None and tr.needed:
+        rirs, t0 = tr.equalise(rirs), t0 + tr.offset_s
+        prm = replace(prm, sidelobes=tr.sidelobes())
     configs = [configuration(rirs[k], mics[k], fs, prm, t0) for k in range(rirs.shape[0])]
     stop = analyse(configs, prm)
     walls = first_order_candidates(stop, prm)
@@ -138,8 +145,23 @@ def locate(
         "image_sources": images,
         "walls": wall_list,
         "floor_m": v.floor_m if v else None,
-        "ceiling_m": v.ceiling_m if v else None,
-        "height_m": v.height_m if v else None,
+        "ceiling_m": v.ceiling_m if v and not v.ambiguous else None,
+        "height_m": v.height_m if v and not v.ambiguous else None,
+        "transducer": transducer_report(tr),
+    }
+
+
+def transducer_report(tr: transducer.Transducer | None) -> dict[str, Any] | None:
+    """What was learnt of the loudspeaker and microphones (None: no direct path to learn from)."""
+    if tr is None:
+        return None
+    return {
+        "channels": tr.channels,
+        "coherence": tr.coherence,
+        "compactness": tr.compactness,
+        "equalised": tr.needed,
+        "offset_s": tr.offset_s if tr.needed else 0.0,
+        "pulse_ms": tr.pulse.size / tr.fs_hz * 1e3,
     }
 
 

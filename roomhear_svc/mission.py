@@ -30,15 +30,17 @@ from roomhear_svc.contracts.messages import (
 from roomhear_svc.contracts.planner import Cluster, Confirmation, MapSnapshot, MapWall, MissionResult
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.contracts.status import MissionStatus
-from roomhear_svc.estimation import noise
+from roomhear_svc.estimation import noise, transducer
 from roomhear_svc.estimation.array import DirectPath, array_fit, direct_paths, speed_of_sound
 from roomhear_svc.estimation.images import TrilaterationParams
 from roomhear_svc.estimation.stop import ConfigCandidates, StopParams, analyse, configuration, pooled_vertical
+from roomhear_svc.estimation.transducer import Transducer
 from roomhear_svc.evaluation import errors
 from roomhear_svc.geometry import unrotate
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult
 from roomhear_svc.registry import make_planner
 
+LEARN_CHANNELS = 16  # direct paths the rig's transducers are learnt from (then fixed)
 NOISY_PREFILTER_M = 0.01  # trilateration pre-checks once sweeps need averaging (see TrilaterationParams)
 
 
@@ -162,6 +164,41 @@ class ScanPipeline:
     def __init__(self, acq: Acquirer, cfg: MissionConfig, c_seen: list[DirectPath]) -> None:
         self.acq, self.cfg, self.c_seen = acq, cfg, c_seen
         self.prm = StopParams(c_m_s=speed_of_sound(c_seen) or cfg.c_m_s, max_peaks=cfg.peaks, **cfg.stop_params)
+        self.transducer: Transducer | None = None  # the rig's, learnt from the mission's first direct paths
+        self._direct: list[tuple[np.ndarray, float]] = []  # (a channel's RIR, its direct path's time) learnt from
+
+    def _before_floor(self, mics: np.ndarray) -> float:
+        """How long after the direct path the floor's echo comes at these arms, less a margin (the
+        rig's nominal array height): at one extension it comes at one delay on every channel, and
+        the pulse's window must end before it. The flat world has no floor: the longest window."""
+        if self.cfg.space != "3d":
+            return transducer.POST_S
+        e = float(np.min(np.linalg.norm(mics, axis=1)))
+        extra = math.hypot(e, 2 * self.cfg.mic_height_m) - e
+        return max(2e-4, 0.8 * extra / self.cfg.c_m_s)
+
+    def _equalised(self, got: Acquired) -> tuple[np.ndarray, float]:
+        """``got``'s RIRs with the rig's transducers divided out, and their sample 0's time after the
+        emission. The transducers are learnt from the direct paths of the mission's first
+        ``LEARN_CHANNELS`` channels (every sweep records one; the first is the calibration sweep at
+        the shortest extension, where c matters least), then fixed: the later direct paths, timed by
+        the same pulse, still measure c."""
+        m0 = got.first
+        if len(self._direct) < LEARN_CHANNELS:
+            d = np.linalg.norm(np.asarray(m0.mics_m), axis=1) / self.cfg.c_m_s - m0.t0_s
+            self._direct += [(got.rirs[m], float(d[m])) for m in range(got.rirs.shape[0])]
+            n = min(h.size for h, _ in self._direct)
+            learnt = transducer.learn(
+                np.array([h[:n] for h, _ in self._direct]),
+                np.array([e for _, e in self._direct]),
+                m0.fs_hz,
+                self._before_floor(np.asarray(m0.mics_m)),
+            )
+            self.transducer = learnt if learnt is not None and learnt.needed else None
+            self.prm = replace(self.prm, sidelobes=self.transducer.sidelobes() if self.transducer else None)
+        if self.transducer is None:
+            return got.rirs, m0.t0_s
+        return self.transducer.equalise(got.rirs), m0.t0_s + self.transducer.offset_s
 
     def __enter__(self) -> ScanPipeline:
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="acquire")
@@ -192,7 +229,8 @@ class ScanPipeline:
         cal = self.acq.acquire(r, self.prm.c_m_s, lambda: None, EXTENSION_MIN_M)
         if cal is not None:
             m0 = cal.first
-            self.c_seen.extend(direct_paths(cal.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, self.cfg.c_m_s))
+            rirs, t0 = self._equalised(cal)
+            self.c_seen.extend(direct_paths(rirs, m0.mics_m, m0.fs_hz, t0, self.cfg.c_m_s))
 
     def scan(self, action: Scan, base: Base) -> ScanResult:
         cfg = self.cfg
@@ -212,15 +250,16 @@ class ScanPipeline:
                 self.prm = replace(self.prm, trilateration=TrilaterationParams(prefilter_tol_m=pre))
                 m0 = got.first
                 mics = m0.mics_m
+                rirs, t0 = self._equalised(got)
                 if cfg.measures_c:
-                    self.c_seen.extend(direct_paths(got.rirs, m0.mics_m, m0.fs_hz, m0.t0_s, cfg.c_m_s))
+                    self.c_seen.extend(direct_paths(rirs, m0.mics_m, m0.fs_hz, t0, cfg.c_m_s))
                     fit = array_fit(self.c_seen)
                     if fit is not None:
                         self.prm = replace(self.prm, c_m_s=fit.c_m_s)
                         mics = fit.corrected(mics)
             pending = self._start(todo[i + 1], self.prm.c_m_s) if i + 1 < len(todo) else None
             if got is not None:
-                analysed.append(self.ana.submit(configuration, got.rirs, mics, m0.fs_hz, self.prm, m0.t0_s))
+                analysed.append(self.ana.submit(configuration, rirs, mics, m0.fs_hz, self.prm, t0))
         configs = [f.result() for f in analysed]
         return ScanResult(base.pose().as_array(), self.acq.used, analyse(configs, self.prm), averaged)
 
@@ -324,7 +363,7 @@ def vertical_estimate(observations: list[Any], cfg: MissionConfig | None = None)
     scans = [o.analysis for o in observations if isinstance(o, ScanResult)]
     prm = StopParams(**(cfg or MissionConfig()).stop_params)
     v = pooled_vertical(scans, prm) if any(s.heights is not None for s in scans) else None
-    if v is None:
+    if v is None or v.ambiguous:
         return dict.fromkeys(("height_m", "mic_height_m", "height_spread_m"))
     return {"height_m": v.height_m, "mic_height_m": v.floor_m, "height_spread_m": v.spread_m}
 

@@ -35,6 +35,7 @@ class StopParams:
     support_frac: float = 0.5  # ... and this fraction of the best-supported cluster's
     space: str = "plane"  # "plane": the flat world; "3d": a room with a floor and a ceiling
     mic_height_m: float = 0.5  # the rig's nominal height of the array above the floor (3d): tells floor from ceiling
+    sidelobes: np.ndarray | None = field(default=None, compare=False)  # equalised RIRs' (Transducer.sidelobes)
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,14 @@ def echo_ranges(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, prm:
     for m in range(rirs.shape[0]):
         direct_s = float(np.linalg.norm(mics[m])) / prm.c_m_s
         t_min = direct_s + 0.1 / prm.c_m_s - t0_s
-        arr = pick(rirs[m], fs, max_peaks=prm.max_peaks, t_min_s=max(t_min, 0.0), rel_threshold=prm.rel_threshold)
+        arr = pick(
+            rirs[m],
+            fs,
+            max_peaks=prm.max_peaks,
+            t_min_s=max(t_min, 0.0),
+            rel_threshold=prm.rel_threshold,
+            sidelobes=prm.sidelobes,
+        )
         out.append((arr.toa_s + t0_s) * prm.c_m_s)
     return out
 
@@ -72,6 +80,7 @@ class Vertical:
     ceiling_m: float
     spread_m: float  # RMS scatter of the two levels' candidates about their centres (|z| / 2)
     support: int  # configurations that heard both
+    ambiguous: bool = False  # one level twice the other: the ceiling as far as the floor, or twice: not claimed
 
     @property
     def height_m(self) -> float:
@@ -85,6 +94,7 @@ class Vertical:
 
 
 LEVEL_RADIUS_M = 0.01  # candidates' |z| this close are one level
+MIN_ROOM_HEIGHT_M = 2.2  # the prior on a room: no lower (a door is 2.0-2.1 m): it tells H from 1.5 H
 
 
 def _levels(z: np.ndarray, ids: np.ndarray) -> list[tuple[float, float, int]]:
@@ -132,13 +142,22 @@ def vertical_of(z: np.ndarray, ids: np.ndarray, prm: StopParams) -> Vertical | N
     c2, cs, nc = max(others, key=lambda v: (score(v[0]), -v[0]))
     if abs(c2 - f2) <= 0.02 and score(c2) <= nf:  # one level alone: no ceiling heard
         return None
+    # One level twice the other: the floor and the ceiling equally far (the array at mid-height) give
+    # the very same family (every multiple of the nearer level, 2 H = two images at one |z|) as a
+    # ceiling twice as far: the height is H or 1.5 H, and no |z| can tell. The family still sorts the
+    # walls' echoes (it is the same either way). Only the prior that a room is at least
+    # MIN_ROOM_HEIGHT_M high tells them apart: where mid-height would make it lower, the farther
+    # ceiling it is; otherwise the ceiling and the height are not claimed (a source at mid-height of a
+    # 3 m room came out 4.5 m high).
+    lo, hi = sorted((f2, c2))
+    ambiguous = abs(hi - 2 * lo) <= 0.01 + 0.002 * hi and lo >= MIN_ROOM_HEIGHT_M
     # 2 H = 2 floor + 2 ceiling is two images at one |z|, as loud as the ceiling's own: unheard, the level
     # taken for the ceiling may be 2 H itself (the ceiling's echo lost among the walls'), and the height
     # is not resolved rather than one array height too high.
     near_2h = np.abs(centres - (f2 + c2)) <= 0.01 + 0.002 * (f2 + c2)
-    if int(counts[near_2h].sum()) < 0.5 * nc:
+    if not ambiguous and int(counts[near_2h].sum()) < 0.5 * nc:  # ambiguous: 2 H is one of the two already
         return None
-    return Vertical(f2 / 2, c2 / 2, float(np.hypot(fs, cs)) / 2, min(nf, nc))
+    return Vertical(f2 / 2, c2 / 2, float(np.hypot(fs, cs)) / 2, min(nf, nc), ambiguous)
 
 
 def _in_family(z: np.ndarray, family: np.ndarray) -> np.ndarray:

@@ -74,12 +74,15 @@ def pick(
     t_max_s: float | None = None,
     rel_threshold: float = 0.01,
     min_separation_s: float = 1.0e-4,
+    sidelobes: np.ndarray | None = None,
 ) -> Arrivals:
     """The ``max_peaks`` strongest positive peaks of one RIR, refined, in time order.
 
     ``rel_threshold`` is relative to the largest peak in the window: weaker
     maxima are sidelobes or noise. ``min_separation_s`` keeps one maximum per
     pulse (a band-limited pulse at 96 kHz has its main lobe ~2 samples wide).
+    ``sidelobes`` (an equalised RIR's, ``Transducer.sidelobes``): a peak is kept only if it stands
+    ``SIDELOBE_MARGIN`` times above the sidelobes of every stronger one kept, strongest first.
     """
     h = np.asarray(h, dtype=float)
     lo = max(0, int(np.floor(t_min_s * fs)))
@@ -87,14 +90,36 @@ def pick(
     seg = h[lo:hi]
     if seg.size < 3 or np.max(seg) <= 0:
         return Arrivals(np.zeros(0), np.zeros(0))
-    peaks, props = signal.find_peaks(
-        seg, height=rel_threshold * float(np.max(seg)), distance=max(1, int(round(min_separation_s * fs)))
-    )
+    dist = int(round(min_separation_s * fs))
+    peaks, props = signal.find_peaks(seg, height=rel_threshold * float(np.max(seg)), distance=max(1, dist))
+    if sidelobes is not None:
+        # the arrivals before the window (the direct path above all) leave sidelobes inside it
+        every, got = signal.find_peaks(h[:hi], height=rel_threshold * float(np.max(seg)), distance=max(1, dist))
+        kept = _above_sidelobes(every, got["peak_heights"], sidelobes)
+        peaks = kept[kept >= lo] - lo
+        props = {"peak_heights": seg[peaks]}
     if peaks.size > max_peaks:
         strongest = np.argsort(props["peak_heights"])[::-1][:max_peaks]
         peaks = np.sort(peaks[strongest])
     t, a = refine(h, peaks + lo)
     return Arrivals(t / fs, a)
+
+
+SIDELOBE_MARGIN = 2.0  # a peak twice a stronger arrival's predicted sidelobe there is an arrival of its own
+
+
+def _above_sidelobes(peaks: np.ndarray, heights: np.ndarray, lobes: np.ndarray) -> np.ndarray:
+    """The peaks that stand above the sidelobes of the stronger ones kept (a CLEAN without the subtraction)."""
+    order = np.argsort(heights)[::-1]
+    kept: list[int] = []
+    for i in order:
+        if kept:
+            lag = np.abs(peaks[kept] - peaks[i])
+            floor = heights[kept] * np.where(lag < lobes.size, lobes[np.minimum(lag, lobes.size - 1)], 0.0)
+            if heights[i] <= SIDELOBE_MARGIN * float(floor.max()):
+                continue
+        kept.append(int(i))
+    return np.sort(peaks[kept])
 
 
 def direct_index(arrivals: Arrivals, expected_s: float, tolerance_s: float) -> int | None:
