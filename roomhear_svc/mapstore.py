@@ -278,6 +278,12 @@ class MapStore:
             raise UnreadableJournal(row[0], f"its observations are not readable here: {exc}") from None
         return row[0], json.loads(row[2]), state, observations
 
+    def latest_id(self) -> str | None:
+        """The id of the mission started last (None: no mission has run here)."""
+        with self._lock:
+            row = self._db.execute("SELECT id FROM missions ORDER BY started DESC LIMIT 1").fetchone()
+        return str(row[0]) if row else None
+
     def latest(self) -> dict[str, Any] | None:
         with self._lock:
             row = self._db.execute("SELECT map FROM missions ORDER BY started DESC LIMIT 1").fetchone()

@@ -90,18 +90,18 @@ class PlannerService:
             session, robot, DRIVERS, self._on_pause, self._on_resume, pause_timeout_s, latched, self._keep_latch
         )
         self.svc = transport.Service(session, robot, "planner")
+        self.progress = self.svc.publisher("progress")
+        if resume:  # before the first answer: a restarted planner never says an unfinished mission is not running
+            self._resume_unfinished()
         self.svc.serve("safety", self._safety)
         self.svc.serve("start", self._start, command=True)
         self.svc.serve("result", self._result)
         self.svc.serve("map", self._map, key_expr=keys.map_(robot))
         self.svc.serve("rearm", self._rearm, key_expr=keys.rearm(robot), command=True)
-        self.progress = self.svc.publisher("progress")
         self.svc.alive()
         if latched:  # drivers that started before this planner may not know: tell them again
             log.warning("the emergency stop is latched (from before this start)")
             transport.send_estop(session, robot)
-        if resume:
-            self._resume_unfinished()
 
     # --- queries -------------------------------------------------------------------
     def _start(self, payload: bytes) -> bytes:
@@ -121,7 +121,9 @@ class PlannerService:
 
     def _result(self, payload: bytes) -> bytes:
         req = ResultRequest.model_validate_json(payload) if payload else ResultRequest()
-        mid = req.mission_id or self._mission_id
+        # the latest: this planner's, else the database's (a restarted planner answers before it has
+        # taken its unfinished mission up again)
+        mid = req.mission_id or self._mission_id or self.store.latest_id()
         if not mid:
             raise transport.RemoteError("not_found", "no mission has run here", "mission_id")
         got = self.store.get(mid)
