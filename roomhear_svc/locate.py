@@ -169,7 +169,7 @@ def locate_general(
     rirs: np.ndarray, mics: np.ndarray, source: np.ndarray, fs: float, c: float = 343.0, t0: float = 0.0
 ) -> dict[str, Any]:
     """Any geometry: the reflecting planes and the source's fit, in the input's frame (z up)."""
-    src, planes = locate_planes(rirs, mics, source, fs, c, t0)
+    src, planes, scored = locate_planes(rirs, mics, source, fs, c, t0)
     # where chance explains everything, hundreds of candidates: the best-supported ones are reported
     unresolved = sorted((p for p in planes if not p.resolved), key=lambda p: (-p.support, p.spread_m))
     kept = {id(p) for p in unresolved[:MAX_UNRESOLVED]}
@@ -187,6 +187,7 @@ def locate_general(
         },
         "planes": [p.to_dict() for p in shown],
         "unresolved_left_off": len(planes) - len(shown),
+        "gravity": [g.to_dict() for g in scored],
         "caveat": CAVEAT,
     }
 
@@ -194,6 +195,7 @@ def locate_general(
 MAX_UNRESOLVED = 24  # unresolved planes reported, most channels first (the rest counted)
 CAVEAT = (
     "resolved planes are verified on simulated RIRs (every surface within 1 cm, nothing else resolved); on "
-    "measured RIRs (dEchorate, bench/real_rirs.py) none is resolved: unresolved planes are candidates, not "
-    "findings"
+    "measured RIRs (dEchorate, bench/real_rirs.py) the gravity prior's floor and ceiling are (the ceiling "
+    "within 1 cm, the floor under absorbing panels within 5 cm) and no wall is: unresolved planes are "
+    "candidates, not findings"
 )

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize, signal
 
+from roomhear_svc.estimation.gravity import Scored, gravity_planes
 from roomhear_svc.estimation.toa import refine
 
 BAND_HZ = (100.0, 14_000.0)
@@ -384,8 +385,15 @@ def _first_order(planes: list[Plane], source: np.ndarray, mics: np.ndarray, marg
 
 def locate_planes(
     rirs: np.ndarray, mics: np.ndarray, source: np.ndarray, fs: float, c: float, t0: float = 0.0
-) -> tuple[SourceFit, list[Plane]]:
-    """``roomhear locate``'s general case: the source as the direct paths place it, and the planes."""
+) -> tuple[SourceFit, list[Plane], list[Scored]]:
+    """``roomhear locate``'s general case: the source as the direct paths place it, the planes, and the
+    gravity prior's scored floor, ceiling and wall candidates (``estimation.gravity``).
+
+    Two detectors, each with its own rule for ``resolved``: planes of any orientation from the
+    echoes each channel picks (above), and horizontal and vertical planes scored over every channel
+    at once. A gravity plane that is resolved joins the planes (unless one resolved there already):
+    on measured RIRs it is the one that finds the floor and the ceiling, whose echoes no channel picks.
+    """
     check_geometry(mics, source)
     h = bandpass(rirs, fs)
     src = fit_source(h, mics, source, fs, c, t0)
@@ -393,4 +401,18 @@ def locate_planes(
     ranges = [c * t for t, _ in echoes]
     reach = c * (rirs.shape[-1] / fs + t0) / 2
     planes = find_planes(src.position, mics, ranges, min(reach, 15.0))
-    return src, planes
+    shifted = h if t0 == 0 else np.roll(h, int(round(t0 * fs)), axis=-1)  # sample 0 at the emission
+    scored = gravity_planes(shifted, mics, src.position, src.direct_s, fs, c)
+    for g in scored:
+        same = any(
+            p.resolved
+            and float(p.normal @ g.normal) > math.cos(math.radians(5.0))
+            and abs(p.distance_m - g.distance_m) < 0.05
+            for p in planes
+        )
+        if g.resolved and not same:
+            planes.append(
+                Plane(g.normal, g.point, float(g.normal @ g.point), g.distance_m, 0.0, g.support, True, g.kind)
+            )
+    planes.sort(key=lambda p: p.distance_m)
+    return src, planes, scored
