@@ -288,7 +288,7 @@ def state_of(kind: str, backend: Any) -> bytes | None:
 
 WORLD_WAIT_S = 30.0
 LATCH_ASK_S = 2.0
-LATCH_RETRY_S = 1.0
+LATCH_RETRY_S = 0.2  # how often a driver that could not learn the latch asks again
 
 
 def latch_holder(s: Any, robot: str, kind: str, timeout_s: float = LATCH_ASK_S) -> tuple[str | None, bool]:
@@ -309,11 +309,11 @@ def latch_holder(s: Any, robot: str, kind: str, timeout_s: float = LATCH_ASK_S) 
 
 def learn_latch(s: Any, robot: str, kind: str, safety: Safety, lock: threading.Lock, stop: threading.Event) -> None:
     """Fail closed: a driver that could not learn the robot's latch at start came up latched; ask the
-    planner until it answers, then hold the latch (its holder's) or release the one it came up with.
-    A stop that came meanwhile is kept (``Safety.release`` refuses a later number)."""
+    planner every ``LATCH_RETRY_S`` until it answers, then hold the latch (its holder's) or release the
+    one it came up with. A stop that came meanwhile is kept (``Safety.release`` refuses a later number)."""
     unknown = safety.latch_state.seq
     while not stop.wait(LATCH_RETRY_S):
-        holder, known = latch_holder(s, robot, kind, timeout_s=LATCH_RETRY_S)
+        holder, known = latch_holder(s, robot, kind)
         if holder is not None:
             logging.getLogger(f"roomhear.driver.{kind}").warning("%s holds the emergency-stop latch", holder)
             safety.unknown = False  # latched now for the robot's stop

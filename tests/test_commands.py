@@ -27,7 +27,7 @@ from roomhear_svc import transport
 from roomhear_svc.contracts.rig import load_rig, planner_db, state_dir
 from roomhear_svc.watch import rearm_latest
 from tests.services import ROOT, free_port, services
-from tests.test_faults import AUDIO, WORLD, Progress, child_pid
+from tests.test_faults import AUDIO, WORLD, Progress, child_pid, first_answer_after_restart
 
 pytestmark = pytest.mark.services
 
@@ -117,32 +117,14 @@ def test_the_latch_holds_against_wildcards_publications_and_restarts_and_yields_
     # A driver that dies latched comes back latched: it asks the others before serving anything.
     old = child_pid(ep, "driver", "arms")
     os.kill(old, signal.SIGKILL)
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            if child_pid(ep, "driver", "arms") != old:
-                transport.call(s, "roomhear/rh1/arms/safety", b"", 1.0)  # serving: it has asked the others
-                break
-        except (LookupError, transport.NoReply):
-            pass
-        assert time.monotonic() < deadline, "the arms driver did not come back"
-        time.sleep(0.1)
+    first_answer_after_restart(ep, s, old, ("driver", "arms"), "roomhear/rh1/arms/safety")  # it has asked the others
     assert json.loads(transport.call(s, "roomhear/rh1/arms/safety", b"", 5.0))["estopped"]
     latched()
 
     # So does a planner: the latch is kept in its database.
     old = child_pid(ep, "planner")
     os.kill(old, signal.SIGKILL)
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            if child_pid(ep, "planner") != old:
-                state = json.loads(transport.call(s, "roomhear/rh1/planner/safety", b"", 1.0))
-                break
-        except (LookupError, transport.NoReply):
-            pass
-        assert time.monotonic() < deadline, "the planner did not come back"
-        time.sleep(0.1)
+    state = json.loads(first_answer_after_restart(ep, s, old, ("planner",), "roomhear/rh1/planner/safety"))
     assert state["estopped"]
     latched()
 

@@ -66,6 +66,21 @@ def child_pid(endpoint: str, *words: str) -> int:
     raise LookupError(f"no process with {endpoint} {words}")
 
 
+def first_answer_after_restart(
+    ep: str, s, old: int, words: tuple[str, ...], key: str, timeout_s: float = 30.0
+) -> bytes:
+    """The first answer of ``key`` from the child of `roomhear up` (``words``) that replaced pid ``old``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if child_pid(ep, *words) != old:
+                return transport.call(s, key, b"", 1.0)
+        except (LookupError, transport.NoReply):
+            pass
+        assert time.monotonic() < deadline, f"{' '.join(words)} did not come back"
+        time.sleep(0.02)
+
+
 class Progress:
     """The planner's progress publications, timestamped on arrival."""
 
@@ -216,16 +231,8 @@ def test_a_planner_stopped_cleanly_mid_mission_marks_it_interrupted_and_resumes_
         old = child_pid(ep, "planner")
         os.kill(old, signal.SIGTERM)
         _, said = prog.wait(lambda e: e["status"] == "interrupted", 20)  # said so before it went
-        deadline = time.monotonic() + 30
-        while True:  # the restarted planner's first answer: the mission runs again, and says so
-            try:
-                if child_pid(ep, "planner") != old:
-                    got = json.loads(transport.call(s, "roomhear/rh1/planner/result", b"{}", 2.0))
-                    break
-            except (LookupError, transport.NoReply):
-                pass
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        # the restarted planner's first answer: the mission runs again, and says so
+        got = json.loads(first_answer_after_restart(ep, s, old, ("planner",), "roomhear/rh1/planner/result"))
         assert got["mission_id"] == said["mission_id"] and got["status"] == "running", got["status"]
         t.join(180)
     same_result(out[0], undisturbed)

@@ -7,6 +7,7 @@ import rir_generator
 
 from roomhear_svc.cli import main
 from roomhear_svc.locate import LocateInputError, load_npz, locate
+from tests import helpers
 
 FS = 96_000
 ROOM = [5.0, 4.0, 3.0]
@@ -25,15 +26,8 @@ def true_angle(w: dict) -> float:
 
 
 def habets_stop(n_configs: int = 12, ext: float = 0.4) -> dict:
-    rirs, mics = [], []
-    for k in range(n_configs):
-        ang = np.radians(10 * k) + np.arange(4) * np.pi / 2
-        m2 = np.stack([ext * np.cos(ang), ext * np.sin(ang)], axis=1)
-        rec = np.column_stack([SRC[:2] + m2, np.full(4, SRC[2])])
-        h = rir_generator.generate(c=343, fs=FS, r=rec, s=SRC, L=ROOM, reverberation_time=0.8, nsample=int(0.06 * FS))
-        rirs.append(h.T)
-        mics.append(m2)
-    return {"rirs": np.array(rirs), "mics": np.array(mics), "fs": FS}
+    rirs, mics = helpers.habets_stop(ROOM, SRC, n_configs, ext, fs=FS)
+    return {"rirs": rirs, "mics": mics, "fs": FS}
 
 
 def test_locate_finds_the_walls_of_a_habets_room_and_nothing_else(tmp_path):

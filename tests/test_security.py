@@ -141,7 +141,7 @@ def test_the_deploy_runs_a_mission_under_tls_and_the_acl_and_refuses_an_impostor
     from roomhear_svc.client import RobotClient
     from roomhear_svc.config import MissionConfig
     from roomhear_svc.up import running
-    from tests.test_faults import AUDIO, WORLD, child_pid
+    from tests.test_faults import AUDIO, WORLD, child_pid, first_answer_after_restart
 
     tls = certs(tmp_path / "tls")
     port = free_port()
@@ -192,16 +192,7 @@ def test_the_deploy_runs_a_mission_under_tls_and_the_acl_and_refuses_an_impostor
             time.sleep(0.05)
         old = child_pid(ep, "driver", "arms")
         os.kill(old, signal.SIGKILL)
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                if child_pid(ep, "driver", "arms") != old:
-                    st = _json.loads(transport.call(op, "roomhear/rh1/arms/safety", b"", 1.0))
-                    break
-            except (LookupError, transport.NoReply):
-                pass
-            assert time.monotonic() < deadline, "the arms driver did not come back"
-            time.sleep(0.1)
+        st = _json.loads(first_answer_after_restart(ep, op, old, ("driver", "arms"), "roomhear/rh1/arms/safety"))
         assert st["estopped"] and not st["unknown"]  # latched for the robot's stop, learned under the ACL
         with RobotClient(ep) as robot:
             robot.rearm()

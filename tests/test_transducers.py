@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import rir_generator
 
 from roomhear_svc.locate import locate
 from sim.transducers import TransducerError, response
 from sim.world import create
+from tests import helpers
 
 MODEL = {"band_hz": [120, 12_000], "order": 4, "resonance_hz": 2_500, "resonance_db": 8, "baffle_delay_s": 3e-4,
          "baffle_gain": 0.35}  # fmt: skip
@@ -65,16 +65,7 @@ FS = 96_000
 
 
 def habets_stop(room: list[float], src: np.ndarray, n_configs: int = 12, ext: float = 0.4) -> tuple[np.ndarray, ...]:
-    """One stop's RIRs by an independent image method (Habets' rir-generator, 3D)."""
-    rirs, mics = [], []
-    for k in range(n_configs):
-        ang = np.radians(10 * k) + np.arange(4) * np.pi / 2
-        m2 = np.stack([ext * np.cos(ang), ext * np.sin(ang)], axis=1)
-        rec = np.column_stack([src[:2] + m2, np.full(4, src[2])])
-        h = rir_generator.generate(c=343, fs=FS, r=rec, s=src, L=room, reverberation_time=0.6, nsample=int(0.07 * FS))
-        rirs.append(h.T)
-        mics.append(m2)
-    return np.array(rirs), np.array(mics)
+    return helpers.habets_stop(room, src, n_configs, ext, rt60=0.6, length_s=0.07, fs=FS)
 
 
 def walls_within(out: dict, room: list[float], src: np.ndarray, tol_m: float = 0.01) -> tuple[set[float], int]:

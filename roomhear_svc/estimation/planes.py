@@ -27,7 +27,7 @@ import numpy as np
 from scipy import optimize, signal
 
 from roomhear_svc.estimation.gravity import Scored, gravity_planes
-from roomhear_svc.estimation.toa import refine
+from roomhear_svc.estimation.toa import parabolic_peak, refine
 
 BAND_HZ = (100.0, 14_000.0)
 PULSE_HALF_S = 5e-4  # the loudspeaker pulse's half-length used as the matched filter
@@ -64,14 +64,6 @@ def bandpass(rirs: np.ndarray, fs: float) -> np.ndarray:
     hi = min(BAND_HZ[1], 0.45 * fs)
     sos = signal.butter(4, [BAND_HZ[0], hi], btype="band", fs=fs, output="sos")
     return signal.sosfiltfilt(sos, rirs, axis=-1)
-
-
-def _subsample_peak(y: np.ndarray, i: int) -> float:
-    if i <= 0 or i >= y.size - 1:
-        return float(i)
-    ym, y0, yp = y[i - 1], y[i], y[i + 1]
-    den = ym - 2 * y0 + yp
-    return float(i + (0.5 * (ym - yp) / den if abs(den) > 1e-300 else 0.0))
 
 
 @dataclass(frozen=True)
@@ -111,7 +103,7 @@ def fit_source(h: np.ndarray, mics: np.ndarray, source: np.ndarray, fs: float, c
             xc = np.correlate(seg, tmpl, mode="valid")
             j = int(np.argmax(np.abs(xc)))
             sign[k] = np.sign(xc[j])
-            times[k] = (lo + _subsample_peak(np.abs(xc), j) + half) / fs
+            times[k] = (lo + parabolic_peak(np.abs(xc), j) + half) / fs
             jj = lo + j
             aligned.append(sign[k] * h[k, jj : jj + 2 * half + 1])
         tmpl = np.mean(aligned, axis=0)

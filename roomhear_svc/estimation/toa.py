@@ -28,6 +28,16 @@ def _sinc_derivs(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return s, d1, d2
 
 
+def parabolic_peak(y: np.ndarray, i: int) -> float:
+    """The vertex of the parabola through ``y[i - 1 : i + 2]``: a peak's position to a fraction of a sample
+    (``refine`` does better for one RIR's arrivals; this serves correlations and envelopes)."""
+    if i <= 0 or i >= y.size - 1:
+        return float(i)
+    ym, y0, yp = y[i - 1], y[i], y[i + 1]
+    den = ym - 2 * y0 + yp
+    return float(i + (0.5 * (ym - yp) / den if abs(den) > 1e-300 else 0.0))
+
+
 def refine(h: np.ndarray, idx: np.ndarray, iterations: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Sub-sample positions and heights of the maxima of the sinc interpolant of ``h`` near ``idx``.
 

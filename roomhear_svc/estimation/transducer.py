@@ -25,6 +25,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import signal
 
+from roomhear_svc.estimation.toa import parabolic_peak
+
 PRE_S = 5e-4  # the pulse window before the direct path's peak ...
 POST_S = 3e-3  # ... and after it: a loudspeaker rings; echoes inside it average out over the channels
 SEARCH_S = (3e-4, 2e-3)  # where the direct path's peak is looked for, before and after the geometry's time
@@ -102,16 +104,8 @@ class Transducer:
             hi = min(n, int(np.ceil(e + SEARCH_S[1] * self.fs_hz)) + 1)
             if hi - lo >= 3:
                 j = lo + int(np.argmax(y[k, lo:hi]))
-                lags.append(expect_s[k] - _subsample(y[k], j) / self.fs_hz)
+                lags.append(expect_s[k] - parabolic_peak(y[k], j) / self.fs_hz)
         return replace(self, offset_s=float(np.median(lags)) if lags else PRE_S)
-
-
-def _subsample(y: np.ndarray, i: int) -> float:
-    if i <= 0 or i >= y.size - 1:
-        return float(i)
-    ym, y0, yp = y[i - 1], y[i], y[i + 1]
-    den = ym - 2 * y0 + yp
-    return float(i + (0.5 * (ym - yp) / den if abs(den) > 1e-300 else 0.0))
 
 
 def _shift(x: np.ndarray, frac: float) -> np.ndarray:
@@ -161,7 +155,7 @@ def learn(h: np.ndarray, expect_s: np.ndarray, fs: float, post_s: float = POST_S
         for seg in segs:
             xc = np.correlate(seg, tmpl, mode="valid")  # lag 0 .. 2 slack
             j = int(np.argmax(np.abs(xc)))
-            frac = _subsample(np.abs(xc), j) - j
+            frac = parabolic_peak(np.abs(xc), j) - j
             s = float(np.sign(xc[j])) or 1.0
             w = _shift(seg, -frac)[j : j + tmpl.size] * s
             aligned.append(w)
