@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import math
+import re
 import sys
 import threading
 import time
@@ -18,6 +19,38 @@ import numpy as np
 
 class CliError(ValueError):
     pass
+
+
+class HelpWithDefaults(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless it says it already (argparse shows choices)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        plain = action.default in (None, False, argparse.SUPPRESS) or not action.option_strings
+        if plain or "default" in text.lower() or isinstance(action, argparse._HelpAction):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class Parser(argparse.ArgumentParser):
+    """roomhear's parsers (the sub-commands' too): defaults in the help."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpWithDefaults)
+        super().__init__(*args, **kwargs)
+
+
+def _negative_values(argv: list[str]) -> list[str]:
+    """``--room -6x5x3`` as ``--room=-6x5x3``: argparse reads a value that starts with '-' as an
+    option and says only "expected one argument"; joined, the value reaches its own check, which
+    says what is wrong with it."""
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and re.match(r"^-[0-9.]", tok):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
 
 
 def _parse_room(args: argparse.Namespace) -> dict[str, Any]:
@@ -63,6 +96,7 @@ def _parse_xy(text: str | None, name: str) -> list[float] | None:
     return [x, y]
 
 
+PLANNER_HELP = "the planner: paper (the paper's, as written) or fast (ours), or one a plugin installs"
 CLOSURE_HELP = (
     "when a closed polygon is a success: evidence (default: every corner shown reached by both its walls), walls "
     "(planner fast: that, and every wall heard along its edge, no stretch over 1 m unheard) or paper (planner "
@@ -77,14 +111,18 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--room-file", help='JSON {"corners": [[x, y], ...], "rt60"?, "height"?, "materials"?}')
     g.add_argument("--mic-height", type=float, default=None, help="microphone plane above the floor, m (default 0.5)")
-    g.add_argument("--fs", type=float, default=None, help="sample rate, Hz: 48000 or 96000 (default 96000)")
+    g.add_argument(
+        "--fs", type=float, default=None, help="sample rate, Hz: 44100, 48000, 88200, 96000 or 192000 (default 96000)"
+    )
     g.add_argument("--rt60", type=float, default=None, help="reverberation time, s (default 0.8)")
     g.add_argument("--start", help="start X,Y in the room frame, m (default: random)")
     g.add_argument("--heading", type=float, default=None, help="start heading, degrees (default: random)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     g.add_argument("--snr", type=float, default=None, help="direct-path peak to noise RMS, dB (default: no noise)")
-    g.add_argument("--fidelity", choices=["rir", "sweep"], default="sweep", help="simulate the sweep or hand RIRs on")
-    g.add_argument("--engine", choices=["fast", "pra"], default="fast", help="acoustic renderer")
+    g.add_argument(
+        "--fidelity", choices=["rir", "sweep"], help="simulate the sweep, or hand the RIRs on (default sweep)"
+    )
+    g.add_argument("--engine", choices=["fast", "pra"], help="the renderer, ours or pyroomacoustics (default fast)")
     g.add_argument("--odometry-error", type=float, default=None, help="odometry distance error, fraction (1-sigma)")
     g.add_argument("--heading-drift", type=float, default=None, help="odometry heading drift, degrees per metre")
     g.add_argument("--mic-error", type=float, default=None, help="microphone mounting error, metres (uniform)")
@@ -92,7 +130,11 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
 
 
 def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
-    world: dict[str, Any] = {"room": _parse_room(args), "seed": args.seed, "engine": args.engine}
+    for opt in ("rt60", "snr", "odometry_error", "heading_drift", "mic_error", "c_true"):
+        v = getattr(args, opt, None)
+        if v is not None and not math.isfinite(v):
+            raise CliError(f"--{opt.replace('_', '-')}: a finite number, got {v:g}")
+    world: dict[str, Any] = {"room": _parse_room(args), "seed": args.seed, "engine": args.engine or "fast"}
     mh = getattr(args, "mic_height", None)
     if mh is not None:
         if not (math.isfinite(mh) and 0.05 <= mh <= 19.95):
@@ -113,6 +155,8 @@ def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, A
     if args.start is not None:
         world["start"] = _parse_xy(args.start, "--start")
     if args.heading is not None:
+        if not math.isfinite(args.heading):
+            raise CliError(f"--heading: a finite angle in degrees, got {args.heading:g}")
         world["heading_deg"] = args.heading
     for opt, key, scale in (
         ("odometry_error", "odometry_error_frac", 1.0),
@@ -122,7 +166,7 @@ def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, A
     ):
         if getattr(args, opt, None) is not None:
             world[key] = getattr(args, opt) * scale
-    audio: dict[str, Any] = {"fidelity": args.fidelity, "snr_db": args.snr}
+    audio: dict[str, Any] = {"fidelity": args.fidelity or "sweep", "snr_db": args.snr}
     return world, audio
 
 
@@ -145,7 +189,7 @@ def cmd_measure(args: argparse.Namespace) -> int:
     pose = rig.world.pose
     print(
         f"room {rig.world.room.corners.tolist()}  robot at ({pose[0]:.3f}, {pose[1]:.3f}) m, "
-        f"heading {math.degrees(pose[2]):.1f} deg; fs {fs:.0f} Hz; fidelity {args.fidelity}"
+        f"heading {math.degrees(pose[2]):.1f} deg; fs {fs:.0f} Hz; fidelity {args.fidelity or 'sweep'}"
     )
     picked, truth = [], []
     for m in range(meas.rirs.shape[0]):
@@ -209,14 +253,89 @@ def _summary(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _remote_mission(endpoint: str, robot: str, cfg: Any, echo: bool = True) -> dict[str, Any]:
-    """``roomhear mission --connect``: the mission through the services, its progress printed (``echo``)."""
+class ProgressLines:
+    """A mission's progress as a person reads it: one line per stop, and one per change of status
+    (paused, resumed, ended); the planner publishes after every move too, which is news to a
+    recorder, not to a terminal. ``as_json``: every publication as it came (for scripts)."""
+
+    def __init__(self, as_json: bool = False) -> None:
+        self.as_json = as_json
+        self._last: tuple[int, str, str | None] | None = None
+
+    def __call__(self, text: str) -> None:
+        if self.as_json or not text.startswith("{"):
+            print(text if self.as_json or text.startswith("{") else f"roomhear: {text}", flush=True)
+            return
+        try:
+            p = json.loads(text)
+            key = (int(p["stops"]), str(p["status"]), p.get("paused_reason"))
+        except (ValueError, KeyError, TypeError):
+            return
+        if key == self._last:
+            return
+        self._last = key
+        bar = "#" * min(p["walls"], 12)
+        state = p["status"] + (f" ({p['paused_reason']})" if p.get("paused_reason") else "")
+        print(
+            f"stop {p['stops']:3d}  walls {p['walls']:2d} [{bar:<12}]  sweeps {p['measurements']:4d}  "
+            f"rig time {p.get('rig_time_s', 0.0) / 60:5.1f} min  {state}",
+            flush=True,
+        )
+
+
+def _remote_mission(endpoint: str, robot: str, cfg: Any, as_json: bool = False) -> dict[str, Any]:
+    """``roomhear mission --connect``: the mission through the services, its progress printed."""
     from roomhear_svc.client import ClientError, run
 
     try:
-        return run(endpoint, cfg, robot, (lambda text: print("progress: " + text, flush=True)) if echo else None)
+        return run(endpoint, cfg, robot, ProgressLines(as_json))
     except ClientError as exc:
         raise CliError(str(exc)) from None
+
+
+# World options and the world's keys they set: what a client of a running robot may not change.
+WORLD_KEYS = {
+    "room": "room",
+    "room_file": "room",
+    "rt60": "room",
+    "mic_height": "mic_height_m",
+    "fs": "fs_hz",
+    "start": "start",
+    "heading": "heading_deg",
+    "odometry_error": "odometry_error_frac",
+    "heading_drift": "odometry_heading_error_rad_per_m",
+    "mic_error": "mic_position_error_m",
+    "c_true": "c_true_m_s",
+    "engine": "engine",
+}
+AUDIO_OPTIONS = ("snr", "fidelity")  # the audio driver's, also set by up
+WORLD_DEFAULTS: dict[str, Any] = {"mic_height_m": 0.5, "fs_hz": 96_000.0, "engine": "fast"}  # sim.world's
+
+
+def joined_world(args: argparse.Namespace, running: dict[str, Any]) -> dict[str, Any]:
+    """The world a mission through running services plans for: the running one.
+
+    A world option typed beside ``--connect`` must agree with it (the robot is where it is and the
+    room is the room): one that contradicts it is refused, naming both, rather than planning a flat
+    mission in a 3D room as a client's own defaults would.
+    """
+    typed = [o for o in (*WORLD_KEYS, *AUDIO_OPTIONS) if getattr(args, o, None) is not None]
+    if not typed:
+        return running
+    flag = "--" + typed[0].replace("_", "-")
+    if typed[0] in AUDIO_OPTIONS:
+        raise CliError(f"{flag}: the running robot's audio driver has its own; give it to `roomhear up`, not here")
+    mine, _ = world_options(args)
+    for o in typed:
+        k = WORLD_KEYS[o]
+        theirs = running.get(k, WORLD_DEFAULTS.get(k))
+        if k in mine and mine[k] != theirs:
+            raise CliError(
+                f"--{o.replace('_', '-')}: the running robot's world has {k} {theirs!r}, not {mine[k]!r}; "
+                "a mission through running services takes their world (leave the option out, or restart "
+                "`roomhear up` with it)"
+            )
+    return running
 
 
 def cmd_mission(args: argparse.Namespace) -> int:
@@ -225,12 +344,20 @@ def cmd_mission(args: argparse.Namespace) -> int:
 
     if args.record and args.connect:
         raise CliError("--record: records a mission in one process (beside running services: not yet)")
-    wopts, aopts = world_options(args)  # through services: the world is up's; its odometry spec is the base's
+    if args.connect:
+        from roomhear_svc.client import RobotClient
+
+        with RobotClient(args.connect, args.robot) as robot:
+            running = robot.world()
+        # a real rig has no world to ask: the options typed describe the room (its height, the array's)
+        wopts = joined_world(args, running) if running is not None else world_options(args)[0]
+    else:
+        wopts, aopts = world_options(args)
     cfg = MissionConfig(
         planner=args.planner, seed=args.seed, max_stops=args.max_stops, closure=args.closure, **world_spec(wopts)
     )
     if args.connect:
-        res = _remote_mission(args.connect, args.robot, cfg)
+        res = _remote_mission(args.connect, args.robot, cfg, args.json)
     else:
         from roomhear_svc.inprocess import sim_rig
         from roomhear_svc.mission import run_mission
@@ -256,7 +383,14 @@ def cmd_mission(args: argparse.Namespace) -> int:
 
         plot_map(args.plot, res, title=f"roomhear mission: planner {args.planner}, seed {args.seed}")
         print(f"wrote {args.plot}")
-    return 0 if res["success"] else 1
+    return exit_code(res)
+
+
+def exit_code(res: dict[str, Any]) -> int:
+    """0 a success, 130 a mission cancelled (as a Ctrl-C'd command's), 1 any other failure."""
+    from roomhear_svc.contracts.status import CANCELLED_REASON
+
+    return 0 if res["success"] else 130 if res["reason"] == CANCELLED_REASON else 1
 
 
 def _stop_on_signals() -> threading.Event:
@@ -455,7 +589,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     wopts, aopts = world_options(args)
     with running(args.rig or default_rig(), wopts, aopts, str(out / "map.sqlite"), args.listen) as endpoint:
         cfg = MissionConfig(planner=args.planner, seed=args.seed, **world_spec(wopts))
-        res = _remote_mission(endpoint, "rh1", cfg)
+        res = _remote_mission(endpoint, "rh1", cfg, args.json)
         with transport.session(transport.config("client", [endpoint])) as s:
             the_map = json.loads(transport.call(s, "roomhear/rh1/map"))
     print(_summary(res))
@@ -468,8 +602,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from roomhear_svc.plots import plot_map
 
     plot_map(str(out / "map.png"), res, title=f"roomhear: a mission through the services (seed {args.seed})")
-    print(f"wrote {out / 'mission.json'}, {out / 'map.json'}, {out / 'map.png'}")
-    return 0 if res["success"] else 1
+    print(f"{out}/ holds:")
+    for name, what in OUT_FILES:
+        if (out / name).exists():
+            print(f"  {out / name}  {what}")
+    return exit_code(res)
+
+
+OUT_FILES = (
+    ("mission.json", "the result (roomhear.mission/2: map, figures, errors against the truth)"),
+    ("map.json", "the map the planner served (roomhear.map/2)"),
+    ("map.png", "the map's picture"),
+    ("map.sqlite", "the map database: every mission's map and observations (roomhear up --db serves it)"),
+)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -541,6 +686,19 @@ def cmd_estop(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_cancel(args: argparse.Namespace) -> int:
+    """End the running mission (or ``--mission-id``'s): motors stopped, its map kept, result ``cancelled``."""
+    from roomhear_svc.client import ClientError, RobotClient
+
+    with RobotClient(args.connect, args.robot, args.timeout) as robot:
+        try:
+            mid = robot.cancel(args.mission_id)
+        except ClientError as exc:
+            raise CliError(str(exc)) from None
+    print(f"roomhear: mission {mid} cancelled on {args.robot}")
+    return 0
+
+
 def cmd_rearm(args: argparse.Namespace) -> int:
     """Re-arm every driver through the planner (which then resumes a paused mission)."""
     from roomhear_svc import transport
@@ -550,6 +708,26 @@ def cmd_rearm(args: argparse.Namespace) -> int:
     with transport.session(transport.config("client", [args.connect])) as s:
         n = rearm_latest(s, keys.verb(args.robot, "planner", "safety"), keys.rearm(args.robot), args.timeout)
     print(f"roomhear: {args.robot} re-armed (emergency stop {n} released)")
+    return 0
+
+
+def cmd_devices(args: argparse.Namespace) -> int:
+    """The sound devices sounddevice sees: what a rig's ``[audio] device`` names (docs/hardware.md)."""
+    try:
+        import sounddevice as sd
+    except ModuleNotFoundError:
+        raise CliError("sounddevice is not installed: pip install '.[rig]' (docs/hardware.md)") from None
+    devices = sd.query_devices()
+    if not len(devices):
+        print("roomhear devices: no sound device found (docs/hardware.md, 'The audio device')")
+        return 1
+    print(f"{'index':>5}  {'in':>3}  {'out':>3}  {'rate Hz':>8}  name")
+    for d in devices:
+        print(
+            f"{d['index']:>5}  {d['max_input_channels']:>3}  {d['max_output_channels']:>3}  "
+            f"{d['default_samplerate']:>8.0f}  {d['name']}"
+        )
+    print("a rig needs 4 inputs (the microphones) plus the loopback, and 1 output; device = the name or the index")
     return 0
 
 
@@ -575,15 +753,16 @@ def add_sim_commands(sub: Any) -> None:
 
     mi = sub.add_parser("mission", help="a whole simulated mission in one process")
     add_world_options(mi)
-    mi.add_argument("--planner", default="paper", help="planner name (default paper)")
-    mi.add_argument("--max-stops", type=int, default=200, help="step budget (default 200)")
+    mi.add_argument("--planner", default="paper", help=PLANNER_HELP)
+    mi.add_argument("--max-stops", type=int, default=200, help="the budget of stops")
     mi.add_argument("--closure", choices=("evidence", "walls", "paper"), default="evidence", help=CLOSURE_HELP)
     mi.add_argument("--out", help="write the result (roomhear.mission/2 JSON)")
     mi.add_argument("--plot", help="write a picture of the map (PNG)")
     mi.add_argument("--connect", help="run through the services at this Zenoh endpoint (see roomhear up)")
-    mi.add_argument("--robot", default="rh1", help="robot name in the key expressions (default rh1)")
+    mi.add_argument("--robot", default="rh1", help="the robot's name in the key expressions (roomhear up prints it)")
     mi.add_argument("--record", help="record the mission into this new folder (rosbag2, MCAP; docs/ros2.md)")
     mi.add_argument("--rirs", choices=("on", "off"), default="on", help="record the RIRs (default on)")
+    mi.add_argument("--json", action="store_true", help="progress as the planner's JSON lines, not one line a stop")
     mi.set_defaults(func=cmd_mission)
 
 
@@ -601,7 +780,7 @@ def add_ros2_commands(sub: Any) -> None:
     rc = sub.add_parser("record", help="a running robot's topics into a ROS 2 bag (docs/ros2.md)")
     rc.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")
     rc.add_argument("--out", required=True, help="a new folder for the rosbag2 recording")
-    rc.add_argument("--robot", default="rh1")
+    rc.add_argument("--robot", default="rh1", help="the robot's name in the key expressions (roomhear up prints it)")
     rc.add_argument("--rirs", choices=["on", "off"], default="on", help="the RIR samples too (float32)")
     rc.add_argument("--until-end", action="store_true", help="stop when the mission ends (default: Ctrl-C)")
     rc.set_defaults(func=cmd_record)
@@ -609,14 +788,14 @@ def add_ros2_commands(sub: Any) -> None:
     br = sub.add_parser("ros2-bridge", help="a running robot's topics on a ROS 2 network using rmw_zenoh")
     br.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")
     br.add_argument("--ros-connect", required=True, help="the ROS 2 side's Zenoh router (rmw_zenohd)")
-    br.add_argument("--robot", default="rh1")
+    br.add_argument("--robot", default="rh1", help="the robot's name in the key expressions (roomhear up prints it)")
     br.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID")
     br.add_argument("--distro", default="jazzy", help="jazzy (type hashes) or humble (none)")
     br.set_defaults(func=cmd_ros2_bridge)
 
     vw = sub.add_parser("view", help="a live view of a running robot in Foxglove (docs/ros2.md)")
     vw.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's services")
-    vw.add_argument("--robot", default="rh1")
+    vw.add_argument("--robot", default="rh1", help="the robot's name in the key expressions (roomhear up prints it)")
     vw.add_argument("--port", type=int, default=8765, help="the Foxglove WebSocket server's port")
     vw.set_defaults(func=cmd_view)
 
@@ -627,7 +806,10 @@ def add_ros2_commands(sub: Any) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="roomhear", description="A robot that maps a room by ear.")
+    from roomhear_svc import __version__
+
+    p = Parser(prog="roomhear", description="A robot that maps a room by ear.")
+    p.add_argument("--version", action="version", version=f"roomhear {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     add_sim_commands(sub)
     add_ros2_commands(sub)
@@ -641,10 +823,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     de = sub.add_parser("demo", help="the main job: services up, a mission through them, the map, a picture")
     add_world_options(de)
-    de.add_argument("--planner", default="paper")
+    de.add_argument("--planner", default="paper", help=PLANNER_HELP)
     de.add_argument("--rig", help="rig file (default deploy/rigs/sim.toml)")
     de.add_argument("--listen", help="Zenoh endpoint (default: a free loopback port)")
-    de.add_argument("--out", default="out", help="directory for mission.json, map.json, map.png")
+    de.add_argument("--out", default="out", help="directory for mission.json, map.json, map.png, map.sqlite")
+    de.add_argument("--json", action="store_true", help="progress as the planner's JSON lines, not one line a stop")
     de.set_defaults(func=cmd_demo)
 
     ev = sub.add_parser("eval", help="Monte-Carlo evaluation of planners over a scenario")
@@ -653,12 +836,12 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d",
     )
-    ev.add_argument("--trials", type=int, default=100)
+    ev.add_argument("--trials", type=int, default=100, help="missions per planner, 1 to 1000000")
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--seed", type=int, default=0, help="the first trial's seed; trial k takes seed + k")
     ev.add_argument("--planner", default="paper,fast", help="comma-separated planners")
     ev.add_argument("--out", required=True, help="directory for summary.json, trials.jsonl, errors.png, steps.png")
-    ev.add_argument("--fidelity", choices=["rir", "sweep"], default="rir")
+    ev.add_argument("--fidelity", choices=["rir", "sweep"], default="rir", help="simulate every sweep, or the RIRs")
     ev.add_argument(
         "--closure",
         choices=("evidence", "walls", "paper"),
@@ -671,7 +854,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=cmd_eval)
 
     ro = sub.add_parser("router", help="run a Zenoh router for the robot's services")
-    ro.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    ro.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
     ro.add_argument("--config", help="a zenoh JSON5 config (TLS, access control), e.g. deploy/zenoh/router.json5")
     ro.set_defaults(func=cmd_router)
 
@@ -679,12 +862,15 @@ def build_parser() -> argparse.ArgumentParser:
         ("map", "print the current map (roomhear.map/2 JSON) from a running planner", cmd_map, 5.0),
         ("estop", "emergency stop: halt every axis until re-armed", cmd_estop, None),
         ("rearm", "re-arm after an emergency stop; a paused mission resumes", cmd_rearm, 30.0),
+        ("cancel", "end the running mission: motors stopped, its map kept", cmd_cancel, 10.0),
     ):
         c = sub.add_parser(name, help=what)  # one-shot clients of running services
         c.add_argument("--connect", required=True, help="Zenoh endpoint of the robot's router")
-        c.add_argument("--robot", default="rh1")
+        c.add_argument("--robot", default="rh1", help="the robot's name in the key expressions (roomhear up prints it)")
         if timeout is not None:
-            c.add_argument("--timeout", type=float, default=timeout)
+            c.add_argument("--timeout", type=float, default=timeout, help="seconds to wait for an answer")
+        if name == "cancel":
+            c.add_argument("--mission-id", help="the mission to end (default: the one running)")
         c.set_defaults(func=func)
 
     for name, what in (("driver", "run one driver service (base, arms or audio)"), ("world", "run the sim world")):
@@ -693,39 +879,47 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("planner", help="run the planner service", add_help=False)
     pl.set_defaults(func=None, service=True)
 
+    dv = sub.add_parser("devices", help="the sound devices, with their channels and rates (for a rig's [audio])")
+    dv.set_defaults(func=cmd_devices)
+
     lo = sub.add_parser("locate", help="walls seen from one stop, from your own recorded RIRs")
     lo.add_argument("--rirs", required=True, help="npz with rirs, mics, fs and optionally c, t0 (docs/locate.md)")
-    lo.add_argument("--out", help="write the result (roomhear.locate/1 JSON); default: print it")
+    lo.add_argument("--out", help="write the result (schema roomhear.locate/2, docs/locate.md); default: print it")
     lo.set_defaults(func=cmd_locate)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Every command ends here: its exit code, or one line on stderr saying what failed (errors.py)."""
+    import os
+
+    from roomhear_svc.errors import one_line
     from roomhear_svc.runtime import keep_freed_buffers
 
     keep_freed_buffers()
     parser = build_parser()
-    args, rest = parser.parse_known_args(argv)
-    if getattr(args, "service", False):
-        if args.command == "planner":
-            from roomhear_svc.planner_service import main as planner_main
-
-            return planner_main(rest)
-        return cmd_service(args, rest)
-    if rest:
-        parser.error(f"unrecognized arguments: {' '.join(rest)}")
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
-    from pydantic import ValidationError
-
+    args, rest = parser.parse_known_args(_negative_values(list(sys.argv[1:] if argv is None else argv)))
+    prog = f"roomhear {args.command}" if getattr(args, "command", None) else "roomhear"
     try:
+        if getattr(args, "service", False):
+            if args.command == "planner":
+                from roomhear_svc.planner_service import main as planner_main
+
+                return planner_main(rest)
+            return cmd_service(args, rest)
+        if rest:
+            parser.error(f"unrecognized arguments: {' '.join(rest)}")
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 0
         return int(args.func(args))
-    except ValidationError as exc:
-        print(f"roomhear: error: {option_error(exc)}", file=sys.stderr)
-        return 2
-    except (CliError, ValueError) as exc:
-        print(f"roomhear: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # the user sees one line; ROOMHEAR_DEBUG keeps the traceback
+        if os.environ.get("ROOMHEAR_DEBUG"):
+            raise
+        print(f"{prog}: error: {one_line(exc, args)}", file=sys.stderr)
         return 2
 
 

@@ -78,8 +78,28 @@ class RobotClient:
             return None
         return out
 
+    def cancel(self, mission_id: str | None = None) -> str:
+        """End that mission (default: the one running), its motors stopped; its id."""
+        if mission_id is None:
+            st = self.result()
+            if not MissionStatus(st["status"]).resumable:
+                raise ClientError(f"no mission is running (the last, {st['mission_id']}, is {st['status']})")
+            mission_id = str(st["mission_id"])
+        self._call(transport.key(self.robot, "planner", "cancel"), json.dumps({"mission_id": mission_id}).encode())
+        return mission_id
+
+    def world(self) -> dict[str, Any] | None:
+        """The options the running simulated world was made from (``sim/world``); None on a real rig."""
+        try:
+            out: dict[str, Any] = self._call(transport.key(self.robot, "sim", "world"), b"{}", 5.0)
+        except (transport.NoReply, transport.RemoteError):
+            return None
+        return out
+
     def run_mission(self, cfg: Any, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
         """Start a mission (a ``MissionConfig``), wait for its end, return its ``roomhear.mission/2`` result.
+
+        Ctrl-C while it runs cancels it (the motors stop) and returns its result so far, ``cancelled``.
 
         The planner publishes an ended status with the mission's last observation and again once the
         result is stored; from the first on the result is asked for every 5 ms (the planner says
@@ -105,7 +125,11 @@ class RobotClient:
             mid = start["mission_id"]
             if progress:
                 progress(f"mission {mid} started")
-            st = self._wait(mid, ended)
+            try:
+                st = self._wait(mid, ended)
+            except KeyboardInterrupt:  # Ctrl-C: the mission is this client's, so it ends with it
+                self.cancel(mid)
+                st = self._wait(mid, ended)
         finally:
             sub.undeclare()
         if st["result"] is None:

@@ -6,6 +6,7 @@ runs on in-process backends and on Zenoh proxies of driver services.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -29,7 +30,7 @@ from roomhear_svc.contracts.messages import (
 )
 from roomhear_svc.contracts.planner import Cluster, Confirmation, MapSnapshot, MapWall, MissionResult
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
-from roomhear_svc.contracts.status import MissionStatus
+from roomhear_svc.contracts.status import CANCELLED_REASON, MissionCancelled, MissionStatus
 from roomhear_svc.estimation import noise, transducer
 from roomhear_svc.estimation.array import DirectPath, array_fit, direct_paths, speed_of_sound
 from roomhear_svc.estimation.images import TrilaterationParams
@@ -312,6 +313,7 @@ def run_mission(
     log: MissionLog | None = None,
     journal: Callable[[MissionLog], None] | None = None,
     ledger: Callable[[Counters], None] | None = None,
+    cancel: threading.Event | None = None,
 ) -> dict[str, Any]:
     """Run a mission to its end and return the ``roomhear.mission/2`` result.
 
@@ -321,6 +323,9 @@ def run_mission(
     publishes the map there). ``log``: a mission to resume (replayed into a fresh
     planner); ``journal`` is called with the log before every move (the move's origin is
     in it), for persisting it; ``ledger`` with the counters after every arm setting measured.
+    ``cancel``: set, the mission ends before its next step (``MissionCancelled`` from a driver call
+    ends it at once); Ctrl-C ends it too. A cancelled mission stops its motors and returns what it
+    has, ``success: false``, ``reason: cancelled``.
     """
     t_start = time.process_time()
     planner = planner or make_planner(cfg)
@@ -332,25 +337,39 @@ def run_mission(
     for past in log.observations:  # a resumed mission: the planner as it was
         action = planner.observe(past)
     with ScanPipeline(acquirer, cfg, log.c_seen) as scans:
-        while not isinstance(action, Finish):  # ask the planner, command the drivers, feed back
-            obs: ScanResult | MoveResult
-            if isinstance(action, Scan):
-                obs = scan = scans.scan(action, base)
-                if progress:
-                    progress(stop_line(planner, scan, log.counters))
-            else:
-                assert isinstance(action, Move)
-                if action.arms_m is not None:
-                    acquirer.draw_in(action.arms_m)
-                obs = drive(base, action, log, cfg, journal)
-            action = planner.observe(obs)
-            log.observations.append(obs)
-            if observer:
-                observer(planner, log)
+        try:
+            while not isinstance(action, Finish):  # ask the planner, command the drivers, feed back
+                if cancel is not None and cancel.is_set():
+                    raise MissionCancelled(CANCELLED_REASON)
+                obs: ScanResult | MoveResult
+                if isinstance(action, Scan):
+                    obs = scan = scans.scan(action, base)
+                    if progress:
+                        progress(stop_line(planner, scan, log.counters))
+                else:
+                    assert isinstance(action, Move)
+                    if action.arms_m is not None:
+                        acquirer.draw_in(action.arms_m)
+                    obs = drive(base, action, log, cfg, journal)
+                action = planner.observe(obs)
+                log.observations.append(obs)
+                if observer:
+                    observer(planner, log)
+        except (MissionCancelled, KeyboardInterrupt):
+            halt(base, arms)
+            action = Finish(False, CANCELLED_REASON)
     elapsed = time.process_time() - t_start
     return build_result(
         planner, cfg, action, log.counters, log.trajectory, elapsed, truth, log.observations, scans.prm.c_m_s
     )
+
+
+def halt(base: Base, arms: Arms) -> None:
+    """Stop every motion, best effort: a cancelled mission leaves nothing moving (a driver that is
+    gone, or already told by the planner service, does not keep the mission from ending)."""
+    for device in (base, arms):
+        with contextlib.suppress(Exception):  # best effort, each device on its own
+            device.stop()
 
 
 def vertical_estimate(observations: list[Any], cfg: MissionConfig | None = None) -> dict[str, float | None]:
@@ -445,6 +464,7 @@ def map_snapshot(
         status=status,
         stops=len(planner.map.stops),
         measurements=k.measurements,
+        rig_time_s=k.rig_time_s,
         walls=map_walls(planner),
         corners=poly.corners.tolist() if poly is not None else [],
         dimensions=poly.sides.tolist() if poly is not None else [],

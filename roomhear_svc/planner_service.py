@@ -3,11 +3,12 @@
 Keys: ``roomhear/<robot>/planner/start`` (a MissionConfig -> ``{"mission_id"}``),
 ``roomhear/<robot>/planner/result`` (``{"mission_id"?}`` -> status and result),
 ``roomhear/<robot>/map`` (the current or last map, any time),
+``roomhear/<robot>/planner/cancel`` (``{"mission_id"}``: end that mission, motors stopped, map kept),
 ``roomhear/<robot>/rearm`` (after an emergency stop: re-arm every driver and
 resume), ``roomhear/<robot>/planner/safety`` (the robot's latch, a read),
 publication ``roomhear/<robot>/planner/progress``, liveliness
-``roomhear/<robot>/alive/planner``. ``start`` and ``rearm`` are commands: they
-act only on their exact key with a JSON object.
+``roomhear/<robot>/alive/planner``. ``start``, ``cancel`` and ``rearm`` are commands:
+they act only on their exact key with a JSON object.
 
 Faults (docs/reliability.md): a driver that dies or an emergency stop pauses
 the mission (status ``paused``, with ``paused_reason``) and every motion is
@@ -37,7 +38,7 @@ from typing import Any
 from roomhear_svc import transport
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.contracts import keys
-from roomhear_svc.contracts.messages import Ack, Empty, Rearm, ResultRequest, SafetyState
+from roomhear_svc.contracts.messages import Ack, Cancel, Empty, Rearm, ResultRequest, SafetyState
 from roomhear_svc.contracts.planner import MapSnapshot, MissionResult, Progress, ResultReply, StartReply
 from roomhear_svc.contracts.status import MissionStatus
 from roomhear_svc.estimation.array import DirectPath
@@ -46,6 +47,7 @@ from roomhear_svc.mission import Counters, MissionLog, map_snapshot, resumed_cou
 from roomhear_svc.planning.base import Planner
 from roomhear_svc.proxies import ArmsProxy, AudioProxy, BaseProxy
 from roomhear_svc.registry import make_planner
+from roomhear_svc.statelock import StateLock, held_by_parent
 from roomhear_svc.watch import DRIVERS, DriverWatch, MissionAborted, rearm_latest
 
 log = logging.getLogger("roomhear.planner")
@@ -95,6 +97,7 @@ class PlannerService:
             self._resume_unfinished()
         self.svc.serve("safety", self._safety)
         self.svc.serve("start", self._start, command=True)
+        self.svc.serve("cancel", self._cancel, command=True)
         self.svc.serve("result", self._result)
         self.svc.serve("map", self._map, key_expr=keys.map_(robot))
         self.svc.serve("rearm", self._rearm, key_expr=keys.rearm(robot), command=True)
@@ -115,9 +118,29 @@ class PlannerService:
                 raise transport.RemoteError("busy", f"mission {self._mission_id} is still running")
             mid = uuid.uuid4().hex[:12]
             self._mission_id = mid
+            self.watch.cancelled.clear()  # a cancel names its mission: an old one's flag goes
             self._thread = threading.Thread(target=self._run, args=(mid, cfg), name=f"mission-{mid}", daemon=True)
             self._thread.start()
         return StartReply(mission_id=mid).model_dump_json().encode()
+
+    def _cancel(self, payload: bytes) -> bytes:
+        """End the mission the request names: motors stopped now, the mission thread told (it ends at
+        its next wait, its result ``cancelled``, its map kept). Paused or running alike."""
+        req = Cancel.model_validate_json(payload)
+        with self._lock:
+            running = self._thread is not None and self._thread.is_alive()
+            if not running or self._mission_id != req.mission_id:
+                now = f"mission {self._mission_id} is running" if running else "no mission is running"
+                why = f"mission {req.mission_id} is not running ({now})"
+                raise transport.RemoteError("not_running", why, "mission_id")
+            self.watch.cancel()
+        alive = self.watch.alive()
+        for d in ("base", "arms"):  # stop now, not when the mission thread gets there
+            if d in alive:
+                with contextlib.suppress(Exception):
+                    transport.call_model(self.s, transport.key(self.robot, d, "stop"), Empty(), Ack, 2.0)
+        log.warning("mission %s cancelled", req.mission_id)
+        return Ack().model_dump_json().encode()
 
     def _result(self, payload: bytes) -> bytes:
         req = ResultRequest.model_validate_json(payload) if payload else ResultRequest()
@@ -239,6 +262,7 @@ class PlannerService:
         self._identity_checked.clear()
         with self._lock:
             self._mission_id = mid
+            self.watch.cancelled.clear()
             self._thread = threading.Thread(target=self._run, args=(mid, cfg, past), name=f"mission-{mid}", daemon=True)
             self._thread.start()
 
@@ -325,9 +349,10 @@ class PlannerService:
                 log=journey,
                 journal=journal,
                 ledger=lambda k: self.store.set_ledger(mid, asdict(k)),
+                cancel=self.watch.cancelled,
             )
             result["mission_id"] = mid
-            done = Counters(measurements=result["measurements"])
+            done = Counters(measurements=result["measurements"], rig_time_s=result["rig_time_s"])
             status = MissionStatus.ended(result["success"])
             snap = map_snapshot(planner, result["trajectory"], done, mid, status=status)
             snap = snap.model_copy(update={"height_m": result["height_m"]})
@@ -374,6 +399,7 @@ class PlannerService:
             stops=snap.stops,
             measurements=snap.measurements,
             walls=len(snap.walls),
+            rig_time_s=snap.rig_time_s,
             paused_reason=snap.paused_reason,
         )
         self.progress.put(news.model_dump_json().encode())
@@ -416,6 +442,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     rig = load_rig(args.rig)
     db = planner_db(rig, args.db)
+    # Under ``roomhear up`` the lock is up's; on its own (systemd), the planner takes it.
+    lock = StateLock(db, ", ".join(args.connect or rig.zenoh.connect)) if not held_by_parent(db) else None
+    if lock is not None:
+        lock.acquire()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -428,4 +458,6 @@ def main(argv: list[str] | None = None) -> int:
         svc = PlannerService(s, rig.robot, db, p.driver_timeout_s, p.pause_timeout_s, p.resume, rig_id(rig))
         stop.wait()
         svc.close()
+    if lock is not None:
+        lock.close()
     return 0

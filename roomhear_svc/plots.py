@@ -48,6 +48,16 @@ def plot_rirs(
     plt.close(fig)
 
 
+def verdict(result: dict) -> str:
+    """What a map's title says first when it is not a verified success: a picture is looked at
+    without its JSON, and a failed map drawn like a good one would be a confident wrong answer."""
+    if not result.get("success"):
+        return f"FAILED ({result.get('reason', 'no reason given')}): "
+    if result.get("verified") is False:
+        return "UNVERIFIED: "
+    return ""
+
+
 def plot_map(path: str, result: dict, title: str = "") -> None:
     """The map of a mission result: true room (if known), estimated walls and corners, the path, the clusters."""
     fig, ax = plt.subplots(figsize=(8, 7))
@@ -92,7 +102,7 @@ def plot_map(path: str, result: dict, title: str = "") -> None:
         true_h = (truth or {}).get("height_m")
         title += f"\nheight {result['height_m']:.3f} m" + (f" (true {true_h:.3f} m)" if true_h is not None else "")
         title += f", microphone plane {result['mic_height_m']:.3f} m above the floor"
-    ax.set_title(title)
+    ax.set_title(verdict(result) + title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -119,6 +119,10 @@ def config(
     certificate; a client connecting to a ``tls/`` endpoint without one takes ``$ROOMHEAR_TLS_DIR``'s
     (as ``$ROOMHEAR_TLS_ROLE``, default operator).
     """
+    for option, endpoints in (("connect", connect), ("listen", listen)):
+        for e in endpoints or []:
+            if (why := endpoint_problem(e, option == "listen")) is not None:
+                raise LinkError(f"--{option} {e}: {why}")
     cfg = zenoh.Config.from_file(extra) if extra else zenoh.Config()
     if tls is None and any(e.startswith("tls/") for e in connect or []):
         tls = Tls.from_env()
@@ -147,9 +151,50 @@ def config(
     return cfg
 
 
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+
+
+def endpoint_problem(endpoint: str, listen: bool = False) -> str | None:
+    """Why ``endpoint`` is not one this project's endpoints are (None: it is): checked before Zenoh
+    sees it, whose own message is a Rust location, not advice. A listener may take port 0 (any)."""
+    m = _ENDPOINT.match(endpoint)
+    if m is None:
+        if endpoint.startswith("unixsock-stream/"):
+            return None
+        return "not a Zenoh endpoint: the form is PROTOCOL/HOST:PORT, e.g. tcp/127.0.0.1:7447"
+    low = 0 if listen else 1
+    if not low <= int(m.group(3)) <= 65535:
+        return f"the port must be in [{low}, 65535], got {m.group(3)}"
+    return None
+
+
+class LinkError(ConnectionError):
+    """A session that could not be opened: nothing listens at the endpoint, or its port is taken."""
+
+
+def _link_failure(cfg: zenoh.Config, exc: Exception) -> LinkError:
+    text = str(exc)
+    try:
+        connect = json.loads(cfg.get_json("connect/endpoints"))
+    except Exception:  # a config we cannot read back: the message says less
+        connect = []
+    bound = re.search(r"bound to (\S+?):?\s*\[", text)
+    where = bound.group(1) if bound else "the listen endpoint"
+    if "Unable to connect" in text:
+        return LinkError(f"cannot connect to {', '.join(connect)}: nothing answers there (is `roomhear up` running?)")
+    if "Address already in use" in text:
+        return LinkError(f"cannot listen on {where}: the port is in use (another roomhear up? give another port)")
+    if "Cannot assign requested address" in text:
+        return LinkError(f"cannot listen on {where}: that address is not this machine's")
+    return LinkError(f"cannot open a Zenoh session: {text.split(' at /')[0]}")
+
+
 @contextmanager
 def session(cfg: zenoh.Config) -> Iterator[zenoh.Session]:
-    s = zenoh.open(cfg)
+    try:
+        s = zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise _link_failure(cfg, exc) from exc
     try:
         yield s
     finally:

@@ -16,6 +16,11 @@ A rig with ``[sim_audio]`` (deploy/rigs/sim-audio.toml) has a real audio backend
 on a simulated sound card: the world starts first, with a private audio server
 in a folder of its own and the room in the loop, and every child reaches that
 server (``audio_env``); the folder goes when ``up`` stops.
+
+The children die with ``up``: each runs in its own process group (a Ctrl-C in the terminal reaches
+``up`` alone, which stops them in order) with a parent-death signal (``up`` killed, even by
+SIGKILL, and the kernel sends every child SIGTERM). ``up`` holds the map database's lock
+(``statelock``): a second instance on the same state folder refuses to start.
 """
 
 from __future__ import annotations
@@ -31,14 +36,15 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from roomhear_svc import transport
-from roomhear_svc.contracts.rig import RigConfig, RigError, load_rig
+from roomhear_svc.contracts.rig import RigConfig, RigError, load_rig, planner_db
 from roomhear_svc.measurement.sweep import SweepConfig
+from roomhear_svc.statelock import StateLock
 from roomhear_svc.transport import wait_alive
 
 SERVICES = ("sim", "base", "arms", "audio", "planner")
@@ -146,6 +152,31 @@ def child_commands(
 
 
 _log = logging.getLogger("roomhear.up")
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent: int) -> Callable[[], None]:
+    """A child's first act (``preexec_fn``): SIGTERM when the thread that started it dies; exit at
+    once if that happened already (the parent died between fork and here)."""
+    import ctypes
+
+    try:
+        libc: Any = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        libc = None
+
+    def setup() -> None:
+        if libc is not None and sys.platform.startswith("linux"):
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return setup
+
+
+def spawn(cmd: list[str], env: Any) -> subprocess.Popen[bytes]:
+    """A child service: in a process group of its own, dying with ``up``."""
+    return subprocess.Popen(cmd, env=env, process_group=0, preexec_fn=_die_with_parent(os.getpid()))
 
 
 def log(msg: str) -> None:
@@ -166,6 +197,22 @@ def up(
     """``announce``: print the endpoint once up and a line once stopped (the ``roomhear up`` command's
     output; a caller that gets the endpoint itself, as ``running``'s may, can leave them out)."""
     stop = stop or threading.Event()
+    db = planner_db(rig, db)
+    with StateLock(db, endpoint):  # before anything starts: a second instance changes nothing
+        return _up(rig_path, rig, endpoint, world, audio, db, ready, stop, announce)
+
+
+def _up(
+    rig_path: str,
+    rig: RigConfig,
+    endpoint: str,
+    world: dict[str, Any] | None,
+    audio: dict[str, Any],
+    db: str,
+    ready: threading.Event | None,
+    stop: threading.Event,
+    announce: bool,
+) -> int:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
@@ -182,7 +229,7 @@ def up(
             # A sound card the audio driver opens must be there first: the world brings it.
             for wave in (["sim"], [n for n in cmds if n != "sim"]) if card else (list(cmds),):
                 for name in wave:
-                    procs[name] = subprocess.Popen(cmds[name], env=env)
+                    procs[name] = spawn(cmds[name], env)
                 missing = wait_up(s, rig.robot, {n: procs[n] for n in wave}, 60.0)
                 if missing:
                     dead = [f"{n} {describe_exit(procs[n].returncode)}" for n in missing if procs[n].poll() is not None]
@@ -233,7 +280,7 @@ def supervise(
             due[name] = now + delay
         for name, at in list(due.items()):
             if now >= at:
-                procs[name] = subprocess.Popen(cmds[name], env=env)
+                procs[name] = spawn(cmds[name], env)
                 sup[name].started = now
                 del due[name]
                 log(f"{name} restarted (pid {procs[name].pid})")

@@ -25,6 +25,7 @@ import zenoh
 from roomhear_svc.contracts import keys
 from roomhear_svc.contracts.latch import Latch
 from roomhear_svc.contracts.messages import Ack, Empty, Rearm, SafetyState
+from roomhear_svc.contracts.status import MissionCancelled
 from roomhear_svc.transport import NoReply, RemoteError, call_model
 
 T = TypeVar("T")
@@ -59,6 +60,7 @@ class DriverWatch:
         self._inflight: dict[str, set[zenoh.CancellationToken]] = {d: set() for d in drivers}
         self.latch = Latch(keys.verb(robot, "planner", "safety"), estopped)
         self.closed = False
+        self.cancelled = threading.Event()  # the mission's: set by a cancel, cleared when one starts
         self.events: list[tuple[float, str]] = []  # (monotonic time, what happened): for logs and tests
         self._live = session.liveliness().declare_subscriber(keys.alive(robot), self._on_alive, history=True)
         self._estop = session.declare_subscriber(keys.estop(robot), self._on_estop)
@@ -104,6 +106,17 @@ class DriverWatch:
             self.on_latch(False)
         return None
 
+    def cancel(self) -> None:
+        """End the mission now: its call in flight is cut and a pause it waits in ends
+        (``MissionCancelled`` where it waits)."""
+        with self._cond:
+            self.cancelled.set()
+            self.events.append((time.monotonic(), "cancelled"))
+            tokens = [t for toks in self._inflight.values() for t in toks]
+            self._cond.notify_all()
+        for tok in tokens:
+            tok.cancel()
+
     def alive(self) -> set[str]:
         with self._cond:
             return set(self._alive)
@@ -125,6 +138,8 @@ class DriverWatch:
         deadline = time.monotonic() + self.pause_timeout_s
         with self._cond:
             while (why := self._blocker()) is not None:
+                if self.cancelled.is_set():
+                    raise MissionCancelled("cancelled while paused")
                 if self.closed:
                     raise MissionAborted("the planner service is closing")
                 if time.monotonic() > deadline:
@@ -136,6 +151,8 @@ class DriverWatch:
     def call(self, driver: str, fn: Callable[[zenoh.CancellationToken], T]) -> T:
         """``fn(token)`` until it returns an answer of a driver that stayed alive through it."""
         while True:
+            if self.cancelled.is_set():
+                raise MissionCancelled("cancelled")
             if self.closed:
                 raise MissionAborted("the planner service is closing")
             self.wait_ready()
@@ -145,6 +162,10 @@ class DriverWatch:
             try:
                 return fn(tok)
             except NoReply:
+                if self.cancelled.is_set():  # cut by the cancel, not by a lost driver
+                    raise MissionCancelled("cancelled") from None
+                if self.closed:
+                    raise MissionAborted("the planner service is closing") from None
                 # The router drops a dead driver's queryable and its token together, but the two
                 # notices may arrive in either order: give the token a lease to go.
                 with self._cond:
@@ -162,9 +183,14 @@ class DriverWatch:
                     self._inflight[driver].discard(tok)
 
     def close(self) -> None:
+        """The service closes: the mission's call in flight is cut (it is repeated when the mission
+        resumes), so that stopping the planner does not wait for a measurement to end."""
         with self._cond:
             self.closed = True
+            tokens = [t for toks in self._inflight.values() for t in toks]
             self._cond.notify_all()
+        for tok in tokens:
+            tok.cancel()
         self._live.undeclare()
         self._estop.undeclare()
 

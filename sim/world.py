@@ -122,7 +122,9 @@ class World:
         else:
             xy = np.asarray(cfg.start, dtype=float)
             if not self.room.contains(xy[None], margin=self.config.footprint_radius_m + EXT_MIN_M)[0]:
-                raise ValueError(f"start: {tuple(xy)} is not inside the room with the robot's clearance")
+                raise ValueError(
+                    f"start: ({float(xy[0]):g}, {float(xy[1]):g}) m is not inside the room with the robot's clearance"
+                )
         heading = rng.uniform(0, 2 * np.pi) if cfg.heading_rad is None else float(cfg.heading_rad)
         self.pose = np.array([xy[0], xy[1], heading])
         self.start_pose = self.pose.copy()

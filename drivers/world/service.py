@@ -1,6 +1,6 @@
 """The world service: one simulated world for every sim backend of a multi-process run.
 
-Keys ``roomhear/<robot>/sim/<verb>``: ``move``, ``set_arms``, ``state``, ``render``, ``truth``.
+Keys ``roomhear/<robot>/sim/<verb>``: ``move``, ``set_arms``, ``state``, ``render``, ``truth``, ``world``.
 The payloads are internal to the simulator (docs/protocol.md lists them); only
 sim backends and reports use them.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -57,8 +58,12 @@ class SimRender(_Strict):
     sweeps: int = Field(1, ge=1, le=MAX_AVERAGES)
 
 
-def serve_world(session: Any, robot: str, world: World, card: RoomLoopProcess | None = None) -> Service:
-    """``card``: the room in the loop of a simulated sound card, told of every move before it is answered."""
+def serve_world(
+    session: Any, robot: str, world: World, card: RoomLoopProcess | None = None, options: dict[str, Any] | None = None
+) -> Service:
+    """``card``: the room in the loop of a simulated sound card, told of every move before it is answered.
+    ``options``: what the world was made from (``--world``), served at ``sim/world`` so that a client
+    joining a running robot plans for the world it runs, not for one its own defaults describe."""
     svc = Service(session, robot, "sim")
     lock = threading.Lock()  # one truth: the world's verbs run one at a time
 
@@ -118,8 +123,21 @@ def serve_world(session: Any, robot: str, world: World, card: RoomLoopProcess | 
         with lock:
             return json.dumps(world.truth()).encode()
 
+    made_of = json.dumps(options or {}).encode()
+
+    def world_options(_: bytes) -> bytes:
+        return made_of
+
     # move, set_arms and render change the world (render: its sweep count, which seeds the noise).
-    for verb, h in (("move", move), ("set_arms", set_arms), ("state", state), ("render", render), ("truth", truth)):
+    verbs: dict[str, Callable[[bytes], bytes | Answer]] = {
+        "move": move,
+        "set_arms": set_arms,
+        "state": state,
+        "render": render,
+        "truth": truth,
+        "world": world_options,
+    }
+    for verb, h in verbs.items():
         svc.serve(verb, h, command=verb in ("move", "set_arms", "render"))
     svc.alive()
     return svc
@@ -152,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tls-dir", help="connect with the world's certificate from this folder (make-certs.sh's)")
     ap.add_argument("--audio-card", help="a simulated sound card as JSON: folder and the room loop's options")
     args = ap.parse_args(argv)
-    world = create(json.loads(args.world))
+    options = json.loads(args.world)
+    world = create(options)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -169,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         tls = transport.Tls.of(args.tls_dir, "world")
         cfg = transport.config(args.mode, args.connect, args.listen, wait=True, tls=tls)
         s = stack.enter_context(transport.session(cfg))
-        svc = serve_world(s, args.robot, world, card)
+        svc = serve_world(s, args.robot, world, card, options)
         stop.wait()
         svc.close()
     return 0

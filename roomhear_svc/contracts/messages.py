@@ -245,6 +245,15 @@ class ResultRequest(Message):
     mission_id: str | None = Field(None, pattern=r"^[A-Za-z0-9_-]{1,64}$")
 
 
+class Cancel(Message):
+    """``planner/cancel``: end the mission named, its motors stopped and its map kept.
+
+    A cancel names its mission, as a re-arm names its latch: one meant for a mission that has ended
+    cannot end the next one."""
+
+    mission_id: str = Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")
+
+
 class OdometryFrame(Message):
     """``base/frame``: names the frame the odometry is in. A base whose odometry restarted (a CAN
     driver started again) is in a new frame, and a map made in the old one no longer fits it."""

@@ -52,6 +52,7 @@ class MapSnapshot(Wire):
     height_m: float | None = Field(None, description="floor to ceiling (3D); null in the flat world")
     stops: int = Field(description="stops made so far")
     measurements: int = Field(description="sweeps measured so far")
+    rig_time_s: float = Field(0.0, description="the rig's time so far (s, the rig-time model's)")
     walls: list[MapWall] = Field(description="the walls confirmed so far")
     corners: list[list[float]] = Field(description="the room polygon's corners, once closed")
     dimensions: list[float] = Field(description="the polygon's side lengths (m)")
@@ -138,6 +139,7 @@ class Progress(Wire):
     stops: int = Field(description="stops made so far")
     measurements: int = Field(description="sweeps measured so far")
     walls: int = Field(description="walls confirmed so far")
+    rig_time_s: float = Field(0.0, description="the rig's time so far (s, the rig-time model's)")
     paused_reason: str | None = Field(None, description="while paused: why")
 
 

@@ -28,3 +28,13 @@ class MissionStatus(StrEnum):
 
 
 RESUMABLE = frozenset({MissionStatus.RUNNING, MissionStatus.PAUSED, MissionStatus.INTERRUPTED})
+
+
+CANCELLED_REASON = "cancelled"
+
+
+class MissionCancelled(Exception):
+    """A mission ended on request (``planner/cancel``, Ctrl-C): its result says ``cancelled``.
+
+    Raised where the mission waits (a driver call, a pause) so that a cancel is not held up by a
+    measurement or an emergency stop; the mission loop turns it into its end, the map kept."""
