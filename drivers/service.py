@@ -383,8 +383,8 @@ def run(kind: str, rig: RigConfig, connect: list[str] | None, stop: threading.Ev
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="roomhear driver")
-    ap.add_argument("kind", choices=KINDS)
-    ap.add_argument("--rig", required=True)
+    ap.add_argument("kind", choices=KINDS, help="which driver")
+    ap.add_argument("--rig", required=True, help="the rig file: backends, CAN, audio (deploy/rigs/, docs/hardware.md)")
     ap.add_argument("--connect", action="append", help="Zenoh endpoint (overrides the rig file)")
     ap.add_argument("--options", default="{}", help="JSON merged over the rig file's backend options")
     ap.add_argument("--can-log", help="log every CAN frame to this file (.log or .asc)")

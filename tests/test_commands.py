@@ -33,7 +33,7 @@ pytestmark = pytest.mark.services
 
 # Every command the sim rig serves: planner, three drivers, the world.
 COMMANDS = (
-    ["planner/start", "rearm"]
+    ["planner/start", "planner/cancel", "rearm"]
     + [f"{d}/{v}" for d in ("base", "arms") for v in ("move", "stop", "rearm")]
     + ["audio/measure", "audio/rearm", "sim/move", "sim/set_arms", "sim/render"]
 )
