@@ -879,9 +879,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("planner", help="run the planner service", add_help=False)
     pl.set_defaults(func=None, service=True)
 
-    dv = sub.add_parser("devices", help="the sound devices, with their channels and rates (for a rig's [audio])")
-    dv.set_defaults(func=cmd_devices)
-
+    sub.add_parser("devices", help="the sound devices, channels and rates").set_defaults(func=cmd_devices)
     lo = sub.add_parser("locate", help="walls seen from one stop, from your own recorded RIRs")
     lo.add_argument("--rirs", required=True, help="npz with rirs, mics, fs and optionally c, t0 (docs/locate.md)")
     lo.add_argument("--out", help="write the result (schema roomhear.locate/2, docs/locate.md); default: print it")
@@ -892,6 +890,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Every command ends here: its exit code, or one line on stderr saying what failed (errors.py)."""
     import os
+
+    from pydantic import ValidationError
 
     from roomhear_svc.errors import one_line
     from roomhear_svc.runtime import keep_freed_buffers
@@ -916,6 +916,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except ValidationError as exc:
+        print(f"{prog}: error: {option_error(exc)}", file=sys.stderr)
+        return 2
     except Exception as exc:  # the user sees one line; ROOMHEAR_DEBUG keeps the traceback
         if os.environ.get("ROOMHEAR_DEBUG"):
             raise

@@ -45,9 +45,8 @@ def one_line(exc: BaseException, args: Any = None) -> str:
         text = str(exc)
         return text if text.startswith("--rig") else f"--rig: {text}"
     if isinstance(exc, ValidationError):
-        from roomhear_svc.cli import option_error
-
-        return option_error(exc)
+        e = exc.errors()[0]
+        return f"{'.'.join(str(p) for p in e.get('loc', ()))}: {e.get('msg')}"
     if isinstance(exc, ModuleNotFoundError):
         extra = {"can": "rig", "sounddevice": "rig", "foxglove": "viz", "rosbags": "viz", "mcap": "viz"}
         name = (exc.name or "").split(".")[0]

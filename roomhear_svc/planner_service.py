@@ -297,8 +297,7 @@ class PlannerService:
         arms = ArmsProxy(self.s, self.robot, self.timeout_s, self.watch)
         audio = AudioProxy(self.s, self.robot, self.timeout_s, self.watch)
         audio.lease = self.lease
-        resumed = past is not None
-        if past is None:
+        if (resumed := past is not None) is False:
             first = map_snapshot(planner, [], Counters(), mid)
             self.store.begin(mid, cfg.model_dump(mode="json"), first.stored(), {"rig": self.rig_id, "frame": None})
             self._publish(first)

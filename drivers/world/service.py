@@ -129,14 +129,8 @@ def serve_world(
         return made_of
 
     # move, set_arms and render change the world (render: its sweep count, which seeds the noise).
-    verbs: dict[str, Callable[[bytes], bytes | Answer]] = {
-        "move": move,
-        "set_arms": set_arms,
-        "state": state,
-        "render": render,
-        "truth": truth,
-        "world": world_options,
-    }
+    verbs: dict[str, Callable[[bytes], bytes | Answer]] = dict(move=move, set_arms=set_arms, state=state)
+    verbs |= {"render": render, "truth": truth, "world": world_options}
     for verb, h in verbs.items():
         svc.serve(verb, h, command=verb in ("move", "set_arms", "render"))
     svc.alive()
