@@ -144,9 +144,7 @@ def test_failures_a_user_can_cause_are_one_line_each(robot, tmp_path):
 
 @pytest.mark.services
 def test_a_second_mission_while_one_runs_says_how_to_cancel_it(robot):
-    first = subprocess.Popen(
-        [*ROOMHEAR, "mission", "--connect", robot.endpoint, "--seed", "2"], stdout=subprocess.PIPE, text=True, cwd=ROOT
-    )
+    first = start("mission", "--connect", robot.endpoint, "--seed", "2")
     try:
         assert first.stdout is not None
         first.stdout.readline()  # started
@@ -181,6 +179,11 @@ def test_an_audio_device_that_is_not_there_is_one_line(robot):
 
 
 # --- 3. cancel ---------------------------------------------------------------------------------------
+def start(*args: str) -> subprocess.Popen[str]:
+    """A ``roomhear`` command left running, its output piped (to read its progress as it comes)."""
+    return subprocess.Popen([*ROOMHEAR, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
 def wait_for_stop_lines(p: subprocess.Popen[str], n: int) -> list[str]:
     """Read the mission's progress until it says stop ``n``."""
     assert p.stdout is not None
@@ -195,13 +198,7 @@ def wait_for_stop_lines(p: subprocess.Popen[str], n: int) -> list[str]:
 @pytest.mark.services
 @pytest.mark.slow
 def test_cancel_ends_the_mission_stops_the_robot_and_keeps_the_map(robot):
-    m = subprocess.Popen(
-        [*ROOMHEAR, "mission", "--connect", robot.endpoint, "--seed", "3"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
+    m = start("mission", "--connect", robot.endpoint, "--seed", "3")
     wait_for_stop_lines(m, 2)
     c = cli("cancel", "--connect", robot.endpoint)
     assert c.returncode == 0 and "cancelled" in c.stdout, c.stdout + c.stderr
@@ -223,13 +220,7 @@ def test_cancel_ends_the_mission_stops_the_robot_and_keeps_the_map(robot):
 @pytest.mark.services
 @pytest.mark.slow
 def test_ctrl_c_on_a_client_cancels_its_mission(robot):
-    m = subprocess.Popen(
-        [*ROOMHEAR, "mission", "--connect", robot.endpoint, "--seed", "4"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
+    m = start("mission", "--connect", robot.endpoint, "--seed", "4")
     wait_for_stop_lines(m, 1)
     m.send_signal(signal.SIGINT)
     out, err = m.communicate(timeout=60)
@@ -243,13 +234,7 @@ def test_ctrl_c_on_a_client_cancels_its_mission(robot):
 @pytest.mark.slow
 def test_ctrl_c_on_an_in_process_mission_writes_what_it_has(tmp_path):
     out = tmp_path / "res.json"
-    m = subprocess.Popen(
-        [*ROOMHEAR, "mission", "--room", "6x5", "--seed", "2", "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
+    m = start("mission", "--room", "6x5", "--seed", "2", "--out", str(out))
     wait_for_stop_lines(m, 2)
     m.send_signal(signal.SIGINT)
     _, err = m.communicate(timeout=60)
@@ -338,9 +323,7 @@ def test_a_failed_mission_s_picture_says_so(tmp_path):
 def test_up_stopped_mid_mission_stops_every_service(robot):
     """The module's last test: it stops the module's robot."""
     up = robot
-    m = subprocess.Popen(
-        [*ROOMHEAR, "mission", "--connect", up.endpoint, "--seed", "2"], stdout=subprocess.PIPE, text=True, cwd=ROOT
-    )
+    m = start("mission", "--connect", up.endpoint, "--seed", "2")
     try:
         wait_for_stop_lines(m, 1)
         took = up.stop()
