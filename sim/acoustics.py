@@ -47,6 +47,7 @@ def absorption(room: Room) -> float:
 
 _HALF = PULSE_TAPS // 2
 _J = np.arange(PULSE_TAPS) - _HALF
+_BLOCK_TAPS = 1 << 22  # taps summed at once: 32 MB a block for values, as many for indices
 _TAPER = np.hanning(PULSE_TAPS) * -np.where(_J % 2 == 0, 1.0, -1.0) / np.pi
 
 
@@ -56,16 +57,24 @@ def _pulses(n_mics: int, n: int, delays: np.ndarray, amps: np.ndarray) -> np.nda
     The window sits on the integer grid as in pyroomacoustics, so both engines
     produce sample-identical early arrivals. ``sin(pi (j - f)) = -(-1)^j sin(pi f)``
     gives all 81 taps of a pulse from one sine. Pulses are written into a buffer
-    padded by a pulse length on each side, so none needs clipping.
+    padded by a pulse length on each side, so none needs clipping. The images are
+    summed a block at a time so that a long render holds one block's taps, not all
+    of them (0.5 s of a 6x5x3 room has some 10^6 pulses: 1.9 GB at once).
     """
-    ip = np.floor(delays).astype(np.int64)
-    frac = np.maximum(delays - ip, 1e-9)
-    keep = (ip > -_HALF) & (ip < n + _HALF)
-    vals = (np.where(keep, amps, 0.0) * np.sin(np.pi * frac))[..., None] * _TAPER / (_J - frac[..., None])
+    delays = np.broadcast_to(delays, (n_mics, delays.shape[-1]))
+    amps = np.broadcast_to(amps, delays.shape)
     width = n + 2 * PULSE_TAPS
-    idx = np.clip(ip, -_HALF, n + _HALF)[..., None] + (_J + PULSE_TAPS) + (np.arange(n_mics) * width)[:, None, None]
     buf = np.zeros(n_mics * width)
-    np.add.at(buf, idx.reshape(-1), vals.reshape(-1))
+    rows = (np.arange(n_mics) * width)[:, None, None] + _J + PULSE_TAPS
+    step = max(1, _BLOCK_TAPS // (n_mics * PULSE_TAPS))
+    for k in range(0, delays.shape[1], step):
+        d, a = delays[:, k : k + step], amps[:, k : k + step]
+        ip = np.floor(d).astype(np.int64)
+        frac = np.maximum(d - ip, 1e-9)
+        keep = (ip > -_HALF) & (ip < n + _HALF)
+        vals = (np.where(keep, a, 0.0) * np.sin(np.pi * frac))[..., None] * _TAPER / (_J - frac[..., None])
+        idx = np.clip(ip, -_HALF, n + _HALF)[..., None] + rows
+        buf += np.bincount(idx.reshape(-1), vals.reshape(-1), minlength=buf.size)
     return buf.reshape(n_mics, width)[:, PULSE_TAPS : PULSE_TAPS + n].copy()
 
 
@@ -105,32 +114,33 @@ def tail_images(
     return pos, np.sqrt(1.0 - alpha) ** refl
 
 
-RENDER_BUDGET_BYTES = 1 << 30  # what one render may hold: a 6x5x3 room to 0.4 s, a 6x5 plan past the 2 s limit
-_BYTES_PER_TAP = 24  # a pulse tap's value, its index and the sum's temporaries (measured: 0.98 GB at 0.4 s 3D)
+RENDER_BUDGET_PULSES = 1 << 22  # what one render may sum: 0.8 s of a 6x5x3 room (some 6 s of CPU), 2D past 2 s
 
 
 class RenderTooLong(ValueError):
-    """A render whose images would not fit the memory budget; the message names ``duration_s``."""
+    """A render whose images would hold the world too long; the message names ``duration_s``."""
 
 
-def render_bytes(room: Room, duration_s: float, n_mics: int) -> float:
-    """What a render holds at its peak: every image within ``c * duration_s`` (one per room area in
-    the plane, per room volume in 3D, as the tail draws them), an 81-tap pulse at each microphone."""
+def render_pulses(room: Room, duration_s: float, n_mics: int) -> float:
+    """The pulses a render sums: every image within ``c * duration_s`` (one per room area in the
+    plane, per room volume in 3D, as the tail draws them) at each microphone. Its memory is bounded
+    by ``_pulses``' blocks; its time (about 2 us a pulse here) is what the budget bounds."""
     r = room.c * duration_s
     images = 4.0 / 3.0 * np.pi * r**3 / room.volume if room.is_3d else np.pi * r**2 / room.area
-    return float(images * n_mics * PULSE_TAPS * _BYTES_PER_TAP)
+    return float(images * n_mics)
 
 
-def check_render(room: Room, duration_s: float, n_mics: int, budget: float = RENDER_BUDGET_BYTES) -> None:
+def check_render(room: Room, duration_s: float, n_mics: int, budget: float = RENDER_BUDGET_PULSES) -> None:
     """Refuse, before anything is allocated, a render beyond the budget (cubic in the length in 3D:
-    2 s of a 6x5x3 room would take some 36 GiB and the world's lock for half a minute)."""
-    need = render_bytes(room, duration_s, n_mics)
+    2 s of a 6x5x3 room is 6e7 pulses, which held the world's lock for minutes and, before renders
+    were summed in blocks, 36 GiB)."""
+    need = render_pulses(room, duration_s, n_mics)
     if need <= budget:
         return
     longest = duration_s * (budget / need) ** (1 / 3 if room.is_3d else 1 / 2)
     raise RenderTooLong(
-        f"duration_s: {duration_s:g} s of this room's RIRs would take {need / 2**30:.1f} GiB to render; "
-        f"at most {np.floor(longest * 1000) / 1000:g} s here (a {budget / 2**30:g} GiB budget)"
+        f"duration_s: {duration_s:g} s of this room's RIRs would sum {need:.2g} pulses; "
+        f"at most {np.floor(longest * 1000) / 1000:g} s here (a budget of {budget:.2g} pulses a render)"
     )
 
 

@@ -192,14 +192,18 @@ def test_a_driver_that_cannot_learn_the_latch_starts_latched_unseen_until_the_pl
         world_svc.close()
 
 
-def test_a_render_beyond_the_memory_budget_is_refused_at_once_naming_the_field(net):
-    """2 s of a 6x5x3 room's RIRs used to allocate some 36 GiB and hold the world's lock for 14-25 s."""
+def test_a_render_beyond_the_budget_is_refused_at_once_naming_the_field(net):
+    """2 s of a 6x5x3 room's RIRs used to allocate some 36 GiB and hold the world's lock for 14-25 s;
+    the room in the loop's 0.5 s (sim.room_loop) must stay within the budget (CI's audio tests found
+    a 1 GiB memory budget refusing it)."""
+    import re
     import resource
 
     from drivers.audio.backends.sim import SimAudio, SimAudioOptions
     from drivers.service import handlers
     from drivers.world.service import serve_world
     from roomhear_svc.contracts.lifecycle import bring_up
+    from sim.room_loop import LoopOptions
     from sim.world import create as create_world
 
     server, client, _ = net
@@ -210,7 +214,9 @@ def test_a_render_beyond_the_memory_budget_is_refused_at_once_naming_the_field(n
         t0 = time.monotonic()
         e = error_of(client, "roomhear/rh1/sim/render", b'{"duration_s": 2.0}')
         assert time.monotonic() - t0 < 2.0
-        assert e.code == "invalid_request" and e.field == "duration_s" and "at most 0.4" in e.message, e
+        assert e.code == "invalid_request" and e.field == "duration_s", e
+        longest = float(re.search(r"at most ([0-9.]+) s", e.message).group(1))
+        assert LoopOptions().rir_length_s <= longest < 2.0, e.message
         assert world.renders == 0
         assert len(transport.call_full(client, "roomhear/rh1/sim/render", b'{"duration_s": 0.05}', 10.0).data) > 0
         audio = SimAudio(world, SimAudioOptions(fidelity="rir"))  # the driver's own verb names its own field
