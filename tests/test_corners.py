@@ -285,7 +285,10 @@ def pentagon_walls() -> list[Wall]:
     for a, b in zip(PENTAGON, np.roll(PENTAGON, -1, axis=0), strict=True):
         t = (b - a) / np.linalg.norm(b - a)
         n = np.array([t[1], -t[0]])  # outward
-        walls.append(canonical(n, float(n @ a)))
+        off = float(n @ a)
+        # two walls pass through the origin (a corner): their offset is 0 give or take rounding, whose sign
+        # would flip ``canonical``'s normal inwards (it did, -5.6e-17 on numpy 2.4); the outward one is known
+        walls.append(canonical(n, off) if abs(off) > 1e-9 else Wall(math.atan2(n[1], n[0]), 0.0))
     return walls
 
 
