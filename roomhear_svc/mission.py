@@ -293,10 +293,12 @@ def drive(
 
 
 def stop_line(planner: Planner, obs: ScanResult, k: Counters) -> str:
+    """The progress line of a scan the planner has taken in: a line saying stop n means a result written
+    from then on, a cancelled one too, holds n stops (it was printed before, and a Ctrl-C between the two
+    wrote one stop fewer than the line had said)."""
     m, pose = planner.map, obs.pose
-    number = len(m.stops) + (0 if m.stops and np.allclose(m.stops[-1], pose) else 1)
     return (
-        f"stop {number:4d}  pose ({pose[0]:+.2f}, {pose[1]:+.2f}) m  ext {obs.extension_m:.2f} m  "
+        f"stop {len(m.stops):4d}  pose ({pose[0]:+.2f}, {pose[1]:+.2f}) m  ext {obs.extension_m:.2f} m  "
         f"clusters {len(obs.analysis.clusters):3d}  walls {len(m.confirmed)}  sweeps {k.measurements}"
     )
 
@@ -343,9 +345,7 @@ def run_mission(
                     raise MissionCancelled(CANCELLED_REASON)
                 obs: ScanResult | MoveResult
                 if isinstance(action, Scan):
-                    obs = scan = scans.scan(action, base)
-                    if progress:
-                        progress(stop_line(planner, scan, log.counters))
+                    obs = scans.scan(action, base)
                 else:
                     assert isinstance(action, Move)
                     if action.arms_m is not None:
@@ -353,6 +353,8 @@ def run_mission(
                     obs = drive(base, action, log, cfg, journal)
                 action = planner.observe(obs)
                 log.observations.append(obs)
+                if progress and isinstance(obs, ScanResult):
+                    progress(stop_line(planner, obs, log.counters))
                 if observer:
                     observer(planner, log)
         except (MissionCancelled, KeyboardInterrupt):
