@@ -658,9 +658,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         de, sp, he = st["dimension_error_cm"], st["stops"], st["height_error_cm"]
         p95 = de["p95"] if de["p95"] is not None else float("nan")
         height = f"; height error p95 {he['p95']:.4f} cm" if he["p95"] is not None else ""
+        vs = st.get("verification_stops", {}).get("median")
+        verified = f" ({vs:g} of them verifying, median)" if vs is not None else ""
         print(
             f"{p}: success {st['success_rate'] * 100:.1f} % of {st['trials']}; dimension error p95 {p95:.4f} cm"
-            f"{height}; stops median {sp['median']}, p95 {sp['p95']}"
+            f"{height}; stops median {sp['median']}, p95 {sp['p95']}{verified}; "
+            f"wrong successes {st['wrong_successes']}"
         )
     print(f"wrote {Path(args.out) / 'summary.json'}, errors.png, steps.png")
     return 0

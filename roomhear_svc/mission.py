@@ -416,6 +416,7 @@ def build_result(
         planner=cfg.planner,
         seed=cfg.seed,
         stops=len(m.stops),
+        verification_stops=m.verification_stops,
         measurements=k.measurements,
         path_length_m=k.path_length_m,
         contacts=k.contacts,

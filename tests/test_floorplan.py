@@ -13,9 +13,10 @@ from roomhear_svc.inprocess import sim_rig
 from roomhear_svc.mission import run_mission
 from roomhear_svc.planning.base import Finish, Heard, Move, clearance
 from roomhear_svc.planning.corners import chain_bounces, sure_bounces, unheard_stretches
-from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track, corner_key
+from roomhear_svc.planning.fast import CONTACT_SLACK_M, CORNER_TRIES, FastPlanner, Track
 from roomhear_svc.planning.floorplan import inside_clear
-from roomhear_svc.planning.paper import CORNER_STOPS, PaperPlanner
+from roomhear_svc.planning.paper import PaperPlanner
+from roomhear_svc.planning.verify import VERIFY_TRIES, corner_key
 
 L_ROOM = {"corners": [[0, 0], [6, 0], [6, 3], [3.2, 3], [3.2, 5], [0, 5]]}
 
@@ -399,12 +400,22 @@ def paper_box(near_corners: bool, closure: str = "evidence") -> PaperPlanner:
 
 def test_the_paper_planner_says_success_only_when_the_echoes_show_every_corner_unless_told_the_papers_rule():
     """Theorem 1 closes an L room as its bounding rectangle: by default the paper planner needs each
-    corner shown reached by both its walls; ``closure = "paper"`` is the rule as the paper wrote it."""
+    corner shown reached by both its walls, and goes in front of each corner not shown (``VERIFY_TRIES``
+    times, nearest first) before it says which are open; ``closure = "paper"`` is the rule as the paper
+    wrote it."""
     assert paper_box(near_corners=True)._closed(paper_box(True).map.polygon).success
     open_box = paper_box(near_corners=False)
-    for _ in range(CORNER_STOPS):  # a random move and a stop more, to hear the corners from elsewhere
-        assert isinstance(open_box._closed(open_box.map.polygon), Move)
-    done = open_box._closed(open_box.map.polygon)
+    poly = open_box.map.polygon
+    gone_to = []
+    for _ in range(4 * VERIFY_TRIES):
+        move = open_box._closed(poly)
+        assert isinstance(move, Move) and open_box.goal is not None and open_box.verifying
+        corner = open_box.goal.corner
+        gone_to.append(corner_key(corner))
+        way = np.array([move.dx_m, move.dy_m])
+        assert way @ corner / (np.linalg.norm(way) * np.linalg.norm(corner)) > 0.99  # from the middle, to it
+    assert sorted(gone_to) == sorted(corner_key(c) for c in poly.corners for _ in range(VERIFY_TRIES))
+    done = open_box._closed(poly)
     assert isinstance(done, Finish)
     assert not done.success and done.reason.startswith("room not closed: corners at ")
     seen = paper_box(near_corners=False)

@@ -49,10 +49,13 @@ def test_paper_planner_maps_the_6x5_room_to_a_centimetre(seed):
     ids=["trapezoid", "pentagon"],
 )
 def test_polygon_rooms_end_with_every_corner_within_2_cm(corners):
-    """The paper planner as the paper wrote it (``closure = "paper"``): by default it also needs every corner
-    shown reached by both its walls, which its walks along the walls here leave unshown, and it says so."""
-    res, world = mission({"corners": corners}, 1, closure="paper")
+    """The paper planner under the default closure: a success needs every corner shown reached by both its
+    walls, which its walks along the walls leave unshown (the pentagon's ended a failure, every wall right to
+    0.003 cm); the mission's verification takes it in front of those corners, stops counted apart."""
+    res, world = mission({"corners": corners}, 1)
     assert res["success"], res["reason"]
+    assert "every corner heard reached by both its walls" in res["reason"]
+    assert 0 <= res["verification_stops"] < res["stops"]
     err = res["errors"]
     assert err["shape_correct"] and err["walls_found"] == len(corners)
     assert err["max_corner_error_m"] < 0.02

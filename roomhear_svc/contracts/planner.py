@@ -88,6 +88,11 @@ class MissionResult(Wire):
     planner: str = Field(description="the planner's name")
     seed: int = Field(description="the mission's seed")
     stops: int = Field(description="stops made")
+    verification_stops: int = Field(
+        0,
+        description="of the stops, those made after the walls closed a polygon, for the evidence the closure "
+        "rule asks (corners to show, stretches to hear)",
+    )
     measurements: int = Field(description="sweeps measured")
     path_length_m: float = Field(description="distance the base travelled (m)")
     contacts: int = Field(description="moves that ended against something")

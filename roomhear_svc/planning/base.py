@@ -92,6 +92,7 @@ class MapState:
     stops: list[np.ndarray] = field(default_factory=list)  # pose of each stop
     clusters: list[tuple[int, np.ndarray, int]] = field(default_factory=list)  # (stop, image in start frame, support)
     strays: list[Wall] = field(default_factory=list)  # candidates listened for again and not heard: not walls
+    verification_stops: int = 0  # of the stops, those made after the walls closed, for the closure's evidence
 
     def walls(self) -> list[Wall]:
         return [c.wall for c in self.confirmed]

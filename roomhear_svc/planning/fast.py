@@ -102,6 +102,7 @@ from roomhear_svc.planning.floorplan import (
     reflex_listening_points,
     route,
 )
+from roomhear_svc.planning.verify import corner_key
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this puts microphones where others were
@@ -144,11 +145,6 @@ DRIFT_SIGMAS = 3.0  # a young wall alone may correct the pose by up to this many
 
 
 Goal = tuple[tuple[int, int], np.ndarray, float]  # a corner's key, where to listen for it, how far it was
-
-
-def corner_key(p: np.ndarray) -> tuple[int, int]:
-    """A corner, to 5 cm: the same corner from one polygon to the next."""
-    return round(float(p[0]) * 20), round(float(p[1]) * 20)
 
 
 def _left(poly: Polygon, k: int) -> np.ndarray:
@@ -265,6 +261,7 @@ class FastPlanner:
         self.listened_m = 0.0  # ... at the last stop
         self.stop_no = 0
         self.new_stop = True
+        self.verifying = False  # the next stop is one the closure rule asked for (counted apart)
         self.batches = 0
         self.turret_deg = 0.0  # the last orientation asked for: where the next batch starts from
         self.configs: list[ConfigCandidates] = []
@@ -350,6 +347,7 @@ class FastPlanner:
             self.listened_m = self.driven_m
             self.since_progress += 1
             self.map.stops.append(self.pose.copy())
+            self.map.verification_stops += self.verifying
             self.new_stop, self.batches, self.configs, self.last = False, 0, [], []
         self.batches += 1
         self.configs.extend(obs.analysis.configs)
@@ -394,6 +392,7 @@ class FastPlanner:
         if self.tight:
             self.tight_places.append(self.pose[:2].copy())
         self.tight = False
+        self.verifying = False
         if self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
             corner = self._corner_to_check()
             if corner is None:
@@ -413,7 +412,7 @@ class FastPlanner:
                     n = len(self.map.confirmed)
                     args = (self.map.polygon, self.map.examined, self.places, self.images, n)
                     return Finish(False, not_closed_reason(unresolved, *args))
-            self.goal = corner
+            self.goal, self.verifying = corner, True  # the next stop is for the closure's evidence
         elif self.map.polygon is not None:
             self.goal = self._corner_ahead()
             if self.goal is None:

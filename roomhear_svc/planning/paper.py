@@ -19,11 +19,15 @@
 - Not the paper's: by default (``closure = "evidence"``) the closed polygon is a
   success only if the echoes heard show each corner reached by both its walls,
   and no wall is heard beyond it as a wall is confirmed (a T's stem, through its
-  bar's wall); a corner not yet shown gets ``CORNER_STOPS`` stops more, each
-  after a random move (a corner's echo shows it only from two places apart
-  across its walls), then the mission ends ``success: false`` naming what is
-  open (an L room closes as its bounding rectangle under Theorem 1). ``closure = "paper"`` keeps the
-  rule as written, for the reproduction.
+  bar's wall). The paper's search looks for walls, never for corners, so a
+  corner not yet shown is verified as any planner's would be (``verify``): the
+  robot drives in front of it and listens there, ``VERIFY_TRIES`` times per
+  corner, nearest first; these stops are counted apart (``verification_stops``).
+  A corner still not shown ends the mission ``success: false`` naming what is
+  open (an L room closes as its bounding rectangle under Theorem 1). It was a
+  few random moves before: a pentagon with every wall right to 0.003 cm ended
+  as a failure. ``closure = "paper"`` keeps the rule as written, for the
+  reproduction.
 """
 
 from __future__ import annotations
@@ -57,6 +61,7 @@ from roomhear_svc.planning.base import (
     reach,
     stop_images,
 )
+from roomhear_svc.planning.base import clearance as clearance_of
 from roomhear_svc.planning.corners import (
     beyond_reason,
     corners_unreached,
@@ -64,8 +69,7 @@ from roomhear_svc.planning.corners import (
     unreached_reason,
     walls_beyond,
 )
-
-CORNER_STOPS = 3  # random moves after Theorem 1 closed the room, for corners the echoes do not show yet
+from roomhear_svc.planning.verify import CornerGoal, CornerKey, corner_goal, step_toward
 
 
 class PaperPlanner:
@@ -89,7 +93,9 @@ class PaperPlanner:
         self.places: list[np.ndarray] = []  # where each stop's images were heard from ...
         self.images: list[np.ndarray] = []  # ... and its images (start frame), for the corners' own echoes
         self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
-        self.corner_stops = 0  # stops since Theorem 1 closed the room with corners not shown
+        self.verifying = False  # Theorem 1 closed the room with corners the echoes do not show yet
+        self.goal: CornerGoal | None = None  # ... the one being gone to
+        self.goal_tries: dict[CornerKey, int] = {}  # ... arrivals in front of each
 
     # --- protocol ---------------------------------------------------------------------
     def start(self) -> Action:
@@ -98,6 +104,10 @@ class PaperPlanner:
     def observe(self, obs: Observation) -> Action:
         if isinstance(obs, MoveResult):
             self.pose = obs.pose
+            if self.goal is not None and not obs.contact and self.map.polygon is not None:
+                step = step_toward(self.pose, self.goal.point, self.map.polygon, self.cfg)
+                if step is not None:  # on the way to a corner: no stop until there
+                    return step
             self.new_stop = True
             if self.stop_no >= self.cfg.max_stops:
                 budget = f"step budget: {self.cfg.max_stops} stops without closing the room"
@@ -112,13 +122,15 @@ class PaperPlanner:
             self.stop_no += 1
             self.since_progress += 1
             self.map.stops.append(obs.pose.copy())
+            self.map.verification_stops += self.verifying
             self.new_stop = False
             self.tries_here = 1
         else:
             self.tries_here += 1
         cands = self._candidates(obs)
-        if self.corner_stops and self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
+        if self.verifying and self.map.polygon is not None and not self.map.open_candidates(*self._tols()):
             return self._closed(self.map.polygon)
+        self.verifying, self.goal = False, None  # a wall heard cutting the polygon: the search goes on
         if not self.chain:
             return self._begin(cands)
         reported = cands[0] if cands else None
@@ -158,9 +170,8 @@ class PaperPlanner:
         """Theorem 1 closed the polygon. The paper calls that a success; in a room that is not convex it
         may be the bounding box of an L, so by default the evidence must also show every corner reached
         by both its walls (``corners_unreached``), and no wall be heard beyond it as a wall is confirmed
-        (``walls_beyond``), or the mission ends unresolved, naming what is open: for corners alone, after
-        ``CORNER_STOPS`` stops more (from a random move each: a corner heard from one place, or from
-        places along one wall, is shown from a second place across it)."""
+        (``walls_beyond``), or the mission ends unresolved, naming what is open. For corners alone, the
+        robot first listens in front of each (``verify.corner_goal``) until its tries are spent."""
         closed = "room closed: every wall meets two others (Theorem 1)"
         if self.cfg.closure == "paper":
             return self._finish(True, closed)
@@ -168,9 +179,13 @@ class PaperPlanner:
         beyond = walls_beyond(poly, self.heard, self.places, self.loud)
         if not open_corners and not beyond:
             return self._finish(True, closed + ", every corner heard reached by both its walls")
-        if open_corners and not beyond and self.corner_stops < CORNER_STOPS:
-            self.corner_stops += 1
-            return self._random_move()
+        if open_corners and not beyond:
+            goal = corner_goal(poly, open_corners, self.goal_tries, self.pose[:2], clearance_of(self.cfg))
+            if goal is not None:
+                self.verifying, self.goal = True, goal
+                self.goal_tries[goal.key] = self.goal_tries.get(goal.key, 0) + 1
+                step = step_toward(self.pose, goal.point, poly, self.cfg)
+                return step if step is not None else self._scan()
         why = "; ".join(r for r in (unreached_reason(open_corners) if open_corners else "", beyond_reason(beyond)) if r)
         n = len(self.map.confirmed)
         return self._finish(False, not_closed_reason(why, poly, self.heard, self.places, self.images, n))
