@@ -99,8 +99,8 @@ def _parse_xy(text: str | None, name: str) -> list[float] | None:
 PLANNER_HELP = "the planner: paper (the paper's, as written) or fast (ours), or one a plugin installs"
 CLOSURE_HELP = (
     "when a closed polygon is a success: evidence (default: every corner shown reached by both its walls), walls "
-    "(planner fast: that, and every wall heard along its edge, no stretch over 1 m unheard) or paper (planner "
-    "paper only: Theorem 1 alone, the paper's rule as written; unsafe in a room that is not convex)"
+    "(that, and every wall heard along its edge, no stretch over 1 m unheard) or paper (planner paper only: "
+    "Theorem 1 alone, the paper's rule as written; unsafe in a room that is not convex)"
 )
 
 

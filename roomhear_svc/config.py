@@ -67,11 +67,11 @@ class MissionConfig(BaseModel):
     )
     closure: Literal["evidence", "paper", "walls"] = Field(
         "evidence",
-        description="when a closed polygon is a success: 'evidence', every corner shown reached by both its walls "
-        "(every planner); 'walls', that and every wall heard along its edge, no stretch over 1 m unheard "
-        "(planner fast: a wall's middle may hold an opening no stop heard through); 'paper', Theorem 1 alone, "
-        "as the paper wrote it (planner paper only; unsafe in a room that is not convex: an L closes as its "
-        "bounding rectangle)",
+        description="when a closed polygon is a success: 'evidence', every corner shown reached by both its walls; "
+        "'walls', that and every wall heard along its edge, no stretch over 1 m unheard (a wall's middle may hold "
+        "an opening no stop heard through); 'paper', Theorem 1 alone, as the paper wrote it (planner paper only; "
+        "unsafe in a room that is not convex: an L closes as its bounding rectangle). Every planner gets the stops "
+        "its closure asks for (planning.verify)",
     )
 
     min_level_db: float = Field(
@@ -120,11 +120,6 @@ class MissionConfig(BaseModel):
             raise ValueError(
                 f"closure: 'paper' is planner paper's rule as the paper wrote it; planner {self.planner} "
                 "has 'evidence' or 'walls'"
-            )
-        if self.closure == "walls" and self.planner != "fast":
-            raise ValueError(
-                f"closure: 'walls' (every wall heard along its edge) is planner fast's; planner {self.planner} "
-                "has 'evidence' or 'paper'"
             )
         return self
 

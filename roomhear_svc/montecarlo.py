@@ -57,7 +57,8 @@ MIC_HEIGHT_3D_M = (0.3, 1.2)
 FS = 96_000
 
 
-CLOSURES = {"paper": ("evidence", "paper"), "fast": ("evidence", "walls")}  # MissionConfig.closure; others: evidence
+# MissionConfig.closure per planner; others take evidence (the default)
+CLOSURES = {"paper": ("evidence", "walls", "paper"), "fast": ("evidence", "walls")}
 
 
 def trial_seed(seed: int, scenario: str, index: int) -> int:

@@ -410,7 +410,7 @@ def test_the_paper_planner_says_success_only_when_the_echoes_show_every_corner_u
     for _ in range(4 * VERIFY_TRIES):
         move = open_box._closed(poly)
         assert isinstance(move, Move) and open_box.goal is not None and open_box.verifying
-        corner = open_box.goal.corner
+        corner = open_box.goal.where
         gone_to.append(corner_key(corner))
         way = np.array([move.dx_m, move.dy_m])
         assert way @ corner / (np.linalg.norm(way) * np.linalg.norm(corner)) > 0.99  # from the middle, to it
@@ -534,9 +534,10 @@ def test_closure_walls_maps_a_side_room_off_a_walls_middle_and_a_rectangle_every
         assert res["errors"]["max_corner_error_m"] < 0.01
 
 
-def test_closure_walls_is_planner_fasts_and_paper_is_planner_papers():
-    with pytest.raises(ValueError, match="closure: 'walls'.*planner paper"):
-        MissionConfig(planner="paper", closure="walls")
+def test_closure_walls_serves_every_planner_and_paper_is_planner_papers():
+    """Every wall heard along its edge is a rule any planner can be held to: the mission's verification
+    gives planner paper the stops (``verify``); Theorem 1 alone is the paper's."""
+    assert MissionConfig(planner="paper", closure="walls").closure == "walls"
     with pytest.raises(ValueError, match="closure: 'paper'.*planner fast"):
         MissionConfig(planner="fast", closure="paper")
 

@@ -62,6 +62,20 @@ def test_polygon_rooms_end_with_every_corner_within_2_cm(corners):
     assert_inside(res, world)
 
 
+@pytest.mark.slow
+def test_the_paper_planner_under_closure_walls_hears_every_wall_along_its_edge():
+    """Closure 'walls' is the mission's rule, not planner fast's: the paper planner's walks leave stretches of
+    the trapezoid's walls unheard, and the verification's stops go in front of each (beside its 69-degree
+    corners too, where a stretch's middle has no place the robot fits) until every wall is heard along its
+    edge; the map is the simulator's trapezoid to 1 cm."""
+    corners = [[0, 0], [7, 0], [5.5, 4], [1, 4]]
+    res, world = mission({"corners": corners}, 1, closure="walls")
+    assert res["success"] and "every wall heard along its edge" in res["reason"], res["reason"]
+    assert res["errors"]["shape_correct"] and res["errors"]["max_corner_error_m"] < 0.01
+    assert 0 < res["verification_stops"] < res["stops"]
+    assert_inside(res, world)
+
+
 def test_same_seed_same_mission():
     """Planner fast draws from its seed too (its moves); the paper planner's seeds run in the tests above."""
     a, _ = mission(RECT, 7, planner="fast")

@@ -102,7 +102,7 @@ from roomhear_svc.planning.floorplan import (
     reflex_listening_points,
     route,
 )
-from roomhear_svc.planning.verify import corner_key
+from roomhear_svc.planning.verify import WALL_GAP_M, corner_key
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this puts microphones where others were
@@ -116,7 +116,6 @@ REACH_TRIES = 2  # stops spent listening in front of a corner for its walls befo
 ACROSS_STEP_M, ACROSS_WAYS = 0.4, 16  # a step to hear a corner's echo again across its walls, the ways tried
 SHALLOW_DEG = 5.0  # neighbouring walls turning by less are not told from one wall confirmed twice
 ARRIVED_M = 0.1  # a goal this near is reached
-WALL_GAP_M = 1.0  # closure 'walls': the longest stretch of a wall's edge a success may leave unheard
 GAP_TRIES = 2  # stops spent listening in front of an unheard stretch before it is left open (and said)
 GAP_GRID_M = 0.25  # the grid of places weighed for hearing unheard stretches (on the convex polygon)
 AHEAD_STOPS = 3  # ... and the stops, from the start, that go there before the walls are confirmed

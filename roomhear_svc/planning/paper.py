@@ -16,14 +16,15 @@
   that bounds nothing is left out of that polygon (``drop_redundant``): in a
   convex room it can only be a higher-order image's bisector, and kept it
   would hold the room open for ever.
-- Not the paper's: by default (``closure = "evidence"``) the closed polygon is a
-  success only if the echoes heard show each corner reached by both its walls,
-  and no wall is heard beyond it as a wall is confirmed (a T's stem, through its
-  bar's wall). The paper's search looks for walls, never for corners, so a
-  corner not yet shown is verified as any planner's would be (``verify``): the
-  robot drives in front of it and listens there, ``VERIFY_TRIES`` times per
-  corner, nearest first; these stops are counted apart (``verification_stops``).
-  A corner still not shown ends the mission ``success: false`` naming what is
+- Not the paper's: under closure ``evidence`` the closed polygon is a success
+  only if the echoes heard show each corner reached by both its walls, and no
+  wall is heard beyond it as a wall is confirmed (a T's stem, through its bar's
+  wall); under ``walls`` (the default) also every wall heard along its edge. The
+  paper's search looks for walls, never for corners or stretches, so what is not
+  shown yet is verified as any planner's would be (``verify``): the robot drives
+  in front of it and listens there, ``VERIFY_TRIES`` times each, nearest first;
+  these stops are counted apart (``verification_stops``). A corner or stretch
+  still not shown ends the mission ``success: false`` naming what is
   open (an L room closes as its bounding rectangle under Theorem 1). It was a
   few random moves before: a pentagon with every wall right to 0.003 cm ended
   as a failure. ``closure = "paper"`` keeps the rule as written, for the
@@ -66,10 +67,12 @@ from roomhear_svc.planning.corners import (
     beyond_reason,
     corners_unreached,
     not_closed_reason,
+    unheard_reason,
+    unheard_stretches,
     unreached_reason,
     walls_beyond,
 )
-from roomhear_svc.planning.verify import CornerGoal, CornerKey, corner_goal, step_toward
+from roomhear_svc.planning.verify import WALL_GAP_M, CornerKey, Goal, next_goal, step_toward
 
 
 class PaperPlanner:
@@ -94,7 +97,7 @@ class PaperPlanner:
         self.images: list[np.ndarray] = []  # ... and its images (start frame), for the corners' own echoes
         self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
         self.verifying = False  # Theorem 1 closed the room with corners the echoes do not show yet
-        self.goal: CornerGoal | None = None  # ... the one being gone to
+        self.goal: Goal | None = None  # ... the one being gone to (a corner, or a stretch to hear)
         self.goal_tries: dict[CornerKey, int] = {}  # ... arrivals in front of each
 
     # --- protocol ---------------------------------------------------------------------
@@ -168,27 +171,42 @@ class PaperPlanner:
 
     def _closed(self, poly: Polygon) -> Action:
         """Theorem 1 closed the polygon. The paper calls that a success; in a room that is not convex it
-        may be the bounding box of an L, so by default the evidence must also show every corner reached
-        by both its walls (``corners_unreached``), and no wall be heard beyond it as a wall is confirmed
-        (``walls_beyond``), or the mission ends unresolved, naming what is open. For corners alone, the
-        robot first listens in front of each (``verify.corner_goal``) until its tries are spent."""
+        may be the bounding box of an L, so the evidence must also show every corner reached by both its
+        walls (``corners_unreached``), under closure ``walls`` every wall heard along its edge
+        (``unheard_stretches``), and no wall be heard beyond it as a wall is confirmed (``walls_beyond``),
+        or the mission ends unresolved, naming what is open. For corners and stretches, the robot first
+        listens in front of each (``verify.next_goal``) until its tries are spent."""
         closed = "room closed: every wall meets two others (Theorem 1)"
         if self.cfg.closure == "paper":
             return self._finish(True, closed)
         open_corners = corners_unreached(poly, self.heard, self.places, self.images)
+        stretches = self._unheard(poly)
         beyond = walls_beyond(poly, self.heard, self.places, self.loud)
-        if not open_corners and not beyond:
-            return self._finish(True, closed + ", every corner heard reached by both its walls")
-        if open_corners and not beyond:
-            goal = corner_goal(poly, open_corners, self.goal_tries, self.pose[:2], clearance_of(self.cfg))
+        if not open_corners and not stretches and not beyond:
+            heard = ", every corner heard reached by both its walls"
+            along = f", every wall heard along its edge (no stretch over {WALL_GAP_M:g} m unheard)"
+            return self._finish(True, closed + heard + (along if self.cfg.closure == "walls" else ""))
+        if not beyond:
+            goal = next_goal(poly, open_corners, stretches, self.goal_tries, self.pose[:2], clearance_of(self.cfg))
             if goal is not None:
                 self.verifying, self.goal = True, goal
                 self.goal_tries[goal.key] = self.goal_tries.get(goal.key, 0) + 1
                 step = step_toward(self.pose, goal.point, poly, self.cfg)
                 return step if step is not None else self._scan()
-        why = "; ".join(r for r in (unreached_reason(open_corners) if open_corners else "", beyond_reason(beyond)) if r)
+        reasons = (
+            unreached_reason(open_corners) if open_corners else "",
+            unheard_reason(poly, stretches, WALL_GAP_M) if stretches else "",
+            beyond_reason(beyond),
+        )
         n = len(self.map.confirmed)
+        why = "; ".join(r for r in reasons if r)
         return self._finish(False, not_closed_reason(why, poly, self.heard, self.places, self.images, n))
+
+    def _unheard(self, poly: Polygon) -> list[tuple[int, float, float]]:
+        """Closure ``walls``: the stretches of the polygon's edges no echo was heard reflecting from."""
+        if self.cfg.closure != "walls":
+            return []
+        return unheard_stretches(poly, self.heard, self.places, self.images, WALL_GAP_M, max(self.cfg.extensions_m))
 
     def _scan(self) -> Scan:
         step = math.radians(self.cfg.rotation_step_deg)

@@ -1,18 +1,21 @@
 """Where a planner whose walls closed a polygon goes so that the evidence can support it.
 
 A closed polygon is a success under closure ``evidence`` only when echoes show every corner reached by
-both its walls (``corners.corners_unreached``). A planner that searches for walls and never for
-corners (the paper's) closes a pentagon with every wall right to 0.003 cm and then ends ``success:
-false``, because nothing took it where a corner's walls are heard reaching it: a correct map reported
-as a failure. The stops that would verify it are the same whichever planner found the walls, so they
-are computed here, from the polygon and what was heard, not from a planner's state:
+both its walls (``corners.corners_unreached``); under ``walls`` also when every wall was heard reflecting
+along its edge, no stretch over ``WALL_GAP_M`` unheard (``corners.unheard_stretches``). A planner that
+searches for walls and never for corners or stretches (the paper's) closes a pentagon with every wall
+right to 0.003 cm and then ends ``success: false``, because nothing took it where a corner's walls are
+heard reaching it: a correct map reported as a failure. The stops that would verify it are the same
+whichever planner found the walls, so they are computed here, from the polygon and what was heard, not
+from a planner's state:
 
-- ``corner_goal``: the open corner nearest the robot that has tries left, and where to stand for it;
+- ``next_goal``: the open corner or unheard stretch nearest the robot that has tries left, and where to
+  stand for it (``corner_place``, ``stretch_places``);
 - ``step_toward``: one straight move of the base toward that place, the clearance kept from the
   polygon's walls (a verification never leaves the room it verifies).
 
-Each arrival is one try; ``VERIFY_TRIES`` per corner, then the corner is left open and the mission says
-so. The planner counts these stops apart (``MapState.verification_stops``): they are what the
+Each arrival is one try; ``VERIFY_TRIES`` per corner or stretch, then it is left open and the mission
+says so. The planner counts these stops apart (``MapState.verification_stops``): they are what the
 closure rule asked, not what the planner's search cost.
 """
 
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -29,7 +33,9 @@ from roomhear_svc.planning.base import Move, reach
 from roomhear_svc.planning.corners import in_front_of
 from roomhear_svc.planning.floorplan import inside_clear, is_reflex, reflex_listening_points
 
-VERIFY_TRIES = 2  # arrivals in front of one corner before it is left open (and said so)
+VERIFY_TRIES = 2  # arrivals in front of one corner or stretch before it is left open (and said so)
+WALL_GAP_M = 1.0  # closure 'walls': the longest stretch of a wall's edge a success may leave unheard
+STRETCH_IN_M = 0.5  # in front of a stretch: the clearance and this much in (a first-order echo's strip)
 FARTHER_M = 0.25  # each try again stands this much farther in: other reflection points, other paths
 ARRIVED_M = 0.1  # a place this near is reached
 BLOCKED_M = 0.05  # a move shorter than this is no move: listen where the robot is
@@ -42,16 +48,20 @@ def corner_key(p: np.ndarray) -> CornerKey:
     return round(float(p[0]) * 20), round(float(p[1]) * 20)
 
 
-@dataclass(frozen=True)
-class CornerGoal:
-    """A corner to show, and the place in front of it to listen from."""
+Stretch = tuple[int, float, float]  # (edge, from, to): metres from the edge's first corner
 
-    key: CornerKey
-    corner: np.ndarray
+
+@dataclass(frozen=True)
+class Goal:
+    """A corner to show or a stretch to hear, and the place to listen from."""
+
+    key: CornerKey  # the corner, or the stretch's middle, to 5 cm
+    kind: Literal["corner", "stretch"]
+    where: np.ndarray  # the corner, or the stretch's middle
     point: np.ndarray
 
 
-def listening_place(poly: Polygon, k: int, clearance_m: float, tries: int) -> np.ndarray:
+def corner_place(poly: Polygon, k: int, clearance_m: float, tries: int) -> np.ndarray:
     """Where corner k's walls are heard reaching it: a convex corner's bisector, as near as the clearance
     lets the robot stand (each wall's first-order echo reflects beside the corner there), farther in on
     each try again; a reflex corner's room lies outside its angle, so in front of one wall, then the other."""
@@ -60,29 +70,54 @@ def listening_place(poly: Polygon, k: int, clearance_m: float, tries: int) -> np
     return in_front_of(poly, k, clearance_m + 0.05, FARTHER_M * tries)
 
 
-def corner_goal(
+def stretch_middle(poly: Polygon, gap: Stretch) -> np.ndarray:
+    k, t0, t1 = gap
+    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+    return a + (t0 + t1) / 2 * (b - a) / float(poly.sides[k])
+
+
+def stretch_places(poly: Polygon, gap: Stretch, clearance_m: float) -> list[np.ndarray]:
+    """Where to hear a stretch, best first: in front of a point of it, the clearance and ``STRETCH_IN_M``
+    in, or nearer (down to 5 cm past the clearance). A wall's first-order echo reflects within half the
+    arms' reach of the foot of the perpendicular, so it is heard there if the wall stands there, and one
+    stop splits the stretch (the halves, if still too long, are goals of their own). The middle first,
+    then points toward the end away from a corner: beside an acute corner the middle's place can be too
+    near the other wall (a trapezoid's 1.02 m stretch at its 69-degree corner had none)."""
+    k, t0, t1 = gap
+    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+    d = (b - a) / float(np.linalg.norm(b - a))
+    inward = np.array([-d[1], d[0]])  # counter-clockwise corners: the room on the edge's left
+    mid = (t0 + t1) / 2
+    ts = [mid, *np.linspace(mid, t1 - 0.05, 5)[1:], *np.linspace(mid, t0 + 0.05, 5)[1:]]
+    return [a + t * d + (clearance_m + into) * inward for into in (STRETCH_IN_M, 0.25, 0.05) for t in ts]
+
+
+def next_goal(
     poly: Polygon,
     open_corners: Sequence[np.ndarray],
+    stretches: Sequence[Stretch],
     tries: Mapping[CornerKey, int],
     here: np.ndarray,
     clearance_m: float,
-) -> CornerGoal | None:
-    """The open corner nearest ``here`` with tries left whose listening place the robot fits in; None when
-    every open corner has had its ``VERIFY_TRIES`` (or has no such place: a corner too acute to stand in)."""
-    best: tuple[float, CornerGoal] | None = None
+) -> Goal | None:
+    """The open corner or unheard stretch nearest ``here`` with tries left whose listening place the robot
+    fits in; None when every one has had its ``VERIFY_TRIES`` (or has no such place: a corner too acute to
+    stand in)."""
+    goals: list[Goal] = []
     for c in open_corners:
         key = corner_key(c)
-        n = tries.get(key, 0)
-        if n >= VERIFY_TRIES:
-            continue
         k = int(np.argmin(np.linalg.norm(poly.corners - c, axis=1)))
-        point = listening_place(poly, k, clearance_m, n)
-        if not inside_clear(poly, point, clearance_m):
-            continue
-        dist = float(np.linalg.norm(point - here))
-        if best is None or dist < best[0]:
-            best = (dist, CornerGoal(key, poly.corners[k].copy(), point))
-    return None if best is None else best[1]
+        point = corner_place(poly, k, clearance_m, tries.get(key, 0))
+        if tries.get(key, 0) < VERIFY_TRIES and inside_clear(poly, point, clearance_m):
+            goals.append(Goal(key, "corner", poly.corners[k].copy(), point))
+    for gap in stretches:
+        mid = stretch_middle(poly, gap)
+        key = corner_key(mid)
+        if tries.get(key, 0) < VERIFY_TRIES:
+            fit = next((p for p in stretch_places(poly, gap, clearance_m) if inside_clear(poly, p, clearance_m)), None)
+            if fit is not None:
+                goals.append(Goal(key, "stretch", mid, fit))
+    return min(goals, key=lambda g: float(np.linalg.norm(g.point - here)), default=None)
 
 
 def step_toward(pose: np.ndarray, point: np.ndarray, poly: Polygon, cfg: MissionConfig) -> Move | None:
