@@ -228,9 +228,19 @@ def cmd_measure(args: argparse.Namespace) -> int:
     return 0
 
 
+def _outcome(res: dict[str, Any]) -> str:
+    """A success the closure did not verify says so where it is read: closure evidence shows the corners,
+    not every wall along its edge (a side room off a wall's middle may be missing)."""
+    if not res["success"]:
+        return "FAILED"
+    if res.get("verified") is False:
+        return "success, unverified (every corner shown, not every wall heard along its edge: --closure walls)"
+    return "success"
+
+
 def _summary(res: dict[str, Any]) -> str:
     lines = [
-        f"{'success' if res['success'] else 'FAILED'}: {res['reason']}",
+        f"{_outcome(res)}: {res['reason']}",
         f"stops {res['stops']}, sweeps {res['measurements']}, path {res['path_length_m']:.2f} m, "
         f"rig time {res['rig_time_s'] / 60:.1f} min, compute {res['compute_time_s']:.1f} s",
     ]

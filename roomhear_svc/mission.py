@@ -413,6 +413,7 @@ def build_result(
     out = MissionResult(
         success=end.success,
         reason=end.reason,
+        verified=end.success and cfg.closure == "walls",
         planner=cfg.planner,
         seed=cfg.seed,
         stops=len(m.stops),

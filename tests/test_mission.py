@@ -76,6 +76,21 @@ def test_the_paper_planner_under_closure_walls_hears_every_wall_along_its_edge()
     assert_inside(res, world)
 
 
+def test_only_a_success_under_closure_walls_is_verified_and_the_picture_says_unverified_otherwise():
+    """Closure evidence is the fast mode: its success shows every corner, not every wall along its edge, so
+    it is marked unverified (in the result and the picture's title); under walls the same room is verified.
+    Both maps are the simulator's 6 x 5 m room to 1 cm."""
+    from roomhear_svc.plots import verdict
+
+    for closure, verified in (("evidence", False), ("walls", True)):
+        res, _ = mission(RECT, 1, planner="fast", closure=closure)
+        assert res["success"] and res["errors"]["max_corner_error_m"] < 0.01, res["reason"]
+        assert res["verified"] is verified
+        assert verdict(res) == ("" if verified else "UNVERIFIED: ")
+    failed, _ = mission(RECT, 1, planner="fast", closure="walls", max_stops=1)
+    assert not failed["success"] and failed["verified"] is False and verdict(failed).startswith("FAILED")
+
+
 def test_same_seed_same_mission():
     """Planner fast draws from its seed too (its moves); the paper planner's seeds run in the tests above."""
     a, _ = mission(RECT, 7, planner="fast")

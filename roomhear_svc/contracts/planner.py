@@ -85,6 +85,12 @@ class MissionResult(Wire):
     schema_: str = Field(MISSION_SCHEMA, alias="schema", description=f"`{MISSION_SCHEMA}`")
     success: bool = Field(description="true only when the evidence supports the polygon")
     reason: str = Field(description="why it ended: closed, or what is unresolved")
+    verified: bool = Field(
+        False,
+        description="a success under closure walls: every corner shown reached by both its walls and every wall "
+        "heard along its edge; a success under evidence (the fast mode for rooms known to be convex) or paper "
+        "is not (a side room off a wall's middle no stop heard through may be missing)",
+    )
     planner: str = Field(description="the planner's name")
     seed: int = Field(description="the mission's seed")
     stops: int = Field(description="stops made")
