@@ -214,7 +214,9 @@ def test_a_dropout_is_detected_measured_again_and_reported_when_it_persists(card
     body = MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()).model_dump_json().encode()
     pause_at(card, [0.3])  # inside the first attempt's sweep (after a 0.1 s lead-in and ~0.1 s of latency, 0.3 s)
     ok, _ = transport.handle(verbs["measure"], body)
-    assert ok and "attempt 1/3: xrun: channel 0: the loopback is not the sweep played" in caplog.text
+    # the room's pause reaches the robot as silence the server filled: found as a gap, or by the loopback's fit
+    found = ("samples of exact silence inside the recording", "the loopback is not the sweep played")
+    assert ok and "attempt 1/3: xrun: channel 0: " in caplog.text and any(f in caplog.text for f in found)
     assert len(published) == 1
     time.sleep(0.5)
     pause_at(card, [0.35 + 0.35 * k for k in range(15)])  # one in every attempt

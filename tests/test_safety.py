@@ -14,7 +14,7 @@ from pydantic import ValidationError
 from drivers.arms.backends.odrive_can import ArmsCanOptions
 from drivers.arms.backends.odrive_can_sim import ArmsCanSimOptions, SimulatedArmsODrive
 from drivers.audio.backends.sim import SimAudio, SimAudioOptions
-from drivers.audio.quality import RecordingFault, check_recording, device_xrun
+from drivers.audio.quality import RecordingFault, check_loopback, check_recording, device_xrun
 from drivers.base.backends.odrive_can import BaseCanOptions
 from drivers.can import cansimple as cs
 from drivers.can.odrive import AxisFault, ODriveBus
@@ -187,10 +187,16 @@ def test_a_buffer_lost_inside_a_sweep_is_found_on_the_loopback_though_the_device
     audio, _, mics = sounddevice_backend()
     dev: FakeDevice = audio.sd
     dev.glitch = (how, int(audio.o.lead_in_s * 48_000) + dev.latency + 12_000, 256)
-    with pytest.raises(RecordingFault, match="xrun: channel 0: the loopback is not the sweep played"):
+    # a gap of zeros is found first as exact silence inside the recording; the loopback's fit finds it too
+    with pytest.raises(RecordingFault, match="xrun: channel 0: (256 samples of exact silence|the loopback is not)"):
         audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist()))
     dev.glitch = None
     assert audio.measure(MeasureRequest(rir_length_s=0.05, mics_m=mics.tolist())).rirs.shape == (4, 2400)
+    x = audio.sweep.signal  # and the loopback's own test, on the loopback alone
+    lost = np.r_[np.zeros(100), x]
+    lost[12_000:12_256] = lost[12_256:12_512]  # a buffer repeated: no zeros for the silence check
+    with pytest.raises(RecordingFault, match="the loopback is not the sweep played"):
+        check_loopback(lost, x, 1000)
 
 
 def test_only_lost_samples_count_as_an_xrun_in_portaudios_flags():
@@ -223,6 +229,14 @@ def test_the_recording_checks_on_plain_signals():
         quiet = good.copy()
         quiet[1] *= 1e-5
         check_recording(quiet, 1.0)
+    late = good.copy()
+    late[:, :300] = 0.0  # the sound arrives after the latency, and
+    late[:, -200:] = 0.0  # the segment may end in silence: neither is a gap
+    check_recording(late, 1.0)
+    with pytest.raises(RecordingFault, match=r"xrun: channel 3: .*exact silence"):
+        gap = late.copy()
+        gap[3, 600:640] = 0.0  # a buffer the server filled with zeros
+        check_recording(gap, 1.0)
 
 
 # --- supervision --------------------------------------------------------------------------

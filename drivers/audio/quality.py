@@ -17,6 +17,7 @@ import numpy as np
 CLIP_FRACTION = 0.999  # of full scale: a converter at its rails
 CLIP_MIN_SAMPLES = 3  # one sample at the rail can be a legitimate peak
 SILENT_DBFS = -80.0  # a channel whose RMS stays below this heard nothing
+ZERO_RUN_SAMPLES = 32  # exact zeros in a row between a channel's first and last sound: a buffer of silence
 
 
 @dataclass
@@ -33,7 +34,8 @@ class RecordingFault(RuntimeError):
 
 
 def check_recording(rec: np.ndarray, full_scale: float, xrun: bool = False) -> None:
-    """Raise RecordingFault if ``rec`` (channels x samples) is clipped, silent, or came with an xrun."""
+    """Raise RecordingFault if ``rec`` (channels x samples) is clipped, silent, came with an xrun, or holds
+    a run of exact silence between its first and last sound (a gap the device or server filled)."""
     if xrun:
         raise RecordingFault("xrun", "the device reported an input overflow or output underflow")
     if not np.all(np.isfinite(rec)):
@@ -48,6 +50,17 @@ def check_recording(rec: np.ndarray, full_scale: float, xrun: bool = False) -> N
         if r < floor:
             level = 20 * np.log10(max(float(r), 1e-300) / full_scale)
             raise RecordingFault("silent", f"RMS {level:.0f} dBFS (below {SILENT_DBFS:.0f} dBFS)", ch)
+    for ch in range(rec.shape[0]):
+        # A converter with its analog noise, or a room's reverberant tail, never gives a run of exact zeros
+        # once the sound has begun; an audio server that missed a deadline fills the gap with them. A gap
+        # after the sweep has ended is invisible to the loopback (silent there too) and takes the sweep's
+        # last, highest frequencies out of every echo: the room in the loop's RIRs fell to a 0.89
+        # correlation with the room's so, no fault reported. Leading and trailing silence is not a gap.
+        sounding = np.flatnonzero(rec[ch])
+        if sounding.size >= 2:
+            run = int(np.max(np.diff(sounding))) - 1
+            if run >= ZERO_RUN_SAMPLES:
+                raise RecordingFault("xrun", f"{run} samples of exact silence inside the recording: a gap", ch)
 
 
 LOOPBACK_RESIDUAL_DB = -35.0  # between a card's converters and filters and 32 samples lost (bench/audio_path.py)
