@@ -25,10 +25,8 @@
   in front of it and listens there, ``VERIFY_TRIES`` times each, nearest first;
   these stops are counted apart (``verification_stops``). A corner or stretch
   still not shown ends the mission ``success: false`` naming what is
-  open (an L room closes as its bounding rectangle under Theorem 1). It was a
-  few random moves before: a pentagon with every wall right to 0.003 cm ended
-  as a failure. ``closure = "paper"`` keeps the rule as written, for the
-  reproduction.
+  open (an L room closes as its bounding rectangle under Theorem 1).
+  ``closure = "paper"`` keeps the rule as written, for the reproduction.
 """
 
 from __future__ import annotations
