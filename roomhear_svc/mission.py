@@ -39,6 +39,7 @@ from roomhear_svc.estimation.transducer import Transducer
 from roomhear_svc.evaluation import errors
 from roomhear_svc.geometry import unrotate
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult
+from roomhear_svc.planning.verify import open_evidence
 from roomhear_svc.registry import make_planner
 
 LEARN_CHANNELS = 16  # direct paths the rig's transducers are learnt from (then fixed)
@@ -410,10 +411,13 @@ def build_result(
     """The mission's result (``contracts.planner.MissionResult``), as the JSON object it is on the wire."""
     m = planner.map
     poly = m.polygon
+    unshown, unheard = open_evidence(m, max(cfg.extensions_m))
     out = MissionResult(
         success=end.success,
         reason=end.reason,
-        verified=end.success and cfg.closure == "walls",
+        verified=end.success and cfg.closure == "walls" and not unshown and not unheard,
+        unshown_corners=unshown,
+        unheard_stretches=unheard,
         planner=cfg.planner,
         seed=cfg.seed,
         stops=len(m.stops),

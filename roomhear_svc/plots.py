@@ -59,7 +59,8 @@ def verdict(result: dict) -> str:
 
 
 def plot_map(path: str, result: dict, title: str = "") -> None:
-    """The map of a mission result: true room (if known), estimated walls and corners, the path, the clusters."""
+    """The map of a mission result: true room (if known), estimated walls and corners, the path, the clusters,
+    and in orange what the closure did not verify (walls not heard along their edges, corners not shown)."""
     fig, ax = plt.subplots(figsize=(8, 7))
     truth = result.get("truth")
     pts = [np.asarray(result["trajectory"])[:, :2]]
@@ -85,6 +86,13 @@ def plot_map(path: str, result: dict, title: str = "") -> None:
         ec = np.asarray(result["corners"])
         ax.plot(*np.vstack([ec, ec[:1]]).T, color="tab:red", lw=1.5, label="estimated room")
         ax.plot(ec[:, 0], ec[:, 1], "o", color="tab:red", ms=5)
+    # what the closure did not verify, where it is: an opening may be there
+    for k, (x0, y0, x1, y1) in enumerate(result.get("unheard_stretches", [])):
+        label = "wall not heard along its edge (> 1 m)" if k == 0 else None
+        ax.plot([x0, x1], [y0, y1], color="tab:orange", lw=4, alpha=0.8, solid_capstyle="butt", label=label, zorder=3)
+    if result.get("unshown_corners"):
+        uc = np.asarray(result["unshown_corners"])
+        ax.plot(uc[:, 0], uc[:, 1], "o", mfc="none", mec="tab:orange", mew=2, ms=14, label="corner not shown", zorder=3)
     tr = np.asarray(result["trajectory"])
     ax.plot(tr[:, 0], tr[:, 1], "-", color="tab:blue", lw=1, label="trajectory")
     for i, sp in enumerate(result.get("stop_poses", []), start=1):

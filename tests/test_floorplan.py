@@ -532,6 +532,7 @@ def test_closure_walls_maps_a_side_room_off_a_walls_middle_and_a_rectangle_every
         assert res["success"] and "every wall heard along its edge" in res["reason"], res["reason"]
         assert len(res["corners"]) == len(world["room"]["corners"]) and res["errors"]["shape_correct"]
         assert res["errors"]["max_corner_error_m"] < 0.01
+        assert res["verified"] and res["unheard_stretches"] == res["unshown_corners"] == []
 
 
 def test_closure_walls_serves_every_planner_and_paper_is_planner_papers():

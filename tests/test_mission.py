@@ -1,4 +1,5 @@
 import json
+import math
 
 import numpy as np
 import pytest
@@ -76,7 +77,12 @@ def test_the_paper_planner_under_closure_walls_hears_every_wall_along_its_edge()
     assert_inside(res, world)
 
 
-def test_only_a_success_under_closure_walls_is_verified_and_the_picture_says_unverified_otherwise():
+def _to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    t = float(np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * (b - a))))
+
+
+def test_only_a_success_under_closure_walls_is_verified_and_the_result_says_what_was_not():
     """Closure evidence is the fast mode: its success shows every corner, not every wall along its edge, so
     it is marked unverified (in the result and the picture's title); under walls the same room is verified.
     Both maps are the simulator's 6 x 5 m room to 1 cm."""
@@ -87,6 +93,18 @@ def test_only_a_success_under_closure_walls_is_verified_and_the_picture_says_unv
         assert res["success"] and res["errors"]["max_corner_error_m"] < 0.01, res["reason"]
         assert res["verified"] is verified
         assert verdict(res) == ("" if verified else "UNVERIFIED: ")
+        assert res["unshown_corners"] == []  # both closures show every corner
+        if verified:
+            assert res["unheard_stretches"] == []
+        else:  # what it did not verify: stretches over 1 m, each on one of the true room's walls
+            assert res["unheard_stretches"]
+            room = np.asarray(res["truth"]["corners"])
+            for x0, y0, x1, y1 in res["unheard_stretches"]:
+                assert math.dist((x0, y0), (x1, y1)) > 1.0
+                for p in (np.array([x0, y0]), np.array([x1, y1])):
+                    assert (
+                        min(_to_segment(p, a, b) for a, b in zip(room, np.roll(room, -1, axis=0), strict=True)) < 0.01
+                    )
     failed, _ = mission(RECT, 1, planner="fast", closure="walls", max_stops=1)
     assert not failed["success"] and failed["verified"] is False and verdict(failed).startswith("FAILED")
 

@@ -93,6 +93,16 @@ class MissionResult(Wire):
     )
     planner: str = Field(description="the planner's name")
     seed: int = Field(description="the mission's seed")
+    unshown_corners: list[list[float]] = Field(
+        default_factory=list,
+        description="corners of the polygon no echo shows both walls reaching, [x, y] m (start frame); empty on "
+        "a verified success",
+    )
+    unheard_stretches: list[list[float]] = Field(
+        default_factory=list,
+        description="stretches of the polygon's walls over 1 m no echo was heard reflecting from, "
+        "[x0, y0, x1, y1] m (start frame): where an opening may be; empty on a verified success",
+    )
     stops: int = Field(description="stops made")
     verification_stops: int = Field(
         0,

@@ -93,6 +93,10 @@ class MapState:
     clusters: list[tuple[int, np.ndarray, int]] = field(default_factory=list)  # (stop, image in start frame, support)
     strays: list[Wall] = field(default_factory=list)  # candidates listened for again and not heard: not walls
     verification_stops: int = 0  # of the stops, those made after the walls closed, for the closure's evidence
+    # The evidence a closure is judged on, kept where the mission can read it whichever planner ran:
+    echoes: list[Heard] = field(default_factory=list)  # every first-order echo heard (start frame)
+    places: list[np.ndarray] = field(default_factory=list)  # where each stop listened (start frame)
+    images: list[np.ndarray] = field(default_factory=list)  # every cluster each stop heard (start frame)
 
     def walls(self) -> list[Wall]:
         return [c.wall for c in self.confirmed]

@@ -268,8 +268,9 @@ class FastPlanner:
         self.tracks: list[Track] = []
         self.extension = max(cfg.extensions_m)
         self.since_progress = 0
-        self.places: list[np.ndarray] = []  # where each stop listened (start frame)
-        self.images: list[np.ndarray] = []  # every cluster each stop heard (start frame)
+        self.places: list[np.ndarray] = self.map.places  # where each stop listened (start frame)
+        self.images: list[np.ndarray] = self.map.images  # every cluster each stop heard (start frame)
+        self.map.echoes = self.map.examined  # every echo heard is examined: the closure's evidence
         self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
         self.visited: list[np.ndarray] = [np.zeros(2)]
         self.goal: np.ndarray | None = None

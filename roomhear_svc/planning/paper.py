@@ -90,9 +90,9 @@ class PaperPlanner:
         self.chain: list[tuple[int, Wall]] = []  # the views of the wall being pursued
         self.direction: np.ndarray | None = None
         self.obstacles: list[Wall] = []  # candidate walls of the current stop, kept clear of
-        self.heard: list[Heard] = []  # every first-order echo heard (start frame), for the corner evidence
-        self.places: list[np.ndarray] = []  # where each stop's images were heard from ...
-        self.images: list[np.ndarray] = []  # ... and its images (start frame), for the corners' own echoes
+        self.heard: list[Heard] = self.map.echoes  # every first-order echo heard (start frame), for the corner evidence
+        self.places: list[np.ndarray] = self.map.places  # where each stop's images were heard from ...
+        self.images: list[np.ndarray] = self.map.images  # ... and its images (start frame), for the corners' own echoes
         self.loud: list[np.ndarray] = []  # ... its strong ones (``walls_beyond``)
         self.verifying = False  # Theorem 1 closed the room with corners the echoes do not show yet
         self.goal: Goal | None = None  # ... the one being gone to (a corner, or a stretch to hear)

@@ -29,8 +29,8 @@ import numpy as np
 
 from roomhear_svc.config import MissionConfig
 from roomhear_svc.estimation.walls import Polygon
-from roomhear_svc.planning.base import Move, reach
-from roomhear_svc.planning.corners import in_front_of
+from roomhear_svc.planning.base import MapState, Move, reach
+from roomhear_svc.planning.corners import corners_unreached, in_front_of, unheard_stretches
 from roomhear_svc.planning.floorplan import inside_clear, is_reflex, reflex_listening_points
 
 VERIFY_TRIES = 2  # arrivals in front of one corner or stretch before it is left open (and said so)
@@ -132,3 +132,26 @@ def step_toward(pose: np.ndarray, point: np.ndarray, poly: Polygon, cfg: Mission
     if s < BLOCKED_M:
         return None
     return Move(float(u[0] * s), float(u[1] * s))
+
+
+def stretch_ends(poly: Polygon, gap: Stretch) -> list[float]:
+    """A stretch as [x0, y0, x1, y1] (start frame)."""
+    k, t0, t1 = gap
+    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+    d = (b - a) / float(np.linalg.norm(b - a))
+    p, q = a + t0 * d, a + t1 * d
+    return [float(p[0]), float(p[1]), float(q[0]), float(q[1])]
+
+
+def open_evidence(m: MapState, reach_m: float) -> tuple[list[list[float]], list[list[float]]]:
+    """What the map's polygon still lacks, whichever planner made it, from the evidence kept in the map:
+    the corners no echo shows both walls reaching, and the stretches of its edges over ``WALL_GAP_M`` no
+    echo was heard reflecting from ([x0, y0, x1, y1], start frame). Both empty when there is no polygon
+    (nothing to verify) or nothing is open. A result lists them so that a success under a closure that
+    does not ask for them (``evidence``, ``paper``) says what it did not verify."""
+    poly = m.polygon
+    if poly is None:
+        return [], []
+    corners = [[float(c[0]), float(c[1])] for c in corners_unreached(poly, m.echoes, m.places, m.images)]
+    stretches = unheard_stretches(poly, m.echoes, m.places, m.images, WALL_GAP_M, reach_m)
+    return corners, [stretch_ends(poly, g) for g in stretches]
