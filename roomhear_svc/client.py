@@ -70,13 +70,17 @@ class RobotClient:
             self._session, keys.verb(self.robot, "planner", "safety"), keys.rearm(self.robot), self.timeout_s
         )
 
-    def truth(self) -> dict[str, Any] | None:
-        """The simulated world's truth; None on a real rig."""
+    def _sim(self, verb: str) -> dict[str, Any] | None:
+        """A simulated world's query (``sim/<verb>``); None where nothing answers it: a real rig has no world."""
         try:
-            out: dict[str, Any] = self._call(transport.key(self.robot, "sim", "truth"), b"{}", 5.0)
+            out: dict[str, Any] = self._call(transport.key(self.robot, "sim", verb), b"{}", 5.0)
         except (transport.NoReply, transport.RemoteError):
             return None
         return out
+
+    def truth(self) -> dict[str, Any] | None:
+        """The simulated world's truth; None on a real rig."""
+        return self._sim("truth")
 
     def cancel(self, mission_id: str | None = None) -> str:
         """End that mission (default: the one running), its motors stopped; its id."""
@@ -90,11 +94,7 @@ class RobotClient:
 
     def world(self) -> dict[str, Any] | None:
         """The options the running simulated world was made from (``sim/world``); None on a real rig."""
-        try:
-            out: dict[str, Any] = self._call(transport.key(self.robot, "sim", "world"), b"{}", 5.0)
-        except (transport.NoReply, transport.RemoteError):
-            return None
-        return out
+        return self._sim("world")
 
     def run_mission(self, cfg: Any, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
         """Start a mission (a ``MissionConfig``), wait for its end, return its ``roomhear.mission/2`` result.

@@ -392,6 +392,10 @@ class Service:
         self._queryables.append((q, inbox))
         self._start_worker(verb, inbox, handler)
 
+    def waiting(self) -> int:
+        """Queries waiting for their verb's worker, over every verb: how deep a flood reached."""
+        return sum(inbox.qsize() for _, inbox in self._queryables)
+
     def _start_worker(self, verb: str, inbox: queue.Queue[Any], handler: Handler) -> None:
         t = threading.Thread(target=self._worker, args=(verb, inbox, handler), name=f"{self.name}/{verb}", daemon=True)
         t.start()

@@ -127,7 +127,10 @@ def test_a_flood_is_answered_busy_beyond_the_queue_not_held_in_memory(net):
             client.get("roomhear/rh1/audio/measure", payload=b"{}", timeout=10.0)
             for _ in range(transport.MAX_QUEUED + 5)
         ]
-        time.sleep(0.5)  # every query has reached the callback, most are queued
+        deadline = time.monotonic() + 10.0  # the queue full, however busy the machine (a fixed 0.5 s was not)
+        while svc.waiting() < transport.MAX_QUEUED and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.5)  # and the queries behind them, sent before, refused
         release.set()
         codes = []
         for r in replies:
