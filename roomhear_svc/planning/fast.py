@@ -102,7 +102,7 @@ from roomhear_svc.planning.floorplan import (
     reflex_listening_points,
     route,
 )
-from roomhear_svc.planning.verify import WALL_GAP_M, corner_key
+from roomhear_svc.planning.verify import WALL_GAP_M, corner_key, inward_normal, stretch_middle
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
 CROSS_PERIOD_DEG = 90.0  # four arms at right angles: the turret turned by this puts microphones where others were
@@ -144,13 +144,6 @@ DRIFT_SIGMAS = 3.0  # a young wall alone may correct the pose by up to this many
 
 
 Goal = tuple[tuple[int, int], np.ndarray, float]  # a corner's key, where to listen for it, how far it was
-
-
-def _left(poly: Polygon, k: int) -> np.ndarray:
-    """The unit normal into the room of ``poly``'s edge k (counter-clockwise: the room on its left)."""
-    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
-    d = (b - a) / float(np.linalg.norm(b - a))
-    return np.array([-d[1], d[0]])
 
 
 def approaching(goal: Goal, todo: Collection[tuple[int, int]], here: np.ndarray) -> Goal | None:
@@ -976,14 +969,8 @@ class FastPlanner:
             memo = self.unheard_memo = (poly, (len(self.map.examined), len(self.places)), found)
         return memo[2]
 
-    @staticmethod
-    def _gap_middle(poly: Polygon, gap: tuple[int, float, float]) -> np.ndarray:
-        k, t0, t1 = gap
-        a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
-        return a + (t0 + t1) / 2 * (b - a) / float(poly.sides[k])
-
     def _gap_key(self, poly: Polygon, gap: tuple[int, float, float]) -> tuple[int, int]:
-        return corner_key(self._gap_middle(poly, gap))
+        return corner_key(stretch_middle(poly, gap))
 
     def _gap_to_hear(self) -> np.ndarray | None:
         """Closure 'walls': where to listen next for a stretch of a wall's edge not heard reflecting: in front
@@ -1023,7 +1010,7 @@ class FastPlanner:
             best = self._gap_point_predicted(poly, todo, c + 0.1)
             if best is not None:
                 return best
-        rays = {key: (self._gap_middle(poly, g), _left(poly, g[0])) for key, g in todo.items()}
+        rays = {key: (stretch_middle(poly, g), inward_normal(poly, g[0])) for key, g in todo.items()}
         places = [(key, m + (c + 0.5) * u) for key, (m, u) in rays.items()]
         for (k1, (m1, u1)), (_, (m2, u2)) in itertools.combinations(rays.items(), 2):
             det = float(u1[0] * -u2[1] + u2[0] * u1[1])

@@ -19,7 +19,7 @@
 - Not the paper's: under closure ``evidence`` the closed polygon is a success
   only if the echoes heard show each corner reached by both its walls, and no
   wall is heard beyond it as a wall is confirmed (a T's stem, through its bar's
-  wall); under ``walls`` (the default) also every wall heard along its edge. The
+  wall); under ``walls`` also every wall heard along its edge. The
   paper's search looks for walls, never for corners or stretches, so what is not
   shown yet is verified as any planner's would be (``verify``): the robot drives
   in front of it and listens there, ``VERIFY_TRIES`` times each, nearest first;
@@ -107,7 +107,7 @@ class PaperPlanner:
             self.pose = obs.pose
             if self.goal is not None and not obs.contact and self.map.polygon is not None:
                 step = step_toward(self.pose, self.goal.point, self.map.polygon, self.cfg)
-                if step is not None:  # on the way to a corner: no stop until there
+                if step is not None:  # on the way to a corner or a stretch: no stop until there
                     return step
             self.new_stop = True
             if self.stop_no >= self.cfg.max_stops:

@@ -70,7 +70,20 @@ def corner_place(poly: Polygon, k: int, clearance_m: float, tries: int) -> np.nd
     return in_front_of(poly, k, clearance_m + 0.05, FARTHER_M * tries)
 
 
+def edge(poly: Polygon, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Edge k as its first corner and its unit direction (counter-clockwise: the room on its left)."""
+    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
+    return a, (b - a) / float(np.linalg.norm(b - a))
+
+
+def inward_normal(poly: Polygon, k: int) -> np.ndarray:
+    """The unit normal into the room of edge k."""
+    d = edge(poly, k)[1]
+    return np.array([-d[1], d[0]])
+
+
 def stretch_middle(poly: Polygon, gap: Stretch) -> np.ndarray:
+    """The middle of a stretch; a stretch's key (``corner_key``) is its middle's."""
     k, t0, t1 = gap
     a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
     return a + (t0 + t1) / 2 * (b - a) / float(poly.sides[k])
@@ -84,12 +97,10 @@ def stretch_places(poly: Polygon, gap: Stretch, clearance_m: float) -> list[np.n
     then points toward the end away from a corner: beside an acute corner the middle's place can be too
     near the other wall (a trapezoid's 1.02 m stretch at its 69-degree corner had none)."""
     k, t0, t1 = gap
-    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
-    d = (b - a) / float(np.linalg.norm(b - a))
-    inward = np.array([-d[1], d[0]])  # counter-clockwise corners: the room on the edge's left
+    (a, d), n = edge(poly, k), inward_normal(poly, k)
     mid = (t0 + t1) / 2
     ts = [mid, *np.linspace(mid, t1 - 0.05, 5)[1:], *np.linspace(mid, t0 + 0.05, 5)[1:]]
-    return [a + t * d + (clearance_m + into) * inward for into in (STRETCH_IN_M, 0.25, 0.05) for t in ts]
+    return [a + t * d + (clearance_m + into) * n for into in (STRETCH_IN_M, 0.25, 0.05) for t in ts]
 
 
 def next_goal(
@@ -106,9 +117,11 @@ def next_goal(
     goals: list[Goal] = []
     for c in open_corners:
         key = corner_key(c)
+        if tries.get(key, 0) >= VERIFY_TRIES:
+            continue
         k = int(np.argmin(np.linalg.norm(poly.corners - c, axis=1)))
         point = corner_place(poly, k, clearance_m, tries.get(key, 0))
-        if tries.get(key, 0) < VERIFY_TRIES and inside_clear(poly, point, clearance_m):
+        if inside_clear(poly, point, clearance_m):
             goals.append(Goal(key, "corner", poly.corners[k].copy(), point))
     for gap in stretches:
         mid = stretch_middle(poly, gap)
@@ -137,8 +150,7 @@ def step_toward(pose: np.ndarray, point: np.ndarray, poly: Polygon, cfg: Mission
 def stretch_ends(poly: Polygon, gap: Stretch) -> list[float]:
     """A stretch as [x0, y0, x1, y1] (start frame)."""
     k, t0, t1 = gap
-    a, b = poly.corners[k], poly.corners[(k + 1) % len(poly.walls)]
-    d = (b - a) / float(np.linalg.norm(b - a))
+    a, d = edge(poly, k)
     p, q = a + t0 * d, a + t1 * d
     return [float(p[0]), float(p[1]), float(q[0]), float(q[1])]
 
