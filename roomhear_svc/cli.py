@@ -127,6 +127,30 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--heading-drift", type=float, default=None, help="odometry heading drift, degrees per metre")
     g.add_argument("--mic-error", type=float, default=None, help="microphone mounting error, metres (uniform)")
     g.add_argument("--c-true", type=float, default=None, help="the air's real speed of sound, m/s")
+    g.add_argument("--loudspeaker", help=TRANSDUCER_HELP.format(what="the loudspeaker's"))
+    g.add_argument("--microphones", help=TRANSDUCER_HELP.format(what="the four capsules'"))
+
+
+TRANSDUCER_HELP = (
+    "{what} response: ideal (default), a measured impulse response (FILE.npz of ir and fs) or a JSON "
+    'model such as \'{{"model": {{"band_hz": [120, 12000], "resonance_hz": 2500}}}}\' (docs/acoustics.md)'
+)
+
+
+def _parse_transducer(text: str, option: str) -> Any:
+    """What ``--loudspeaker`` / ``--microphones`` name, as the world's spec; the world checks the model's
+    fields and the file, naming them."""
+    text = text.strip()
+    if text == "ideal":
+        return "ideal"
+    if text.startswith(("{", "[")):
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise CliError(f"{option}: not JSON ({exc})") from None
+    if text.endswith(".npz"):
+        return {"file": text}
+    raise CliError(f'{option}: ideal, FILE.npz or a JSON object such as {{"model": {{...}}}}, got {text!r}')
 
 
 def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -166,6 +190,9 @@ def world_options(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, A
     ):
         if getattr(args, opt, None) is not None:
             world[key] = getattr(args, opt) * scale
+    for opt in ("loudspeaker", "microphones"):
+        if getattr(args, opt, None) is not None:
+            world[opt] = _parse_transducer(getattr(args, opt), f"--{opt}")
     audio: dict[str, Any] = {"fidelity": args.fidelity or "sweep", "snr_db": args.snr}
     return world, audio
 
@@ -317,9 +344,17 @@ WORLD_KEYS = {
     "mic_error": "mic_position_error_m",
     "c_true": "c_true_m_s",
     "engine": "engine",
+    "loudspeaker": "loudspeaker",
+    "microphones": "microphones",
 }
 AUDIO_OPTIONS = ("snr", "fidelity")  # the audio driver's, also set by up
-WORLD_DEFAULTS: dict[str, Any] = {"mic_height_m": 0.5, "fs_hz": 96_000.0, "engine": "fast"}  # sim.world's
+WORLD_DEFAULTS: dict[str, Any] = {
+    "mic_height_m": 0.5,
+    "fs_hz": 96_000.0,
+    "engine": "fast",
+    "loudspeaker": "ideal",
+    "microphones": "ideal",
+}  # sim.world's
 
 
 def joined_world(args: argparse.Namespace, running: dict[str, Any]) -> dict[str, Any]:
@@ -847,7 +882,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--scenario",
         required=True,
-        help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d",
+        help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d; real3d",
     )
     ev.add_argument("--trials", type=int, default=100, help="missions per planner, 1 to 1000000")
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")

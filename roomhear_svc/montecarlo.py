@@ -37,6 +37,7 @@ SCENARIOS = (
     "lshape3d",
     "floorplan",  # appended: a scenario's index seeds its trials, so the others' trials stay as they were
     "floorplan3d",
+    "real3d",  # random3d through transducers drawn per trial, in noise
 )
 # Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
 # until Sabine's RT60 lies in RT60_3D_S: rooms from bare to furnished.
@@ -170,6 +171,43 @@ def materials_3d(rng: np.random.Generator, corners: list[list[float]], height: f
     return best[1]
 
 
+REAL_SNR_DB = 40.0
+
+
+def _u(rng: np.random.Generator, lo: float, hi: float, digits: int = 4) -> float:
+    return float(round(rng.uniform(lo, hi), digits))
+
+
+def random_transducers(rng: np.random.Generator) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """A loudspeaker and four capsules of one type (``sim.transducers`` models), as rigs differ.
+
+    The loudspeaker: a band-pass of 60-250 Hz to 8-16 kHz (order 2-6), a cone resonance of -6 to
+    +9 dB at 0.8-4 kHz, a baffle edge 0.1-1 ms away diffracting 0-50 % back. The capsules: 20-80 Hz
+    to 12-20 kHz, a 2-8 dB resonance at 8-14 kHz, each unit within 1 dB and 3 % of its type.
+    """
+    spk = {
+        "band_hz": [_u(rng, 60, 250, 1), _u(rng, 8_000, 16_000, 0)],
+        "order": int(rng.integers(2, 7)),
+        "resonance_hz": _u(rng, 800, 4_000, 0),
+        "resonance_q": _u(rng, 1.5, 5.0, 2),
+        "resonance_db": _u(rng, -6.0, 9.0, 2),
+        "baffle_delay_s": _u(rng, 1e-4, 1e-3, 6),
+        "baffle_gain": _u(rng, 0.0, 0.5, 3),
+    }
+    band = [_u(rng, 20, 80, 1), _u(rng, 12_000, 20_000, 0)]
+    f0, db = _u(rng, 8_000, 14_000, 0), _u(rng, 2.0, 8.0, 2)
+    mics = [
+        {
+            "band_hz": band,
+            "order": 2,
+            "resonance_hz": float(round(f0 * rng.uniform(0.97, 1.03))),
+            "resonance_db": float(round(db + rng.uniform(-1.0, 1.0), 2)),
+        }
+        for _ in range(4)
+    ]
+    return {"model": spk}, [{"model": m} for m in mics]
+
+
 def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
     """The world and audio options of one trial (everything ``roomhear mission`` needs to rerun it)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x726F6F6D]))
@@ -187,7 +225,7 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
         corners = random_l(rng)
     elif base == "floorplan":
         corners = random_floorplan(rng)
-    elif base in ("random", "noisy"):
+    elif base in ("random", "noisy", "real"):
         w, h = (float(round(v, 4)) for v in rng.uniform(3.0, 10.0, 2))
         corners = [[0, 0], [w, 0], [w, h], [0, h]]
     else:
@@ -199,6 +237,9 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
         if base != "fixed":  # the fixed room keeps the paper's uniform RT60 of 0.8 s
             world["room"]["materials"] = materials_3d(rng, corners, height)
         world["mic_height_m"] = float(round(rng.uniform(*MIC_HEIGHT_3D_M), 4))
+    if base == "real":
+        world["loudspeaker"], world["microphones"] = random_transducers(rng)
+        audio["snr_db"] = REAL_SNR_DB
     if base == "noisy":
         audio["snr_db"] = 30.0
         world.update(
@@ -227,6 +268,9 @@ def command_for(spec: dict[str, Any], planner: str, room_file: str, closure: str
         parts.append(f"--fs {w['fs_hz']:g}")
     if a.get("snr_db") is not None:
         parts.append(f"--snr {a['snr_db']}")
+    for opt in ("loudspeaker", "microphones"):
+        if opt in w:
+            parts.append(f"--{opt} '{json.dumps(w[opt], separators=(',', ':'))}'")
     for opt, key in (
         ("--odometry-error", "odometry_error_frac"),
         ("--mic-error", "mic_position_error_m"),

@@ -85,6 +85,10 @@ def response(spec: Any, fs: float, field: str = "loudspeaker") -> np.ndarray:
         return np.ones(1)
     if isinstance(spec, dict) and set(spec) == {"model"}:
         opts: dict[str, Any] = dict(spec["model"])
+        known = TransducerModel.__dataclass_fields__
+        unknown = sorted(set(opts) - set(known))
+        if unknown:
+            raise TransducerError(f"{field}.model: unknown field {unknown[0]!r} (the fields: {', '.join(known)})")
         if "band_hz" in opts:
             opts["band_hz"] = tuple(opts["band_hz"])
         try:

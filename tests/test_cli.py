@@ -54,6 +54,15 @@ def test_bad_options_are_refused_with_the_option_named(capsys):
     assert "start" in capsys.readouterr().err
     assert main(["measure", "--extension", "0.7"]) == 2
     assert "--extension: " in capsys.readouterr().err
+    for argv, option in (
+        (["--room", "6x5x3", "--loudspeaker", "perfect"], "--loudspeaker: ideal, FILE.npz or a JSON object"),
+        (["--room", "6x5x3", "--loudspeaker", '{"model": {"band_hz": [500, 100]}}'], "loudspeaker.model.band_hz: "),
+        (["--room", "6x5x3", "--microphones", '{"model": {"bnd": 3}}'], "microphones[0].model: unknown field 'bnd'"),
+        (["--room", "6x5x3", "--microphones", "{bad"], "--microphones: not JSON"),
+    ):
+        assert main(["mission", *argv]) == 2
+        err = capsys.readouterr().err
+        assert option in err and "Traceback" not in err, err
     for argv, option in ((["--snr", "-100"], "--snr: "), (["--max-stops", "0"], "--max-stops: ")):
         assert main(["mission", *argv]) == 2
         err = capsys.readouterr().err

@@ -33,6 +33,7 @@ def strip(summary: dict) -> dict:
         ("fixed3d", 3, 0.1, 8),
         ("random3d", 3, 0.1, 8),
         ("polygon3d", 1, 0.5, 120),
+        ("real3d", 2, 1.0, 30),  # through transducers drawn per trial, in 40 dB of noise: within 1 cm
     ],
 )
 def test_small_scenarios_succeed_within_the_targets(tmp_path, scenario, trials, max_err_cm, max_stops):
@@ -74,6 +75,20 @@ def test_noisy_scenario_draws_the_documented_errors():
     assert all(3.0 <= x <= 10.0 for x in sides)
 
 
+def test_real3d_draws_a_loudspeaker_and_four_capsules_of_one_type_per_trial():
+    specs = [scenario_trial("real3d", trial_seed(0, "real3d", i)) for i in range(3)]
+    assert specs[0] == scenario_trial("real3d", trial_seed(0, "real3d", 0))  # seeded
+    for spec in specs:
+        w = spec["world"]
+        assert spec["audio"]["snr_db"] == 40.0 and set(w["loudspeaker"]) == {"model"}
+        spk = w["loudspeaker"]["model"]
+        assert 60 <= spk["band_hz"][0] <= 250 and 8_000 <= spk["band_hz"][1] <= 16_000
+        caps = [m["model"] for m in w["microphones"]]
+        assert len(caps) == 4 and len({tuple(c["band_hz"]) for c in caps}) == 1  # one type ...
+        assert len({c["resonance_hz"] for c in caps}) > 1  # ... its units not alike
+    assert specs[0]["world"]["loudspeaker"] != specs[1]["world"]["loudspeaker"]
+
+
 def test_polygon_rooms_are_convex_with_5_or_6_walls_and_the_right_area():
     for i in range(20):
         spec = scenario_trial("polygon", trial_seed(1, "polygon", i))
@@ -111,7 +126,7 @@ def test_a_dask_cluster_gives_the_same_numbers(tmp_path):
     assert strip(remote) == strip(local)
 
 
-@pytest.mark.parametrize("scenario", ["random", "noisy"])  # noisy: the world's errors and the planner's spec
+@pytest.mark.parametrize("scenario", ["random", "noisy", "real3d"])  # the world's errors; its transducers
 def test_a_row_reruns_alone_with_roomhear_mission(tmp_path, capsys, scenario):
     s = evaluate(scenario, 1, ["fast"], 4, tmp_path, jobs=1)
     row = s["rows"][0]
