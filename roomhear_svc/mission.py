@@ -109,6 +109,9 @@ class Acquirer:
         st = arms.state()
         self.rot, self.ext = st.rotation_rad, max(st.extensions_m)
         self.level: float | None = None  # the noise level last measured (dB re the source at 1 m)
+        # the rig's transducers once learnt (ScanPipeline): the noise is what the echoes stand in after
+        # they are divided out, which lifts it where the pulse is weak (its band edges, its notches)
+        self.transducer: Transducer | None = None
         self.used = 0.0  # the extension of the scan under way
 
     def draw_in(self, extension_m: float) -> None:
@@ -139,7 +142,11 @@ class Acquirer:
         k.measurements += 1
         k.rig_time_s += rig.measurement()
         rirs = meas.rirs
-        heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, c_m_s)
+        if self.transducer is None:
+            heard = noise.level_db(rirs, meas.mics_m, meas.fs_hz, meas.t0_s, c_m_s)
+        else:
+            eq, t0 = self.transducer.equalise(rirs), meas.t0_s + self.transducer.offset_s
+            heard = noise.level_db(eq, meas.mics_m, meas.fs_hz, t0, c_m_s)
         self.level = heard if heard is not None else self.level
         want = noise.repeats(self.level, cfg.min_level_db, cfg.max_repeats)
         if want > 1:  # the rest in one request: the device plays them in place and averages
@@ -197,6 +204,7 @@ class ScanPipeline:
                 self._before_floor(np.asarray(m0.mics_m)),
             )
             self.transducer = learnt if learnt is not None and learnt.needed else None
+            self.acq.transducer = self.transducer
             self.prm = replace(self.prm, sidelobes=self.transducer.sidelobes() if self.transducer else None)
         if self.transducer is None:
             return got.rirs, m0.t0_s
@@ -259,6 +267,7 @@ class ScanPipeline:
                     if fit is not None:
                         self.prm = replace(self.prm, c_m_s=fit.c_m_s)
                         mics = fit.corrected(mics)
+                        t0 -= fit.latency_s  # the echoes' times, as the direct paths': less the rig's latency
             pending = self._start(todo[i + 1], self.prm.c_m_s) if i + 1 < len(todo) else None
             if got is not None:
                 analysed.append(self.ana.submit(configuration, rirs, mics, m0.fs_hz, self.prm, t0))

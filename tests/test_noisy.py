@@ -126,11 +126,14 @@ def test_fast_corrects_odometry_drift_on_the_walls_it_hears_again(seed):
     assert abs(drift) > math.radians(0.5)  # the odometry's heading did drift from the true one: correction needed
 
 
-def test_the_speed_of_sound_is_fitted_beside_each_microphones_offset_along_its_arm():
-    """Capsules up to 1 mm off their places on the arms (the offsets turn with the arms): the median of
-    d / toa keeps a bias of ~0.1 %; one sweep at the shortest extension beside the scan at 0.5 m
-    separates c (a few parts in 1e5: 0.3 mm over a 9 m wall) from the offsets along the arms, to
-    0.05 mm; the offsets across the arms change no direct path and are left at zero."""
+@pytest.mark.parametrize("latency_us", [0.0, 20.0])
+def test_the_speed_of_sound_is_fitted_beside_each_microphones_offset_along_its_arm(latency_us):
+    """Capsules up to 1 mm off their places on the arms (the offsets turn with the arms), and a rig whose
+    transducers delay every arrival (``latency_us``): the median of d / toa keeps a bias of ~0.1 % (1.3 %
+    at 20 us); one sweep at the shortest extension beside the scan at 0.5 m separates c (a few parts in
+    1e5: 0.3 mm over a 9 m wall) from the latency and the offsets along the arms. What is common to the
+    four offsets no direct path can tell from a latency: it is fitted as one (0.3 mm of path, typically),
+    their differences to 0.05 mm; the offsets across the arms change no direct path and are left at zero."""
     rng = np.random.default_rng(7)
     c_true = 345.1
     along, across = rng.uniform(-1e-3, 1e-3, size=(2, 4))
@@ -140,14 +143,18 @@ def test_the_speed_of_sound_is_fitted_beside_each_microphones_offset_along_its_a
             for m in range(4):
                 u = np.array([math.cos(rot + m * math.pi / 2), math.sin(rot + m * math.pi / 2)])
                 true = (ext + along[m]) * u + across[m] * np.array([-u[1], u[0]])
-                rows.append([ext, *u, m, np.linalg.norm(true) / c_true + rng.normal(0, 2e-8)])
+                t = np.linalg.norm(true) / c_true + latency_us * 1e-6 + rng.normal(0, 2e-8)
+                rows.append([ext, *u, m, t])
     median = float(np.median([r[0] / r[4] for r in rows]))
     fit = array_fit(rows)
     assert fit is not None
     assert abs(fit.c_m_s / c_true - 1) < 3e-5 < abs(median / c_true - 1)
-    assert [fit.along_m[m] for m in range(4)] == pytest.approx(along, abs=5e-5)
+    got = np.array([fit.along_m[m] for m in range(4)])
+    assert got - got.mean() == pytest.approx(along - along.mean(), abs=5e-5)
+    assert fit.latency_s + got.mean() / c_true == pytest.approx(latency_us * 1e-6 + along.mean() / c_true, abs=2e-8)
     nominal = np.array([[0.5, 0.0], [0.0, 0.5], [-0.5, 0.0], [0.0, -0.5]])
-    assert np.linalg.norm(fit.corrected(nominal), axis=1) == pytest.approx(0.5 + along, abs=5e-5)
+    ranged = np.linalg.norm(fit.corrected(nominal), axis=1) + fit.latency_s * fit.c_m_s  # what a path's time says
+    assert ranged == pytest.approx(0.5 + along + latency_us * 1e-6 * c_true, abs=5e-5)
     without = array_fit(rows[4:])  # the scan alone: c and the mean offset are one unknown
     assert without is not None and abs(without.c_m_s / c_true - 1) > 10 * abs(fit.c_m_s / c_true - 1)
     assert speed_of_sound(rows[:8]) == pytest.approx(float(np.median([r[0] / r[4] for r in rows[:8]])))

@@ -132,3 +132,30 @@ def test_a_3d_mission_through_unknown_transducers_maps_the_room():
     assert res["success"], res["reason"]
     assert res["errors"]["max_corner_error_m"] < 0.01 and res["errors"]["height_cm"] < 1.0
     assert res["c_m_s"] == pytest.approx(343.0, rel=1e-3)  # the direct paths, timed through the learnt pulse
+
+
+def test_a_rig_whose_transducers_delay_every_arrival_still_measures_c_and_the_room(tmp_path):
+    """A compact pulse 21 us late (a loudspeaker's group delay; nothing to divide out): the direct paths
+    at the arms' shortest, 0.29 ms of flight, were looked for within 5 % of it and lost, and c absorbed
+    the latency at 0.5 m alone (338.7 m/s through one such loudspeaker, the map 1 % small)."""
+    from roomhear_svc.config import MissionConfig
+    from roomhear_svc.inprocess import sim_rig
+    from roomhear_svc.mission import run_mission
+
+    late = np.zeros(16)
+    late[2] = 1.0  # 2 samples at 96 kHz
+    np.savez(tmp_path / "late.npz", ir=late, fs=96_000)
+    world = {
+        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0},
+        "start": [2.0, 1.5],
+        "heading_deg": 20.0,
+        "seed": 1,
+        "mic_height_m": 0.5,
+        "loudspeaker": {"file": str(tmp_path / "late.npz")},
+    }
+    rig = sim_rig(world, {"fidelity": "rir", "snr_db": None})
+    cfg = MissionConfig(planner="fast", seed=1, space="3d", mic_height_m=0.5)
+    res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
+    assert res["success"], res["reason"]
+    assert res["c_m_s"] == pytest.approx(343.0, rel=1e-4)
+    assert res["errors"]["max_corner_error_m"] < 0.002

@@ -83,13 +83,20 @@ class Transducer:
 
     def equalise(self, h: np.ndarray) -> np.ndarray:
         """Every channel of ``h`` (channels x samples, or more axes before) with the pulse divided out
-        (a Wiener inverse), peak-normalised; time it by ``offset_s``."""
+        (a Wiener inverse), peak-normalised; time it by ``offset_s``.
+
+        The inverse moves every arrival earlier by the pulse's lead (its peak's index, ``PRE_S``), so
+        ``h`` is padded by as much in front: a direct path sooner than that (0.29 ms at the arms' 0.1 m)
+        would otherwise wrap round the transform's end and be cut, and the calibration sweep at the
+        shortest extension, which separates c from a latency, heard nothing."""
         h = np.asarray(h, dtype=float)
         n = h.shape[-1]
-        nfft = int(2 ** np.ceil(np.log2(n + self.pulse.size)))
+        lead = int(np.argmax(np.abs(self.pulse)))  # the pulse's peak: what the inverse moves every arrival back by
+        nfft = int(2 ** np.ceil(np.log2(n + lead + self.pulse.size)))
         p, power = self._power(nfft)
         inv = np.conj(p) / (power + REGULARISATION * float(power.max()))
-        y = np.fft.irfft(np.fft.rfft(h, nfft, axis=-1) * inv, nfft, axis=-1)[..., :n]
+        pad = [(0, 0)] * (h.ndim - 1) + [(lead, 0)]
+        y = np.fft.irfft(np.fft.rfft(np.pad(h, pad), nfft, axis=-1) * inv, nfft, axis=-1)[..., :n]
         return y / max(float(np.abs(y).max()), 1e-300)
 
     def timed(self, h: np.ndarray, expect_s: np.ndarray) -> Transducer:
