@@ -29,6 +29,7 @@ from typing import Literal
 
 import numpy as np
 
+from sim import furniture
 from sim.images import image_sources, lattice, vertical_images
 from sim.room import Room
 
@@ -237,6 +238,8 @@ def _render_3d(
         raise ValueError("source and microphones must lie inside the room")
     n = int(round(duration_s * fs))
     a = room.absorptions()
+    if engine == "pra" and room.furniture:
+        raise ValueError("engine: pyroomacoustics has no finite reflectors; a furnished room renders with 'fast'")
     if engine == "pra":
         return _render_pra_3d(room, source, mics, z, fs, n, a, exact_order, rng, air_absorption)
     if engine != "fast":
@@ -260,6 +263,12 @@ def _render_3d(
     gain = plan_gain[:, pi] * (bf ** fl[vi] * bc ** ce[vi])[None, :]
     mics3 = np.column_stack([mics, np.zeros(mics.shape[0])])
     src3 = np.array([*source, 0.0])
+    if room.furniture:  # in the furniture's frame, z above the floor; back to the acoustic plane's after
+        up = np.array([0.0, 0.0, z])
+        cut = furniture.shadowed(room.furniture, pos + up, orders[pi] + fl[vi] + ce[vi], src3 + up, mics3 + up)
+        gain = np.where(cut, 0.0, gain)
+        fpos, fgain = furniture.reflections(room.furniture, src3 + up, mics3 + up)
+        pos, gain = np.concatenate([pos, fpos - up]), np.concatenate([gain, fgain], axis=1)
     if rng is not None:
         reach = room.c * duration_s + float(np.max(np.linalg.norm(mics - source, axis=1)))
         tpos, tgain = tail_images_3d(room, src3, pos, reach, a, rng)

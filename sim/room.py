@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from sim import furniture
+
 SURFACES = ("walls", "floor", "ceiling")
 
 
@@ -63,6 +65,7 @@ class Room:
     c: float = 343.0
     height: float | None = None
     materials: dict[str, Any] | None = None
+    furniture: Any = ()  # sim.furniture: the room file's list, parsed into Pieces
     walls: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -105,6 +108,13 @@ class Room:
         walls = np.stack([pts, np.roll(pts, -1, axis=0)], axis=1)
         walls.setflags(write=False)
         object.__setattr__(self, "walls", walls)
+        if not all(isinstance(p, furniture.Piece) for p in self.furniture):
+            try:
+                pieces = furniture.parse(self.furniture, self.contains, self.height, _absorption_of)
+            except furniture.FurnitureError as exc:
+                raise RoomError(str(exc)) from None
+            object.__setattr__(self, "furniture", pieces)
+        object.__setattr__(self, "furniture", tuple(self.furniture))
 
     @classmethod
     def rectangle(cls, width: float, depth: float, **kw: Any) -> Room:
@@ -204,6 +214,14 @@ class Room:
             inside &= self.distance_to_walls(pts) >= margin
         return inside
 
+    def clear_of_furniture(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """True where a point is at least ``margin`` metres from every piece's footprint."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        ok = np.ones(pts.shape[0], dtype=bool)
+        for piece in self.furniture:
+            ok &= piece.distance(pts) >= max(margin, 1e-9)
+        return ok
+
     def distance_to_walls(self, points: np.ndarray) -> np.ndarray:
         """Distance from each point to the nearest wall segment."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))[:, None, :]
@@ -219,6 +237,8 @@ class Room:
             d["height"] = self.height
         if self.materials is not None:
             d["materials"] = dict(self.materials)
+        if self.furniture:
+            d["furniture"] = [p.to_dict() for p in self.furniture]
         return d
 
     @classmethod
@@ -226,12 +246,14 @@ class Room:
         """Build from the room-file JSON: ``{"corners": [[x, y], ...], "rt60"?, "height"?, "materials"?, "c"?}``."""
         if not isinstance(d, dict) or "corners" not in d:
             raise RoomError('corners: missing; a room file is {"corners": [[x, y], ...]}')
-        unknown = set(d) - {"corners", "rt60", "c", "height", "materials"}
+        unknown = set(d) - {"corners", "rt60", "c", "height", "materials", "furniture"}
         if unknown:
-            raise RoomError(f"{sorted(unknown)[0]}: unknown field (allowed: corners, rt60, c, height, materials)")
+            raise RoomError(
+                f"{sorted(unknown)[0]}: unknown field (allowed: corners, rt60, c, height, materials, furniture)"
+            )
         if "materials" in d and "rt60" in d:
             raise RoomError("materials: give materials or rt60 (uniform absorption), not both")
-        kw = {k: d[k] for k in ("rt60", "c", "height", "materials") if k in d}
+        kw = {k: d[k] for k in ("rt60", "c", "height", "materials", "furniture") if k in d}
         return cls(d["corners"], **kw)  # type: ignore[arg-type]
 
 

@@ -114,16 +114,21 @@ class World:
             lo, hi = self.room.corners.min(axis=0), self.room.corners.max(axis=0)
             for _ in range(100_000):
                 p = rng.uniform(lo, hi)
-                if self.room.contains(p[None], margin=reach)[0]:
+                if self.room.contains(p[None], margin=reach)[0] and self.room.clear_of_furniture(p[None], reach)[0]:
                     break
             else:
                 raise ValueError("room: no start pose fits the robot with its arms fully extended")
             xy = p
         else:
             xy = np.asarray(cfg.start, dtype=float)
-            if not self.room.contains(xy[None], margin=self.config.footprint_radius_m + EXT_MIN_M)[0]:
+            clearance = self.config.footprint_radius_m + EXT_MIN_M
+            if not (
+                self.room.contains(xy[None], margin=clearance)[0]
+                and self.room.clear_of_furniture(xy[None], clearance)[0]
+            ):
                 raise ValueError(
                     f"start: ({float(xy[0]):g}, {float(xy[1]):g}) m is not inside the room with the robot's clearance"
+                    " (walls and furniture)"
                 )
         heading = rng.uniform(0, 2 * np.pi) if cfg.heading_rad is None else float(cfg.heading_rad)
         self.pose = np.array([xy[0], xy[1], heading])
@@ -170,7 +175,9 @@ class World:
         return to_world(self.pose, mic_offsets(self.rotation_rad, self.extensions_m) + err)
 
     def fits(self, xy: np.ndarray, extensions_m: np.ndarray | None = None) -> bool:
-        return bool(self.room.contains(np.asarray(xy)[None], margin=self.clearance_radius(extensions_m))[0])
+        """Whether the robot, its arms at ``extensions_m``, clears every wall and piece of furniture at ``xy``."""
+        pt, r = np.asarray(xy)[None], self.clearance_radius(extensions_m)
+        return bool(self.room.contains(pt, margin=r)[0] and self.room.clear_of_furniture(pt, r)[0])
 
     # --- actuation -----------------------------------------------------------------
     def set_arms(self, rotation_rad: float, extensions_m: np.ndarray) -> bool:
