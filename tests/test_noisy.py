@@ -132,8 +132,9 @@ def test_the_speed_of_sound_is_fitted_beside_each_microphones_offset_along_its_a
     transducers delay every arrival (``latency_us``): the median of d / toa keeps a bias of ~0.1 % (1.3 %
     at 20 us); one sweep at the shortest extension beside the scan at 0.5 m separates c (a few parts in
     1e5: 0.3 mm over a 9 m wall) from the latency and the offsets along the arms. What is common to the
-    four offsets no direct path can tell from a latency: it is fitted as one (0.3 mm of path, typically),
-    their differences to 0.05 mm; the offsets across the arms change no direct path and are left at zero."""
+    four offsets no direct path can tell from a latency: it goes with the latency where one is fitted (under
+    5 us none is: the offsets keep it), their differences to 0.05 mm either way; the offsets across the arms
+    change no direct path and are left at zero."""
     rng = np.random.default_rng(7)
     c_true = 345.1
     along, across = rng.uniform(-1e-3, 1e-3, size=(2, 4))

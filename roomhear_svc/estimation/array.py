@@ -54,6 +54,7 @@ def direct_paths(rirs: np.ndarray, mics: np.ndarray, fs: float, t0_s: float, c_n
 
 
 OUTLIER_S = 1e-6  # a direct path this far off the fit (0.1 sample at 96 kHz, 5 sigma) is left out of a refit
+LATENCY_MIN_S = 5e-6  # a fitted latency under this (1.7 mm of path) is dropped
 LATENCY_SPREAD_M = 0.1  # direct paths this far apart in length before a latency is fitted beside c
 MOUNT_PRIOR_M = 0.002  # how far a microphone may sit from where the arm's geometry puts it (1-sigma)
 TOA_SIGMA_S = 2e-7  # a direct path's TOA at any usable SNR (0.02 sample at 96 kHz)
@@ -78,7 +79,7 @@ class ArrayFit:
         return mics * (1 + along / d)[:, None]
 
 
-def array_fit(rows: Sequence[Sequence[float]]) -> ArrayFit | None:
+def array_fit(rows: Sequence[Sequence[float]], latency: bool = True) -> ArrayFit | None:
     """c from the direct paths, with each microphone's offset along its arm fitted beside it.
 
     A capsule 1 mm off its nominal place along the arm is 1 mm nearer or farther:
@@ -108,7 +109,7 @@ def array_fit(rows: Sequence[Sequence[float]]) -> ArrayFit | None:
     col = {m: 1 + k for k, m in enumerate(mics)}
     n = r.shape[0]
     spread = float(np.ptp(r[:, 0]))
-    free = spread >= LATENCY_SPREAD_M  # one extension alone cannot tell a latency from c
+    free = latency and spread >= LATENCY_SPREAD_M  # one extension alone cannot tell a latency from c
     a = np.zeros((n + len(mics), 1 + len(mics) + int(free)))
     b = np.zeros(a.shape[0])
     a[:n, 0], b[:n] = r[:, 0], r[:, 4]
@@ -124,6 +125,8 @@ def array_fit(rows: Sequence[Sequence[float]]) -> ArrayFit | None:
     if far.any() and (~far).sum() >= 4 * len(mics) + 4:  # a direct path picked on the wrong lobe: without it
         keep = np.r_[~far, np.ones(len(mics), dtype=bool)]
         x = np.linalg.lstsq(a[keep], b[keep], rcond=None)[0]
+    if free and abs(float(x[-1])) < LATENCY_MIN_S:  # none to speak of: the fit without it, the offsets' prior alone
+        return array_fit(rows, latency=False)
     if x[0] <= 0:
         return ArrayFit(med, {})
     latency = float(x[-1]) if free else 0.0
