@@ -28,7 +28,7 @@ from roomhear_svc.contracts.messages import (
     Pose2D,
     finish_move,
 )
-from roomhear_svc.contracts.planner import Cluster, Confirmation, MapSnapshot, MapWall, MissionResult
+from roomhear_svc.contracts.planner import Cluster, Confirmation, MapSnapshot, MapWall, MissionResult, Reflector
 from roomhear_svc.contracts.protocols import Arms, Audio, Base
 from roomhear_svc.contracts.status import CANCELLED_REASON, MissionCancelled, MissionStatus
 from roomhear_svc.estimation import noise, transducer
@@ -39,6 +39,7 @@ from roomhear_svc.estimation.transducer import Transducer
 from roomhear_svc.evaluation import errors
 from roomhear_svc.geometry import unrotate
 from roomhear_svc.planning.base import Finish, Move, MoveResult, Planner, Scan, ScanResult
+from roomhear_svc.planning.reflectors import reflector_dict
 from roomhear_svc.planning.verify import open_evidence
 from roomhear_svc.registry import make_planner
 
@@ -442,6 +443,10 @@ def build_result(
         area_m2=poly.area if poly is not None else None,
         **vertical_estimate(observations or [], cfg),
         walls=map_walls(planner),
+        reflectors=[
+            Reflector(**reflector_dict(r.wall, m.examined, (math.radians(cfg.angle_tol_deg), cfg.offset_tol_m)))
+            for r in m.reflectors
+        ],
         trajectory=trajectory,
         stop_poses=[p.tolist() for p in m.stops],
         clusters=[Cluster(stop=s, position=p.tolist(), support=n) for s, p, n in m.clusters],

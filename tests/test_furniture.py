@@ -7,10 +7,14 @@ microphone crosses that plane, and the path lengths that gives.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
 from roomhear_svc.estimation.toa import refine
+from roomhear_svc.estimation.walls import Wall, room_polygon
+from roomhear_svc.planning.reflectors import in_front, walls_behind
 from sim import furniture
 from sim.room import Room, RoomError
 from sim.world import create
@@ -136,12 +140,13 @@ def test_a_room_file_round_trips_its_furniture():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("start", [[3.0, 2.5], [4.0, 1.0], [2.0, 3.5], [4.2, 2.5]])
-def test_a_mission_never_maps_a_shelf_as_the_wall_behind_it(start):
+@pytest.mark.parametrize("start", [[3.0, 2.5], [4.0, 1.0], [1.5, 1.5], [4.2, 2.5]])
+def test_a_mission_maps_the_wall_behind_a_shelf_and_lists_the_shelf_as_a_reflector(start):
     """A shelf 2 m wide, 0.4 m in front of the east wall, spanning the microphones' plane: its face is heard
-    as a wall from in front of it, the wall behind it through that line from beside it. A mission may
-    end unresolved (from 4.2, 2.5: 40 stops, echoes inside its polygon unexplained), but a success holds
-    the room's walls, never the shelf's face (the first three starts succeed, in 3-4 stops)."""
+    as a wall from in front of it, the wall behind it through that line from beside it. The map holds the
+    room's four walls, never the shelf's face; where the mission heard the face (from 1.5, 1.5 as a wall of
+    its polygon first, from 4.2, 2.5 inside the polygon the wall behind had closed) it lists it as a
+    reflector, on the face, over no more than the face."""
     from roomhear_svc.config import MissionConfig
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission
@@ -149,9 +154,74 @@ def test_a_mission_never_maps_a_shelf_as_the_wall_behind_it(start):
     world = {"room": {**ROOM, "furniture": [SHELF]}, "start": start, "heading_deg": 0.0, "seed": 3,
              "mic_height_m": 1.0}  # fmt: skip
     rig = sim_rig(world, {"fidelity": "rir", "snr_db": None})
-    cfg = MissionConfig(planner="fast", seed=3, space="3d", mic_height_m=1.0, max_stops=40)
+    cfg = MissionConfig(planner="fast", seed=3, space="3d", mic_height_m=1.0, max_stops=60)
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
-    if res["success"]:
-        assert res["errors"]["shape_correct"] and res["errors"]["max_corner_error_m"] < 0.05
-    else:
-        assert res["reason"].startswith(("room not closed", "step budget", "no progress")), res["reason"]
+    assert res["success"], res["reason"]
+    assert res["errors"]["shape_correct"] and res["errors"]["max_corner_error_m"] < 0.01
+    face_x = 5.4 - start[0]  # the shelf's face in the start frame (heading 0: the room's axes)
+    assert all(abs(w["offset_m"] - face_x) > 0.05 for w in res["walls"] if w["normal"][0] > 0.99)
+    if start in ([1.5, 1.5], [4.2, 2.5]):
+        assert len(res["reflectors"]) == 1
+    for r in res["reflectors"]:
+        assert r["normal"][0] > 0.999 and r["offset_m"] == pytest.approx(face_x, abs=0.01)
+        ys = [p[1] + start[1] for p in r["heard_m"]]
+        assert 1.45 <= min(ys) <= max(ys) <= 3.55  # on the face (y 1.5-3.5), no farther
+
+
+# --- the mission's side: a surface in front of a parallel wall is a reflector (planning.reflectors) ---
+
+SQUARE = room_polygon([Wall(0.0, 2.0), Wall(np.pi / 2, 2.0), Wall(np.pi, 2.0), Wall(-np.pi / 2, 2.0)])
+
+
+@dataclass
+class _Echo:  # a first-order echo as a planner keeps it (estimation.walls.HeardEcho)
+    image: np.ndarray
+    source: np.ndarray
+    mics: np.ndarray
+    wall: Wall
+
+
+def _echo(p: np.ndarray, x_wall: float) -> _Echo:
+    """The echo off the plane x = ``x_wall`` heard from ``p`` (its arms along the wall's line)."""
+    img = np.array([2 * x_wall - p[0], p[1]])
+    return _Echo(img, p, p + np.array([[0.0, 0.3], [0.0, -0.3], [0.0, 0.1], [0.0, -0.1]]), Wall(0.0, x_wall))
+
+
+@pytest.mark.parametrize(
+    ("depth", "ys", "found"),
+    [
+        (0.4, (-1.5, -1.0, 1.2), True),  # the wall behind heard past both ends of the shelf (y -0.5 to 0.5)
+        (0.4, (-1.5, 1.2), False),  # from two places: not as often as a wall is confirmed
+        (0.4, (-1.5, -1.2, -0.9), False),  # on one side only: a step of the boundary may look so (an L)
+        (1.5, (-1.5, -1.0, 1.2), False),  # 1.5 m behind: the room goes on there (an L's arm), not furniture
+    ],
+)
+def test_a_parallel_wall_heard_behind_a_polygon_wall_from_three_places_makes_it_a_reflector(depth, ys, found):
+    """The polygon's east wall at x = 2, heard from in front of it over y -0.5..0.5 (a shelf's face); the
+    room's wall behind it at 2 + depth, heard from stops at ``ys`` beside the shelf."""
+    heard = [_echo(np.array([0.0, y]), 2.0) for y in (-0.4, 0.0, 0.4)]
+    stops = [np.array([0.0, y]) for y in ys]
+    loud = [np.array([[2 * (2 + depth) - p[0], p[1]]]) for p in stops]
+    got = walls_behind(SQUARE, heard, stops, loud, (np.radians(2), 0.03))
+    assert bool(got) is found
+    if found:
+        (b,) = got
+        assert abs(SQUARE.walls[b.index].angle_rad) < 1e-9  # the east wall is the reflector
+        assert b.wall.offset_m == pytest.approx(2 + depth) and len(b.views) == len(ys)
+
+
+@pytest.mark.parametrize(
+    ("x", "angle", "behind_ys", "expected"),
+    [
+        (1.6, 0.0, (-1.5, 1.5), True),  # 0.4 m in front, the east wall heard past both its ends
+        (1.6, 0.0, (-1.5, -1.2), False),  # ... past one end only
+        (0.5, 0.0, (-1.5, 1.5), False),  # 1.5 m in front
+        (1.6, 0.1, (-1.5, 1.5), False),  # 6 degrees off
+        (1.98, 0.0, (-1.5, 1.5), False),  # 2 cm: the wall itself
+    ],
+)
+def test_a_surface_heard_in_front_of_a_parallel_polygon_wall_within_1_m_is_a_reflector(x, angle, behind_ys, expected):
+    surface = [_echo(np.array([0.0, y]), x) for y in (-0.4, 0.4)]
+    behind = [_echo(np.array([0.0, y]), 2.0) for y in behind_ys]
+    w = Wall(angle, x)
+    assert in_front(SQUARE, w, [*surface, *behind], (np.radians(2), 0.03)) is expected

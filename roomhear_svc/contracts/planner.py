@@ -79,6 +79,14 @@ class Cluster(Wire):
     support: int = Field(description="candidates behind it")
 
 
+class Reflector(WallLine):
+    heard_m: list[list[float]] | None = Field(
+        None,
+        description="the stretch of it echoes reflected on, two [x, y] ends (m, start frame): the surface, "
+        "as far as they show it",
+    )
+
+
 class MissionResult(Wire):
     """``planner/result``'s ``result`` and ``roomhear mission --out``: how a mission ended (docs/mission.md)."""
 
@@ -126,6 +134,11 @@ class MissionResult(Wire):
     mic_height_m: float | None = Field(None, description="the array's height above the floor, as heard")
     height_spread_m: float | None = Field(None, description="scatter of the floor and ceiling candidates (m)")
     walls: list[MapWall] = Field(description="the walls confirmed")
+    reflectors: list[Reflector] = Field(
+        default_factory=list,
+        description="surfaces heard inside the room, not its walls: a shelf's face, a sofa's back (a wall was "
+        "heard behind each, parallel; docs/mission.md)",
+    )
     trajectory: list[list[float]] = Field(description="[x, y, heading] of every pose the robot took")
     stop_poses: list[list[float]] = Field(description="[x, y, heading] of every stop")
     clusters: list[Cluster] = Field(description="the image sources every stop heard")

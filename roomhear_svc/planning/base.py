@@ -7,7 +7,7 @@ a displacement in that frame; the mission turns it into a base command.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -97,6 +97,8 @@ class MapState:
     echoes: list[Heard] = field(default_factory=list)  # every first-order echo heard (start frame)
     places: list[np.ndarray] = field(default_factory=list)  # where each stop listened (start frame)
     images: list[np.ndarray] = field(default_factory=list)  # every cluster each stop heard (start frame)
+    # surfaces heard inside the room (``planning.reflectors``), each with a ``wall`` (a planner's track)
+    reflectors: list[Any] = field(default_factory=list)
 
     def walls(self) -> list[Wall]:
         return [c.wall for c in self.confirmed]
@@ -114,7 +116,8 @@ class MapState:
         known = self.walls()
         out = []
         for h in self.examined:
-            if any(approx_equal(h.wall, w, angle_tol_rad, offset_tol_m) for w in known + self.strays):
+            inside = [r.wall for r in self.reflectors]  # a reflector's echoes come from inside: they are its
+            if any(approx_equal(h.wall, w, angle_tol_rad, offset_tol_m) for w in known + self.strays + inside):
                 continue
             if not reflective_point_ok(h.image, h.mics, h.source, known):
                 continue

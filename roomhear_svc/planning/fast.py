@@ -102,6 +102,7 @@ from roomhear_svc.planning.floorplan import (
     reflex_listening_points,
     route,
 )
+from roomhear_svc.planning.reflectors import in_front, surface_distance, walls_behind
 from roomhear_svc.planning.verify import WALL_GAP_M, corner_key, inward_normal, stretch_middle
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
@@ -204,6 +205,7 @@ class Track:
     places: list[np.ndarray] = field(default_factory=list)  # where each view was heard from
     driven_m: list[float] = field(default_factory=list)  # the path length at each view
     misses: int = 0  # stops sent to hear it again that did not (reset by a new view)
+    reflector: bool = False  # a wall was heard behind it, parallel (``planning.reflectors``): not the room's
     nearest_m: float = math.inf  # how near the robot has got to the point it is sent to hear it from
 
     @property
@@ -377,6 +379,8 @@ class FastPlanner:
             self._add_view(w)
         before = len(self.map.confirmed)
         self._confirm()
+        if self._reflectors():
+            self._confirm()
         self._count_miss()
         if len(self.map.confirmed) > before:
             self.since_progress = 0
@@ -456,6 +460,45 @@ class FastPlanner:
             how += f", every wall heard along its edge (no stretch over {WALL_GAP_M:g} m unheard)"
         return Finish(True, f"room closed: {how}, nothing heard inside it" + note)
 
+    def _reflectors(self) -> bool:
+        """Walls of the convex polygon with a parallel wall heard behind them, as often as a wall is
+        confirmed (``planning.reflectors.walls_behind``): each is a surface inside the room, not its
+        boundary; its track is kept (its later echoes are its, not a new wall's) but confirms nothing, and
+        the wall behind gets a track of the views that heard it, so the polygon is built with it."""
+        poly = self.map.polygon
+        if self.plan or poly is None:
+            return False
+        changed = False
+        for found in walls_behind(poly, self.map.examined, self.places, self.loud, self._tols()):
+            w = poly.walls[found.index]
+            track = next((t for t in self.tracks if not t.reflector and approx_equal(t.wall, w, *self._tols())), None)
+            if track is None:
+                continue
+            track.reflector = True
+            self.map.reflectors.append(track)
+            behind = next((t for t in self.tracks if approx_equal(t.wall, found.wall, *self._tols())), None)
+            if behind is None:  # heard before only where nothing stood in front of it: its views join that track
+                behind = Track()
+                self.tracks.append(behind)
+            for k, v in found.views:  # stop k + 1 listened at places[k]
+                if k + 1 not in behind.stops:
+                    behind.views.append((k + 1, v))
+                    behind.places.append(self.places[k].copy())
+                    behind.driven_m.append(self.driven_m)
+            changed = True
+        if changed:
+            return True
+        for t in self.tracks:  # the other way round: the wall behind closed the polygon, the surface is inside it
+            if t.reflector or t.stray or t.independent() < 2:
+                continue
+            w = t.wall
+            if not any(approx_equal(w, e, *self._tols()) for e in poly.walls) and in_front(
+                poly, w, self.map.examined, self._tols()
+            ):
+                t.reflector = True
+                self.map.reflectors.append(t)
+        return False
+
     def _not_convex(self) -> bool:
         """The convex polygon failed and the evidence says the room is not it: sound heard through one of
         its walls, or a contact inside it. Only then does the planner switch to the floor plan of segments,
@@ -478,8 +521,12 @@ class FastPlanner:
 
     def _to_floor_plan(self) -> None:
         """Map the walls as segments from now on; corners given up on the convex polygon get their tries again
-        (the way to them now goes round what blocked it)."""
+        (the way to them now goes round what blocked it). Reflectors are walls again: a floor plan's segments
+        hold a step of the boundary as what it is (an L's reflex wall 0.5 m before the far one)."""
         self.plan = True
+        for t in self.tracks:
+            t.reflector = False
+        self.map.reflectors.clear()
         self.reach_tries, self.reach_goal = {}, None
         self._heard_open()
         self._confirm()
@@ -670,7 +717,7 @@ class FastPlanner:
 
     def _confirm(self) -> None:
         """Tracks seen from three stops become walls; the polygon is rebuilt from them."""
-        confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3]
+        confirmed = [(t, t.wall) for t in self.tracks if t.independent() >= 3 and not t.reflector]
         walls = [w for _, w in confirmed]
         if self.plan:  # walls as segments: the lines of a reflex corner's walls cut the room
             poly = self._floor_plan(walls)
@@ -721,7 +768,7 @@ class FastPlanner:
 
     def _heard_polygon(self) -> Polygon | None:
         """The convex polygon of every wall heard so far but the strays, confirmed or not."""
-        heard = [t.wall for t in self.tracks if not t.stray]
+        heard = [t.wall for t in self.tracks if not (t.stray or t.reflector)]
         return room_polygon(heard, drop_redundant=True) if len(heard) >= 3 else None
 
     def _gap_ahead(self) -> np.ndarray | None:
@@ -842,7 +889,8 @@ class FastPlanner:
 
     def _odd_contacts(self, poly: Polygon | None) -> set[tuple[float, float]]:
         """Contacts no wall of ``poly`` explains: something unmapped stands there. On a floor plan not closed
-        (``poly`` None), the walls are where they were heard reflecting."""
+        (``poly`` None), the walls are where they were heard reflecting. A reflector explains a contact
+        beside the stretch it was heard on (the robot ran into the shelf it heard)."""
         reach_m = clearance(self.cfg) + CONTACT_SLACK_M
         heard = [st for sts, parts in zip(self.stands, self.parts, strict=True) if parts for st in sts]
 
@@ -851,7 +899,10 @@ class FastPlanner:
                 return min((st.distance(c) for st in heard), default=math.inf)
             if self.plan:  # a floor plan's walls are its edges: their lines go on through the room
                 return edge_distance(poly, c)
-            return min(abs(float(w.signed_distance(c)[0])) for w in poly.walls)
+            walls = min(abs(float(w.signed_distance(c)[0])) for w in poly.walls)
+            return min(
+                [walls, *(surface_distance(r.wall, self.map.examined, c, self._tols()) for r in self.map.reflectors)]
+            )
 
         return {(round(float(c[0]), 2), round(float(c[1]), 2)) for c in self.contacts if away(c) > reach_m}
 
