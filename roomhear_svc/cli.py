@@ -709,6 +709,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
             f"{p}: success {st['success_rate'] * 100:.1f} % of {st['trials']}; dimension error p95 {p95:.4f} cm"
             f"{height}; stops median {sp['median']}, p95 {sp['p95']}{verified}; "
             f"wrong successes {st['wrong_successes']}"
+            + (
+                f"; furniture reported as walls {st['furniture_walls']}"
+                if args.scenario.startswith("furnished")
+                else ""
+            )
         )
     print(f"wrote {Path(args.out) / 'summary.json'}, errors.png, steps.png")
     return 0
@@ -882,7 +887,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--scenario",
         required=True,
-        help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d; real3d",
+        help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d; real3d, "
+        "furnished3d",
     )
     ev.add_argument("--trials", type=int, default=100, help="missions per planner, 1 to 1000000")
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")

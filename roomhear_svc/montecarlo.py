@@ -38,6 +38,7 @@ SCENARIOS = (
     "floorplan",  # appended: a scenario's index seeds its trials, so the others' trials stay as they were
     "floorplan3d",
     "real3d",  # random3d through transducers drawn per trial, in noise
+    "furnished3d",  # real3d with 1-4 pieces of furniture
 )
 # Drawn per surface in the 3D scenarios (pyroomacoustics names; their mean absorption is used), redrawn
 # until Sabine's RT60 lies in RT60_3D_S: rooms from bare to furnished.
@@ -208,6 +209,61 @@ def random_transducers(rng: np.random.Generator) -> tuple[dict[str, Any], list[d
     return {"model": spk}, [{"model": m} for m in mics]
 
 
+# kind: (box or plate, depth m, width m, height m or the plate's z); boxes stand against a wall
+FURNITURE = {
+    "bookshelf": ("box", (0.3, 0.45), (0.8, 2.0), (1.8, 2.2)),
+    "wardrobe": ("box", (0.55, 0.65), (1.0, 2.0), (1.9, 2.3)),
+    "sofa": ("box", (0.8, 1.0), (1.6, 2.4), (0.75, 0.9)),
+    "table": ("plate", (0.6, 1.0), (0.8, 1.6), (0.72, 0.76)),
+}
+FURNITURE_GAP_M = 0.1  # between two pieces' footprints, and a table's from the walls
+
+
+def random_furniture(rng: np.random.Generator, w: float, d: float, height: float) -> list[dict[str, Any]]:
+    """1-4 pieces for a ``w`` x ``d`` rectangle (``FURNITURE``): shelves, wardrobes and sofas against a
+    wall (0-3 cm off it), tables anywhere clear of the walls; footprints apart, each piece drawn again
+    (20 tries) where it does not fit, and left out after that."""
+    pieces: list[dict[str, Any]] = []
+    boxes: list[tuple[float, float, float, float]] = []  # footprints: x0, y0, x1, y1
+    kinds = list(FURNITURE)
+    for _ in range(int(rng.integers(1, 5))):
+        name = kinds[int(rng.integers(len(kinds)))]
+        kind, depth, width, tall = FURNITURE[name]
+        for _ in range(20):
+            dp, wd, ht = (_u(rng, *r, 3) for r in (depth, width, tall))
+            if kind == "box":
+                ht = min(ht, round(height - 0.1, 3))
+                side = int(rng.integers(4))  # south, east, north, west
+                along = w if side in (0, 2) else d
+                if wd > along - 0.2:
+                    continue
+                t, gap = _u(rng, 0.1 + wd / 2, along - 0.1 - wd / 2, 3), _u(rng, 0.0, 0.03, 3)
+                cx, cy, sx, sy = {
+                    0: (t, gap + dp / 2, wd, dp),
+                    1: (w - gap - dp / 2, t, dp, wd),
+                    2: (t, d - gap - dp / 2, wd, dp),
+                    3: (gap + dp / 2, t, dp, wd),
+                }[side]
+            else:
+                sx, sy = wd, dp
+                lo_x, lo_y = 0.6 + sx / 2, 0.6 + sy / 2
+                if lo_x >= w - lo_x or lo_y >= d - lo_y:
+                    continue
+                cx, cy = _u(rng, lo_x, w - lo_x, 3), _u(rng, lo_y, d - lo_y, 3)
+            box = (cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2)
+            g = FURNITURE_GAP_M
+            if any(box[0] < b[2] + g and b[0] < box[2] + g and box[1] < b[3] + g and b[1] < box[3] + g for b in boxes):
+                continue
+            boxes.append(box)
+            size = [round(sx, 3), round(sy, 3)] + ([ht] if kind == "box" else [])
+            piece = {"kind": kind, "center": [round(cx, 4), round(cy, 4)], "size": size, "material": "wood_16mm"}
+            if kind == "plate":
+                piece["z_m"] = ht
+            pieces.append(piece)
+            break
+    return pieces
+
+
 def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
     """The world and audio options of one trial (everything ``roomhear mission`` needs to rerun it)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x726F6F6D]))
@@ -225,7 +281,7 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
         corners = random_l(rng)
     elif base == "floorplan":
         corners = random_floorplan(rng)
-    elif base in ("random", "noisy", "real"):
+    elif base in ("random", "noisy", "real", "furnished"):
         w, h = (float(round(v, 4)) for v in rng.uniform(3.0, 10.0, 2))
         corners = [[0, 0], [w, 0], [w, h], [0, h]]
     else:
@@ -237,9 +293,12 @@ def scenario_trial(scenario: str, seed: int, fs: float = FS) -> dict[str, Any]:
         if base != "fixed":  # the fixed room keeps the paper's uniform RT60 of 0.8 s
             world["room"]["materials"] = materials_3d(rng, corners, height)
         world["mic_height_m"] = float(round(rng.uniform(*MIC_HEIGHT_3D_M), 4))
-    if base == "real":
+    if base in ("real", "furnished"):
         world["loudspeaker"], world["microphones"] = random_transducers(rng)
         audio["snr_db"] = REAL_SNR_DB
+    if base == "furnished":
+        w, d = corners[2]
+        world["room"]["furniture"] = random_furniture(rng, float(w), float(d), float(world["room"]["height"]))
     if base == "noisy":
         audio["snr_db"] = 30.0
         world.update(
@@ -337,6 +396,8 @@ def _run_trial(
         "seed": seed,
         "success": ok,
         "claimed": bool(res["success"]),
+        "reflectors": len(res.get("reflectors", [])),
+        "furniture_walls": furniture_walls(res, rig.world),
         "wrong_success": bool(res["success"]) and (not err.get("shape_correct") or off_cm > WRONG_CM),
         "reason": res["reason"],
         "stops": res["stops"],
@@ -350,6 +411,39 @@ def _run_trial(
         "room": spec["world"]["room"]["corners"],
         "spec": spec,
     }
+
+
+def scenario_has_furniture(rows: list[dict[str, Any]]) -> bool:
+    return any(x.get("spec", {}).get("world", {}).get("room", {}).get("furniture") for x in rows)
+
+
+def furniture_walls(res: dict[str, Any], world: Any) -> int:
+    """The map's walls that lie on a piece of furniture's vertical face (within 3 degrees and 5 cm) and on no
+    wall of the room: furniture reported as a wall. ``world``: the simulator's (its room's ``furniture``)."""
+    pieces = getattr(world.room, "furniture", ())
+    if not pieces:
+        return 0
+    x, y, heading = world.start_pose
+    c, s = math.cos(heading), math.sin(heading)
+    normals = world.room.wall_normals()  # inward
+    true = [(-n, float(-n @ world.room.walls[i, 0])) for i, n in enumerate(normals)]  # outward normal, offset
+    faces = [(f.normal[:2], float(f.normal[:2] @ f.centre[:2])) for i, p in enumerate(pieces) for f in p.faces(i)
+             if abs(f.normal[2]) < 0.5]  # fmt: skip
+    count = 0
+    for w in res["walls"]:
+        n0 = np.asarray(w["normal"], dtype=float)
+        n = np.array([c * n0[0] - s * n0[1], s * n0[0] + c * n0[1]])  # into the room frame
+        off = float(w["offset_m"]) + float(n @ np.array([x, y]))
+
+        def on(plane: tuple[np.ndarray, float], n: np.ndarray = n, off: float = off) -> bool:
+            m, o = plane
+            same = float(n @ m) > math.cos(math.radians(3)) and abs(off - o) < 0.05
+            flipped = float(n @ m) < -math.cos(math.radians(3)) and abs(off + o) < 0.05
+            return same or flipped
+
+        if any(on(f) for f in faces) and not any(on(t) for t in true):
+            count += 1
+    return count
 
 
 def _stats(x: list[float]) -> dict[str, float | None]:
@@ -386,6 +480,11 @@ def summarise(rows: list[dict[str, Any]], planners: list[str]) -> dict[str, Any]
             "trials": len(r),
             "success_rate": len(ok) / len(r) if r else None,
             "wrong_successes": sum(wrong_success(x) for x in r),
+            **(
+                {"furniture_walls": sum(x["furniture_walls"] for x in r if "furniture_walls" in x)}
+                if scenario_has_furniture(r)
+                else {}
+            ),
             "dimension_error_cm": _stats([e for x in ok for e in x["side_error_cm"]]),
             "corner_error_cm": _stats([e for x in ok for e in x["corner_error_cm"]]),
             "height_error_cm": _stats([x["height_error_cm"] for x in ok if x.get("height_error_cm") is not None]),

@@ -168,3 +168,21 @@ def test_a_floor_plans_edges_on_one_line_are_matched_by_where_they_lie():
     for k in range(len(room)):  # the map's corners may start anywhere round the room
         err = errors(np.roll(room, k, axis=0) + 1e-4, np.roll(room, 1, axis=0))
         assert err["shape_correct"] and max(err["side_error_m"]) < 1e-6, k
+
+
+def test_furnished3d_draws_furniture_inside_the_room_apart_and_along_its_walls():
+    from sim.room import Room
+
+    for i in range(30):
+        spec = scenario_trial("furnished3d", trial_seed(0, "furnished3d", i))
+        room = Room.from_dict(spec["world"]["room"])  # refused if a piece were outside or above the ceiling
+        assert 1 <= len(room.furniture) <= 4 and set(spec["world"]) >= {"loudspeaker", "microphones"}
+        boxes = [p.footprint() for p in room.furniture]
+        for k, a in enumerate(boxes):
+            for b in boxes[k + 1 :]:  # axis-aligned footprints at least 0.1 m apart
+                gap = max(b[:, 0].min() - a[:, 0].max(), a[:, 0].min() - b[:, 0].max(),
+                          b[:, 1].min() - a[:, 1].max(), a[:, 1].min() - b[:, 1].max())  # fmt: skip
+                assert gap >= 0.1 - 1e-9
+        for p, fp in zip(room.furniture, boxes, strict=True):
+            wall_gap = float(room.distance_to_walls(fp).min())
+            assert wall_gap <= 0.03 + 1e-9 if p.kind == "box" else wall_gap >= 0.6 - 1e-9
