@@ -92,6 +92,8 @@ RUNS_3D = (
     ("random3d", "fast", "random3d-48k-fast"),
     ("polygon3d", "fast", "polygon3d-fast"),
     ("noisy3d", "fast", "noisy3d-fast"),
+    ("real3d", "fast", "real3d-fast"),
+    ("furnished3d", "fast", "furnished3d-fast"),
     ("fixed3d", "paper", "fixed3d-paper"),
     ("random3d", "paper", "random3d-paper"),
 )

@@ -93,6 +93,11 @@ def plot_map(path: str, result: dict, title: str = "") -> None:
     if result.get("unshown_corners"):
         uc = np.asarray(result["unshown_corners"])
         ax.plot(uc[:, 0], uc[:, 1], "o", mfc="none", mec="tab:orange", mew=2, ms=14, label="corner not shown", zorder=3)
+    # surfaces heard inside the room (furniture), where their echoes reflected: never part of the room
+    for k, r in enumerate(r for r in result.get("reflectors", []) if r.get("heard_m")):
+        (x0, y0), (x1, y1) = r["heard_m"]
+        label = "reflector (furniture), as heard" if k == 0 else None
+        ax.plot([x0, x1], [y0, y1], color="tab:brown", lw=3, solid_capstyle="butt", label=label, zorder=3)
     tr = np.asarray(result["trajectory"])
     ax.plot(tr[:, 0], tr[:, 1], "-", color="tab:blue", lw=1, label="trajectory")
     for i, sp in enumerate(result.get("stop_poses", []), start=1):
