@@ -256,7 +256,8 @@ def random_furniture(rng: np.random.Generator, w: float, d: float, height: float
                 continue
             boxes.append(box)
             size = [round(sx, 3), round(sy, 3)] + ([ht] if kind == "box" else [])
-            piece = {"kind": kind, "center": [round(cx, 4), round(cy, 4)], "size": size, "material": "wood_16mm"}
+            piece: dict[str, Any] = {"kind": kind, "center": [round(cx, 4), round(cy, 4)], "size": size}
+            piece["material"] = "wood_16mm"
             if kind == "plate":
                 piece["z_m"] = ht
             pieces.append(piece)

@@ -129,5 +129,5 @@ def array_fit(rows: Sequence[Sequence[float]], latency: bool = True) -> ArrayFit
         return array_fit(rows, latency=False)
     if x[0] <= 0:
         return ArrayFit(med, {})
-    latency = float(x[-1]) if free else 0.0
-    return ArrayFit(float(1.0 / x[0]), {m: float(x[col[m]] / x[0]) for m in mics}, latency)
+    lat_s = float(x[-1]) if free else 0.0
+    return ArrayFit(float(1.0 / x[0]), {m: float(x[col[m]] / x[0]) for m in mics}, lat_s)
