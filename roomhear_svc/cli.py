@@ -131,6 +131,9 @@ def add_world_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--microphones", help=TRANSDUCER_HELP.format(what="the four capsules'"))
 
 
+SCENARIO_HELP = (
+    "fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d; real3d, furnished3d"
+)
 TRANSDUCER_HELP = (
     "{what} response: ideal (default), a measured impulse response (FILE.npz of ir and fs) or a JSON "
     'model such as \'{{"model": {{"band_hz": [120, 12000], "resonance_hz": 2500}}}}\' (docs/acoustics.md)'
@@ -887,8 +890,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--scenario",
         required=True,
-        help="fixed, random, polygon, noisy, lshape, floorplan (the flat world) or the same with 3d; real3d, "
-        "furnished3d",
+        help=SCENARIO_HELP,
     )
     ev.add_argument("--trials", type=int, default=100, help="missions per planner, 1 to 1000000")
     ev.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
