@@ -35,3 +35,16 @@ def habets_stop(
         rirs.append(h.T)
         mics.append(m2)
     return np.array(rirs), np.array(mics)
+
+
+def shoebox_world(**extra: object) -> dict:
+    """The 6 x 5 x 3 m room the 3D mission tests run in, from one start, the array 0.5 m up; ``extra``
+    adds world options (transducers)."""
+    return {
+        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0},
+        "start": [2.0, 1.5],
+        "heading_deg": 20.0,
+        "seed": 1,
+        "mic_height_m": 0.5,
+        **extra,
+    }

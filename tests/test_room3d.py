@@ -24,6 +24,7 @@ from sim.acoustics import render_rirs
 from sim.images import image_sources_3d, vertical_images
 from sim.room import Room, RoomError
 from sim.world import create as create_world
+from tests import helpers
 
 FS = 96_000
 
@@ -162,13 +163,7 @@ def test_one_stop_hears_four_walls_the_floor_and_the_ceiling_in_plane_and_throug
 @pytest.mark.slow
 @pytest.mark.parametrize("planner", ["fast", "paper"])
 def test_a_3d_mission_maps_the_walls_and_the_height(planner):
-    world = {
-        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0},
-        "start": [2.0, 1.5],
-        "heading_deg": 20.0,
-        "seed": 1,
-        "mic_height_m": 0.5,
-    }
+    world = helpers.shoebox_world()
     rig = sim_rig(world, {"fidelity": "rir", "snr_db": None})
     cfg = MissionConfig(planner=planner, seed=1, space="3d", mic_height_m=0.5)
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())

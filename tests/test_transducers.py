@@ -117,15 +117,7 @@ def test_a_3d_mission_through_unknown_transducers_maps_the_room():
     from roomhear_svc.inprocess import sim_rig
     from roomhear_svc.mission import run_mission
 
-    world = {
-        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0},
-        "start": [2.0, 1.5],
-        "heading_deg": 20.0,
-        "seed": 1,
-        "mic_height_m": 0.5,
-        "loudspeaker": {"model": MODEL},
-        "microphones": {"model": CAPSULE},
-    }
+    world = helpers.shoebox_world(loudspeaker={"model": MODEL}, microphones={"model": CAPSULE})
     rig = sim_rig(world, {"fidelity": "rir", "snr_db": 40.0})
     cfg = MissionConfig(planner="fast", seed=1, space="3d", mic_height_m=0.5)
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
@@ -145,14 +137,7 @@ def test_a_rig_whose_transducers_delay_every_arrival_still_measures_c_and_the_ro
     late = np.zeros(16)
     late[2] = 1.0  # 2 samples at 96 kHz
     np.savez(tmp_path / "late.npz", ir=late, fs=96_000)
-    world = {
-        "room": {"corners": [[0, 0], [6, 0], [6, 5], [0, 5]], "height": 3.0},
-        "start": [2.0, 1.5],
-        "heading_deg": 20.0,
-        "seed": 1,
-        "mic_height_m": 0.5,
-        "loudspeaker": {"file": str(tmp_path / "late.npz")},
-    }
+    world = helpers.shoebox_world(loudspeaker={"file": str(tmp_path / "late.npz")})
     rig = sim_rig(world, {"fidelity": "rir", "snr_db": None})
     cfg = MissionConfig(planner="fast", seed=1, space="3d", mic_height_m=0.5)
     res = run_mission(rig.base, rig.arms, rig.audio, cfg, truth=rig.world.truth())
