@@ -43,6 +43,18 @@ def net():
         yield server, client, ep
 
 
+def reachable(client, key: str, payload: bytes = b"", within_s: float = 10.0) -> None:
+    """Wait until ``key`` answers: a queryable declared a moment ago may not have reached the client
+    through the router yet (on a busy machine, long enough for a first query to find nobody)."""
+    deadline = time.monotonic() + within_s
+    while True:
+        try:
+            transport.call(client, key, payload, 0.5)
+            return
+        except transport.NoReply:
+            assert time.monotonic() < deadline, f"{key}: not served within {within_s:g} s"
+
+
 def error_of(client, key: str, payload: bytes) -> transport.RemoteError:
     with pytest.raises(transport.RemoteError) as err:
         transport.call(client, key, payload, 5.0)
@@ -63,6 +75,7 @@ def test_poison_payloads_get_an_error_and_every_command_and_read_still_answers(n
     svc.serve("pose", pose)
     svc.alive()
     try:
+        reachable(client, "roomhear/rh1/base/pose")
         for name, p in POISON.items():
             for verb in ("move", "pose"):
                 e = error_of(client, f"roomhear/rh1/base/{verb}", p)
@@ -105,6 +118,7 @@ def test_a_worker_that_dies_anyway_is_replaced_and_its_liveliness_says_so(net):
     svc.serve("set", fragile, command=True)
     svc.alive()
     try:
+        reachable(client, "roomhear/rh1/arms/set", b'{"x": 0}')  # else the fatal query could find nobody
         with pytest.raises(transport.NoReply):  # the query that killed it gets no answer ...
             transport.call(client, "roomhear/rh1/arms/set", b'{"die": true}', 1.5)
         assert transport.call(client, "roomhear/rh1/arms/set", b'{"x": 1}', 5.0) == b"{}"  # ... the next does
@@ -122,7 +136,9 @@ def test_a_flood_is_answered_busy_beyond_the_queue_not_held_in_memory(net):
     release = threading.Event()
     svc = transport.Service(server, "rh1", "audio")
     svc.serve("measure", lambda p: release.wait(10) and b"{}", command=True)
+    svc.serve("state", lambda p: b"{}")  # a read to know the service is reachable before the flood
     try:
+        reachable(client, "roomhear/rh1/audio/state")
         replies = [
             client.get("roomhear/rh1/audio/measure", payload=b"{}", timeout=10.0)
             for _ in range(transport.MAX_QUEUED + 5)
