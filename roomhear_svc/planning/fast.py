@@ -102,7 +102,7 @@ from roomhear_svc.planning.floorplan import (
     reflex_listening_points,
     route,
 )
-from roomhear_svc.planning.reflectors import in_front, surface_distance, walls_behind
+from roomhear_svc.planning.reflectors import heard_stretch, in_front, surface_distance, walls_behind
 from roomhear_svc.planning.verify import WALL_GAP_M, corner_key, inward_normal, stretch_middle
 
 BATCH_DEG = (0.0, 30.0, 60.0)  # one batch: three distinct orientations of the cross
@@ -893,6 +893,7 @@ class FastPlanner:
         beside the stretch it was heard on (the robot ran into the shelf it heard)."""
         reach_m = clearance(self.cfg) + CONTACT_SLACK_M
         heard = [st for sts, parts in zip(self.stands, self.parts, strict=True) if parts for st in sts]
+        surfaces = [(r.wall, heard_stretch(r.wall, self.map.examined, self._tols())) for r in self.map.reflectors]
 
         def away(c: np.ndarray) -> float:
             if poly is None:
@@ -900,9 +901,7 @@ class FastPlanner:
             if self.plan:  # a floor plan's walls are its edges: their lines go on through the room
                 return edge_distance(poly, c)
             walls = min(abs(float(w.signed_distance(c)[0])) for w in poly.walls)
-            return min(
-                [walls, *(surface_distance(r.wall, self.map.examined, c, self._tols()) for r in self.map.reflectors)]
-            )
+            return min([walls, *(surface_distance(w, span, c) for w, span in surfaces)])
 
         return {(round(float(c[0]), 2), round(float(c[1]), 2)) for c in self.contacts if away(c) > reach_m}
 

@@ -119,15 +119,12 @@ def in_front(poly: Polygon, wall: Wall, heard: Sequence[HeardEcho], tols: tuple[
     span = heard_stretch(wall, heard, tols)
     if span is None:
         return False
-    for w in poly.walls:
-        if abs(angle_diff(w.angle_rad, wall.angle_rad)) <= PARALLEL_RAD and (
-            MIN_DEPTH_M <= w.offset_m - wall.offset_m <= MAX_DEPTH_M
-        ):
-            pts = [reflection_points(h.image, h.mics, h.source) for h in heard if approx_equal(h.wall, w, *tols)]
-            flat = np.concatenate(pts) if pts else np.zeros((0, 2))
-            if on_both_sides(w, span, list(flat[np.all(np.isfinite(flat), axis=1)])):
-                return True
-    return False
+    return any(
+        abs(angle_diff(w.angle_rad, wall.angle_rad)) <= PARALLEL_RAD
+        and MIN_DEPTH_M <= w.offset_m - wall.offset_m <= MAX_DEPTH_M
+        and on_both_sides(w, span, list(reflections(w, heard, tols)))
+        for w in poly.walls
+    )
 
 
 SIDE_M = 0.05  # the wall behind heard this far past an end of the surface's stretch: beside it
@@ -139,34 +136,42 @@ def on_both_sides(wall: Wall, span: tuple[float, float], points: Sequence[np.nda
     along a wall has. A step of the boundary (an L whose arm reaches 0.5 m past the other's width) has
     the wall behind on one side only, and sounds, to first order, like a shelf in a corner: it is left
     to the polygon's other evidence, and a shelf in a corner goes unresolved."""
-    tangent = np.array([-wall.normal[1], wall.normal[0]])
-    t = [float(np.asarray(p) @ tangent) for p in points]
+    t = [float(np.asarray(p) @ tangent(wall)) for p in points]
     return any(v < span[0] - SIDE_M for v in t) and any(v > span[1] + SIDE_M for v in t)
 
 
 SURFACE_BEYOND_M = 0.5  # a reflector stands this far past either end of where it was heard reflecting, at most
 
 
+def tangent(wall: Wall) -> np.ndarray:
+    """The unit direction along ``wall``'s line (its normal turned a quarter counter-clockwise)."""
+    return np.array([-wall.normal[1], wall.normal[0]])
+
+
+def reflections(wall: Wall, heard: Sequence[HeardEcho], tols: tuple[float, float]) -> np.ndarray:
+    """The first-order reflection points (rows) of the echoes heard of ``wall``, within ``tols``."""
+    pts = [reflection_points(h.image, h.mics, h.source) for h in heard if approx_equal(h.wall, wall, *tols)]
+    flat = np.concatenate(pts) if pts else np.zeros((0, 2))
+    return flat[np.all(np.isfinite(flat), axis=1)]
+
+
 def heard_stretch(wall: Wall, heard: Sequence[HeardEcho], tols: tuple[float, float]) -> tuple[float, float] | None:
     """Where along ``wall``'s line (from the foot of its perpendicular, along its tangent) its echoes
     reflected: the surface, as far as they show it; None if none did."""
-    pts = [reflection_points(h.image, h.mics, h.source) for h in heard if approx_equal(h.wall, wall, *tols)]
-    flat = np.concatenate(pts) if pts else np.zeros((0, 2))
-    flat = flat[np.all(np.isfinite(flat), axis=1)]
+    flat = reflections(wall, heard, tols)
     if not len(flat):
         return None
-    t = flat @ np.array([-wall.normal[1], wall.normal[0]])
+    t = flat @ tangent(wall)
     return float(t.min()), float(t.max())
 
 
-def surface_distance(wall: Wall, heard: Sequence[HeardEcho], p: np.ndarray, tols: tuple[float, float]) -> float:
-    """How far ``p`` is from the reflector's surface: its heard stretch, ``SURFACE_BEYOND_M`` longer at each end."""
-    span = heard_stretch(wall, heard, tols)
+def surface_distance(wall: Wall, span: tuple[float, float] | None, p: np.ndarray) -> float:
+    """How far ``p`` is from a reflector's surface: its heard stretch (``heard_stretch``), ``SURFACE_BEYOND_M``
+    longer at each end."""
     if span is None:
         return float("inf")
-    tangent = np.array([-wall.normal[1], wall.normal[0]])
-    t = float(np.clip(p @ tangent, span[0] - SURFACE_BEYOND_M, span[1] + SURFACE_BEYOND_M))
-    return float(np.linalg.norm(p - (wall.point + t * tangent)))
+    t = float(np.clip(p @ tangent(wall), span[0] - SURFACE_BEYOND_M, span[1] + SURFACE_BEYOND_M))
+    return float(np.linalg.norm(p - (wall.point + t * tangent(wall))))
 
 
 def reflector_dict(wall: Wall, heard: Sequence[HeardEcho], tols: tuple[float, float]) -> dict[str, object]:
@@ -175,6 +180,5 @@ def reflector_dict(wall: Wall, heard: Sequence[HeardEcho], tols: tuple[float, fl
     out = wall.to_dict()
     span = heard_stretch(wall, heard, tols)
     if span is not None:
-        tangent = np.array([-wall.normal[1], wall.normal[0]])
-        out["heard_m"] = [(wall.point + v * tangent).tolist() for v in span]
+        out["heard_m"] = [(wall.point + v * tangent(wall)).tolist() for v in span]
     return out
